@@ -1,0 +1,35 @@
+# Simulated bench of Castaneda-Medina et al. (ONERA / Obs. Paris), "Reinforcement learning
+# for post-coronagraphic wavefront control". SI units (REP-103) unless the name says px or
+# lambda/D. This file is both the core's configuration (darkhole_ros.optics.load_config)
+# and a ROS 2 parameter file (--ros-args --params-file config/bench.yaml).
+/**:
+  ros__parameters:
+    bench:
+      wavelength: 5.0e-7          # [m] monochromatic
+      precision: single           # single (complex64) | double (complex128)
+      pupil:
+        diameter_px: 80           # [px] circular, unobstructed, centred between pixels
+        lyot_stop_ratio: 1.0      # Lyot-stop / pupil diameter (paper silent: full size)
+      dm:
+        actuators_across: 8       # 8x8 grid spanning the pupil (pitch 10 px)
+        coupling: 0.15            # Gaussian influence at one pitch
+        grid_offset_px: [1.0, 0.0]  # [px] (x, y) grid registration; gives 62 active
+        active_threshold: 0.03    # in-pupil influence volume / largest one
+        max_stroke: 1.0e-7        # [m] OPD limit per actuator, clamped by the DM driver
+      coronagraph:
+        model: ideal              # ideal (paper's regime) | physical (sampled FQPM)
+        fqpm_sampling: 8.0        # [samples per lambda/D] intermediate focal plane
+        fqpm_field_radius: 40.0   # [lambda/D] half-width of that plane (full pupil band)
+      detector:
+        size_px: 48               # [px] 16 lambda/D field of view
+        sampling: 3.0             # [px per lambda/D]
+      dark_hole:
+        shape: square             # square | circle
+        outer_radius: 4.0         # [lambda/D] |x|, |y| <= 4: 576 pixels
+        inner_radius: 0.0         # [lambda/D]
+        side: both                # both | left | right
+      aberration:
+        rms: 0.1                  # [rad] over the pupil, piston removed
+        psd_knee: 4.3             # rho_c in FFT bins of the actuator grid
+      noise:
+        snr: .inf                 # mean dark-hole Poisson SNR; .inf = noiseless

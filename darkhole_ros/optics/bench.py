@@ -1,0 +1,228 @@
+"""The simulated bench: aberrated pupil, DM, coronagraph and camera in one object."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .aberration import phase_screen, psd_coefficients
+from .config import BenchConfig
+from .coronagraph import make_coronagraph
+from .dm import DeformableMirror
+from .geometry import centred_axis, circular_aperture, dark_hole_mask, mft_matrix
+from .noise import PhotonNoise
+
+__all__ = ["Bench"]
+
+_DTYPES = {"single": (np.float32, np.complex64), "double": (np.float64, np.complex128)}
+_CHUNK = 64  # batch slice that keeps the (chunk, n, n) work arrays in cache
+
+
+class Bench:
+    """Coronagraphic testbed simulator (paper, "Optical simulation").
+
+    A monochromatic wave with the static entrance phase ``entrance_phase`` reflects on
+    a pupil-plane DM, crosses the coronagraph and the Lyot stop and is imaged on the
+    detector. Fields are in sqrt-contrast units: the non-coronagraphic PSF (same pupil
+    and Lyot stop, no mask) is 1 on axis, so ``|field|**2`` is contrast.
+
+    Parameters
+    ----------
+    config : BenchConfig, optional
+        Validated configuration; defaults reproduce the paper.
+
+    Attributes
+    ----------
+    pupil, lyot_stop : ndarray
+        ``(n, n)`` transmissions on the pupil grid.
+    dark_hole : ndarray
+        ``(m, m)`` bool map of the controlled detector pixels.
+    dm : DeformableMirror
+    n_actuators : int
+        Number of active actuators (62 by default); commands are their OPD [m].
+    """
+
+    def __init__(self, config: BenchConfig | None = None) -> None:
+        self.config = config = config if config is not None else BenchConfig()
+        config.validate()
+        self._real, self._complex = _DTYPES[config.precision]
+        n = config.pupil.diameter_px
+        self.pupil = circular_aperture(n, n)
+        self.lyot_stop = circular_aperture(n, n * config.pupil.lyot_stop_ratio)
+        self.dm = DeformableMirror(config.dm, n, self.pupil)
+        self.n_actuators = self.dm.n_actuators
+        self._coronagraph = make_coronagraph(config.coronagraph, self.pupil, self.lyot_stop, n,
+                                             self._complex)
+        detector = config.detector
+        focal = centred_axis(detector.size_px, detector.sampling)
+        # Normalise so that the unmasked, Lyot-stopped pupil gives a field of 1 on axis.
+        mft = mft_matrix(n, n, focal)
+        self._mft_rows = (mft / np.sum(self.lyot_stop * self.pupil)).astype(self._complex)
+        self._mft_cols = mft.T.astype(self._complex)
+        self._radians_per_metre = 2.0 * np.pi / config.wavelength
+        # DM OPD -> phase as the separable product rows @ grid @ cols, in working precision.
+        self._phase_rows = (self._radians_per_metre * self.dm.gy).astype(self._real)
+        self._phase_cols = self.dm.gx.T.astype(self._real)
+        self._pupil_real = self.pupil.astype(self._real)
+        self.dark_hole = dark_hole_mask(config.dark_hole, detector.size_px, detector.sampling)
+        self._set_entrance_phase(np.zeros((n, n)))
+        self._noise = PhotonNoise(config.noise.snr)
+        self._noise_rng = np.random.default_rng()
+
+    # ------------------------------------------------------------------ state
+    @property
+    def entrance_phase(self) -> np.ndarray:
+        """``(n, n)`` static entrance phase on the pupil grid [rad]."""
+        return self._entrance_phase
+
+    @entrance_phase.setter
+    def entrance_phase(self, phase: np.ndarray) -> None:
+        self._set_entrance_phase(self._check_phase(phase, batched=False).copy())
+
+    def _set_entrance_phase(self, phase: np.ndarray) -> None:
+        self._entrance_phase = phase
+        self._entrance_phase_real = phase.astype(self._real)
+
+    @property
+    def photons_per_contrast(self) -> float:
+        """``beta * N_tel`` of the current exposure (inf when noiseless)."""
+        return self._noise.photons_per_contrast
+
+    def reset(self, seed: int | None = None, command: np.ndarray | None = None) -> None:
+        """Draw a new static aberration and calibrate the exposure on its first image.
+
+        Parameters
+        ----------
+        seed : int, optional
+            Seeds the aberration and the photon-noise sequence; same seed, same episode.
+        command : ndarray, optional
+            DM state of the first image (flat when omitted), where the photon budget is
+            calibrated to the requested dark-hole SNR.
+        """
+        rng = np.random.default_rng(seed)
+        aberration = self.config.aberration
+        coefficients = psd_coefficients(rng, self.config.dm.actuators_across, aberration.psd_knee)
+        self._set_entrance_phase(phase_screen(coefficients, self.dm.surface_from_grid, self.pupil,
+                                              aberration.rms))
+        self._noise_rng = np.random.default_rng(rng.integers(2**63))
+        self.calibrate_exposure(np.zeros(self.n_actuators) if command is None else command)
+
+    def calibrate_exposure(self, command: np.ndarray) -> None:
+        """Set the photon budget so that the image at ``command`` has the requested SNR."""
+        intensity = np.abs(self.field(command)) ** 2
+        self._noise = PhotonNoise(self.config.noise.snr)
+        self._noise.calibrate(intensity[self.dark_hole])
+
+    def adapt_exposure(self, command: np.ndarray) -> None:
+        """Follow ``N_tel(t) = N_tel(0) C(0) / C(t)`` after a correction step to ``command``.
+
+        ``C(t)`` is the noiseless dark-hole contrast, which only a simulator knows.
+        """
+        self._noise.adapt(self.contrast(np.abs(self.field(command)) ** 2))
+
+    # ------------------------------------------------------------ propagation
+    def pupil_field(self, commands: np.ndarray, entrance_phase: np.ndarray | None = None) -> np.ndarray:
+        """Pupil-plane field ``P exp(i (phi + 2 pi OPD / lambda))`` for commands ``(..., n_act)``."""
+        grid = self.dm.grid(commands.astype(self._real))
+        phase = self._phase_rows @ grid @ self._phase_cols
+        phase += self._entrance_phase_real if entrance_phase is None else entrance_phase.astype(self._real)
+        field = np.empty(phase.shape, self._complex)
+        np.cos(phase, out=field.real)
+        np.sin(phase, out=field.imag)
+        field *= self._pupil_real
+        return field
+
+    def propagate(self, pupil_field: np.ndarray) -> np.ndarray:
+        """Detector field ``(..., m, m)`` of pupil fields ``(..., n, n)`` (linear map)."""
+        return self._mft_rows @ self._coronagraph.lyot_field(pupil_field) @ self._mft_cols
+
+    def field(self, command: np.ndarray) -> np.ndarray:
+        """Noiseless detector field [sqrt(contrast)] for one command ``(n_act,)`` [m]."""
+        command = self._check_commands(command, batched=False)
+        return self.propagate(self.pupil_field(command))
+
+    def fields(self, commands: np.ndarray, entrance_phases: np.ndarray | None = None) -> np.ndarray:
+        """Batched :meth:`field`.
+
+        Parameters
+        ----------
+        commands : ndarray
+            ``(batch, n_act)`` OPD commands [m].
+        entrance_phases : ndarray, optional
+            ``(n, n)`` or ``(batch, n, n)`` entrance phases [rad]; the current one if omitted.
+
+        Returns
+        -------
+        ndarray
+            ``(batch, m, m)`` complex fields.
+        """
+        commands = self._check_commands(commands, batched=True)
+        phases = self._entrance_phase if entrance_phases is None else self._check_phase(
+            entrance_phases, batched=True)
+        if phases.ndim == 3 and phases.shape[0] != commands.shape[0]:
+            raise ValueError(f"entrance_phases: batch of {phases.shape[0]} does not match "
+                             f"{commands.shape[0]} commands")
+        size = self.config.detector.size_px
+        out = np.empty((commands.shape[0], size, size), self._complex)
+        for start in range(0, commands.shape[0], _CHUNK):
+            chunk = slice(start, start + _CHUNK)
+            chunk_phase = phases[chunk] if phases.ndim == 3 else phases
+            out[chunk] = self.propagate(self.pupil_field(commands[chunk], chunk_phase))
+        return out
+
+    def field_jacobian(self, command: np.ndarray, entrance_phase: np.ndarray | None = None) -> np.ndarray:
+        """Exact derivative of the detector field with respect to each actuator.
+
+        ``dE/du_k = C[i (2 pi / lambda) IF_k E_pupil(u)]`` since the coronagraph C is
+        linear in the pupil field.
+
+        Returns
+        -------
+        ndarray
+            ``(n_act, m, m)`` complex, in sqrt(contrast) per metre of OPD.
+        """
+        command = self._check_commands(command, batched=False)
+        phase = self._entrance_phase if entrance_phase is None else self._check_phase(
+            entrance_phase, batched=False)
+        pupil_field = self.pupil_field(command, phase)
+        pokes = (1j * self._radians_per_metre * self.dm.influence_functions()).astype(self._complex)
+        return self.propagate(pokes * pupil_field)
+
+    # ---------------------------------------------------------------- imaging
+    def image(self, command: np.ndarray) -> np.ndarray:
+        """Detector image [contrast] at ``command``, with photon noise when configured."""
+        intensity = np.abs(self.field(command)).astype(np.float64) ** 2
+        return self._noise.apply(intensity, self._noise_rng)
+
+    def images(self, commands: np.ndarray, entrance_phases: np.ndarray | None = None) -> np.ndarray:
+        """Batched :meth:`image` (noise drawn independently for each image)."""
+        intensity = np.abs(self.fields(commands, entrance_phases)).astype(np.float64) ** 2
+        return self._noise.apply(intensity, self._noise_rng)
+
+    def contrast(self, image: np.ndarray) -> float | np.ndarray:
+        """Dark-hole mean of an image ``(m, m)`` or of a stack ``(..., m, m)``."""
+        image = np.asarray(image)
+        if image.shape[-2:] != self.dark_hole.shape:
+            raise ValueError(f"image: expected (..., {self.dark_hole.shape[0]}, "
+                             f"{self.dark_hole.shape[1]}), got {image.shape}")
+        values = image[..., self.dark_hole].mean(axis=-1)
+        return float(values) if values.ndim == 0 else values
+
+    # ------------------------------------------------------------- validation
+    def _check_commands(self, commands: np.ndarray, batched: bool) -> np.ndarray:
+        array = np.asarray(commands, dtype=np.float64)
+        expected = "(batch, {0})" if batched else "({0},)"
+        if array.ndim != (2 if batched else 1) or array.shape[-1] != self.n_actuators:
+            raise ValueError(f"command: expected shape {expected.format(self.n_actuators)} "
+                             f"(OPD per active actuator in metres), got {array.shape}")
+        if not np.all(np.isfinite(array)):
+            raise ValueError("command: contains NaN or infinite values")
+        return array
+
+    def _check_phase(self, phase: np.ndarray, batched: bool) -> np.ndarray:
+        array = np.asarray(phase, dtype=np.float64)
+        shape = self.pupil.shape
+        if array.shape[-2:] != shape or array.ndim not in ((2, 3) if batched else (2,)):
+            raise ValueError(f"entrance_phase: expected shape {shape} in radians, got {array.shape}")
+        if not np.all(np.isfinite(array)):
+            raise ValueError("entrance_phase: contains NaN or infinite values")
+        return array

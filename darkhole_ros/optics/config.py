@@ -1,0 +1,374 @@
+"""Bench configuration: typed, validated, read from ``config/bench.yaml``.
+
+The YAML file is also a ROS 2 parameter file (``/**: ros__parameters:``), so the
+in-process core and the ROS nodes read the very same numbers. All quantities are SI
+(REP-103) unless the field name says otherwise (``_px``: pixels, ``lambda/D``: angular
+units of the focal plane).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+__all__ = [
+    "PupilConfig",
+    "DMConfig",
+    "CoronagraphConfig",
+    "DetectorConfig",
+    "DarkHoleConfig",
+    "AberrationConfig",
+    "NoiseConfig",
+    "BenchConfig",
+    "load_config",
+    "config_from_dict",
+    "config_to_dict",
+    "read_parameter_file",
+]
+
+
+def _require(condition: bool, field: str, message: str, value: Any) -> None:
+    if not condition:
+        raise ValueError(f"{field}: {message}, got {value!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class PupilConfig:
+    """Entrance pupil and Lyot stop.
+
+    Attributes
+    ----------
+    diameter_px : int
+        Pupil diameter in pupil-plane pixels; the array is exactly this wide and the
+        pupil is centred between the four central pixels.
+    lyot_stop_ratio : float
+        Lyot-stop diameter over pupil diameter. The paper is silent; 1.0 (a stop the
+        size of the pupil) is the default.
+    """
+
+    diameter_px: int = 80
+    lyot_stop_ratio: float = 1.0
+
+    def validate(self, prefix: str) -> None:
+        _require(self.diameter_px >= 8, f"{prefix}.diameter_px", "must be >= 8", self.diameter_px)
+        _require(0.0 < self.lyot_stop_ratio <= 1.0, f"{prefix}.lyot_stop_ratio",
+                 "must be in (0, 1]", self.lyot_stop_ratio)
+
+
+@dataclasses.dataclass(frozen=True)
+class DMConfig:
+    """Deformable mirror in the pupil plane.
+
+    Attributes
+    ----------
+    actuators_across : int
+        Actuators per side of the square grid; the grid spans the pupil diameter.
+    coupling : float
+        Gaussian influence function value at one pitch from its actuator.
+    grid_offset_px : tuple of float
+        (x, y) shift of the actuator grid with respect to the pupil centre, in pupil
+        pixels. A centred 8x8 grid is four-fold symmetric and can only give 60 or 64
+        active actuators; the paper's 62 needs a registration offset (see docs).
+    active_threshold : float
+        An actuator is active when the volume of its influence function inside the
+        pupil exceeds this fraction of the largest such volume.
+    max_stroke : float
+        Largest absolute OPD a single actuator may be commanded to [m]; drivers clamp.
+    """
+
+    actuators_across: int = 8
+    coupling: float = 0.15
+    grid_offset_px: tuple[float, float] = (1.0, 0.0)
+    active_threshold: float = 0.03
+    max_stroke: float = 1.0e-7
+
+    def validate(self, prefix: str) -> None:
+        _require(self.actuators_across >= 2, f"{prefix}.actuators_across", "must be >= 2",
+                 self.actuators_across)
+        _require(0.0 < self.coupling < 1.0, f"{prefix}.coupling", "must be in (0, 1)", self.coupling)
+        _require(len(self.grid_offset_px) == 2 and all(math.isfinite(v) for v in self.grid_offset_px),
+                 f"{prefix}.grid_offset_px", "must be two finite numbers", self.grid_offset_px)
+        _require(0.0 < self.active_threshold < 1.0, f"{prefix}.active_threshold",
+                 "must be in (0, 1)", self.active_threshold)
+        _require(self.max_stroke > 0.0 and math.isfinite(self.max_stroke), f"{prefix}.max_stroke",
+                 "must be a positive finite OPD in metres", self.max_stroke)
+
+
+CORONAGRAPH_MODELS = ("ideal", "physical")
+
+
+@dataclasses.dataclass(frozen=True)
+class CoronagraphConfig:
+    """Four-quadrant phase mask coronagraph.
+
+    Attributes
+    ----------
+    model : str
+        ``ideal`` removes the unaberrated pupil mode exactly (the paper's regime);
+        ``physical`` propagates through a sampled FQPM and a Lyot stop.
+    fqpm_sampling : float
+        Samples per lambda/D of the intermediate focal plane (``physical`` only).
+    fqpm_field_radius : float
+        Half-width of the intermediate focal plane in lambda/D (``physical`` only).
+        Half the pupil diameter in pixels is the full band of the sampled pupil.
+    """
+
+    model: str = "ideal"
+    fqpm_sampling: float = 8.0
+    fqpm_field_radius: float = 40.0
+
+    def validate(self, prefix: str) -> None:
+        _require(self.model in CORONAGRAPH_MODELS, f"{prefix}.model",
+                 f"must be one of {CORONAGRAPH_MODELS}", self.model)
+        _require(self.fqpm_sampling >= 1.0, f"{prefix}.fqpm_sampling", "must be >= 1",
+                 self.fqpm_sampling)
+        _require(self.fqpm_field_radius > 0.0, f"{prefix}.fqpm_field_radius", "must be > 0",
+                 self.fqpm_field_radius)
+
+
+@dataclasses.dataclass(frozen=True)
+class DetectorConfig:
+    """Science camera: ``size_px`` square pixels at ``sampling`` pixels per lambda/D,
+    centred between the four central pixels."""
+
+    size_px: int = 48
+    sampling: float = 3.0
+
+    def validate(self, prefix: str) -> None:
+        _require(self.size_px >= 2, f"{prefix}.size_px", "must be >= 2", self.size_px)
+        _require(self.sampling > 0.0, f"{prefix}.sampling", "must be > 0", self.sampling)
+
+
+DARK_HOLE_SHAPES = ("square", "circle")
+
+
+@dataclasses.dataclass(frozen=True)
+class DarkHoleConfig:
+    """Controlled region of the detector, in lambda/D.
+
+    ``square``: max(|x|, |y|) <= outer_radius; ``circle``: hypot(x, y) <= outer_radius.
+    Pixels closer than ``inner_radius`` (same metric) are excluded. ``side`` keeps the
+    whole region (``both``) or the half with x > 0 (``right``) or x < 0 (``left``).
+    """
+
+    shape: str = "square"
+    outer_radius: float = 4.0
+    inner_radius: float = 0.0
+    side: str = "both"
+
+    def validate(self, prefix: str) -> None:
+        _require(self.shape in DARK_HOLE_SHAPES, f"{prefix}.shape",
+                 f"must be one of {DARK_HOLE_SHAPES}", self.shape)
+        _require(self.outer_radius > 0.0, f"{prefix}.outer_radius", "must be > 0", self.outer_radius)
+        _require(0.0 <= self.inner_radius < self.outer_radius, f"{prefix}.inner_radius",
+                 "must be in [0, outer_radius)", self.inner_radius)
+        _require(self.side in ("both", "left", "right"), f"{prefix}.side",
+                 "must be both, left or right", self.side)
+
+
+@dataclasses.dataclass(frozen=True)
+class AberrationConfig:
+    """Static entrance phase screen (paper, "Training and Evaluation Setup").
+
+    Attributes
+    ----------
+    rms : float
+        Phase RMS over the pupil after piston removal [rad].
+    psd_knee : float
+        rho_c of PSD(rho) ~ 1 / (1 + (rho / rho_c)^2), in FFT bins of the actuator grid.
+    """
+
+    rms: float = 0.1
+    psd_knee: float = 4.3
+
+    def validate(self, prefix: str) -> None:
+        _require(self.rms >= 0.0 and math.isfinite(self.rms), f"{prefix}.rms",
+                 "must be finite and >= 0", self.rms)
+        _require(self.psd_knee > 0.0, f"{prefix}.psd_knee", "must be > 0", self.psd_knee)
+
+
+@dataclasses.dataclass(frozen=True)
+class NoiseConfig:
+    """Photon noise. ``snr`` is the requested mean Poisson SNR over the dark hole,
+    ``<sqrt(I beta N_tel)>_DH`` (paper, noise section); ``.inf`` is noiseless."""
+
+    snr: float = math.inf
+
+    def validate(self, prefix: str) -> None:
+        _require(self.snr > 0.0, f"{prefix}.snr", "must be > 0 (use .inf for no noise)", self.snr)
+
+
+PRECISIONS = ("single", "double")
+
+
+@dataclasses.dataclass(frozen=True)
+class BenchConfig:
+    """Everything that defines the simulated bench.
+
+    Attributes
+    ----------
+    wavelength : float
+        Monochromatic wavelength [m].
+    precision : str
+        Floating-point precision of the propagation: ``single`` (complex64, fast) or
+        ``double`` (complex128).
+    """
+
+    wavelength: float = 500e-9
+    precision: str = "single"
+    pupil: PupilConfig = dataclasses.field(default_factory=PupilConfig)
+    dm: DMConfig = dataclasses.field(default_factory=DMConfig)
+    coronagraph: CoronagraphConfig = dataclasses.field(default_factory=CoronagraphConfig)
+    detector: DetectorConfig = dataclasses.field(default_factory=DetectorConfig)
+    dark_hole: DarkHoleConfig = dataclasses.field(default_factory=DarkHoleConfig)
+    aberration: AberrationConfig = dataclasses.field(default_factory=AberrationConfig)
+    noise: NoiseConfig = dataclasses.field(default_factory=NoiseConfig)
+
+    def validate(self, prefix: str = "bench") -> None:
+        _require(self.wavelength > 0.0 and math.isfinite(self.wavelength), f"{prefix}.wavelength",
+                 "must be a positive finite length in metres", self.wavelength)
+        _require(self.precision in PRECISIONS, f"{prefix}.precision",
+                 f"must be one of {PRECISIONS}", self.precision)
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if dataclasses.is_dataclass(value):
+                value.validate(f"{prefix}.{field.name}")
+
+    def replace(self, **changes: Any) -> "BenchConfig":
+        """Copy with top-level fields or dotted sub-fields changed.
+
+        ``config.replace(**{"noise.snr": 30.0, "coronagraph.model": "physical"})``.
+        """
+        data = config_to_dict(self)
+        for dotted, value in changes.items():
+            node = data
+            *parents, leaf = dotted.split(".")
+            for name in parents:
+                if name not in node or not isinstance(node[name], dict):
+                    raise ValueError(f"bench.{dotted}: unknown configuration field")
+                node = node[name]
+            if leaf not in node:
+                raise ValueError(f"bench.{dotted}: unknown configuration field")
+            node[leaf] = value
+        return config_from_dict(data)
+
+
+def _coerce(value: Any, annotation: Any, field: str) -> Any:
+    """Convert a YAML scalar or sequence to the field's declared type, or raise."""
+    text = str(annotation)
+    if text == "int":
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or float(value) != int(value):
+            raise ValueError(f"{field}: must be an integer, got {value!r}")
+        return int(value)
+    if text == "float":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"{field}: must be a number, got {value!r}")
+        value = float(value)
+        if math.isnan(value):
+            raise ValueError(f"{field}: must not be NaN")
+        return value
+    if text == "str":
+        if not isinstance(value, str):
+            raise ValueError(f"{field}: must be a string, got {value!r}")
+        return value
+    if text.startswith("tuple"):
+        if not isinstance(value, (list, tuple)):
+            raise ValueError(f"{field}: must be a list of numbers, got {value!r}")
+        return tuple(_coerce(v, "float", field) for v in value)
+    raise TypeError(f"{field}: unsupported annotation {annotation!r}")  # programming error
+
+
+def _build(cls: type, data: Mapping[str, Any], prefix: str) -> Any:
+    if not isinstance(data, Mapping):
+        raise ValueError(f"{prefix}: must be a mapping, got {data!r}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ValueError(f"{prefix}.{unknown[0]}: unknown configuration field")
+    kwargs = {}
+    for name, value in data.items():
+        field_type = fields[name].type
+        nested = _NESTED.get(str(field_type))
+        if nested is not None:
+            kwargs[name] = _build(nested, value, f"{prefix}.{name}")
+        else:
+            kwargs[name] = _coerce(value, field_type, f"{prefix}.{name}")
+    return cls(**kwargs)
+
+
+_NESTED = {
+    "PupilConfig": PupilConfig,
+    "DMConfig": DMConfig,
+    "CoronagraphConfig": CoronagraphConfig,
+    "DetectorConfig": DetectorConfig,
+    "DarkHoleConfig": DarkHoleConfig,
+    "AberrationConfig": AberrationConfig,
+    "NoiseConfig": NoiseConfig,
+}
+
+
+def config_from_dict(data: Mapping[str, Any]) -> BenchConfig:
+    """Build and validate a :class:`BenchConfig` from a (nested) mapping.
+
+    Raises
+    ------
+    ValueError
+        On an unknown field, a value of the wrong type or out of range; the message
+        starts with the dotted name of the offending field.
+    """
+    config = _build(BenchConfig, data, "bench")
+    config.validate()
+    return config
+
+
+def config_to_dict(config: BenchConfig) -> dict[str, Any]:
+    """Nested plain-Python mapping of a configuration (tuples become lists)."""
+    def plain(value: Any) -> Any:
+        if isinstance(value, dict):
+            return {k: plain(v) for k, v in value.items()}
+        if isinstance(value, tuple):
+            return [plain(v) for v in value]
+        return value
+
+    return plain(dataclasses.asdict(config))
+
+
+def read_parameter_file(path: str | Path, section: str) -> dict[str, Any]:
+    """Read one section of a ROS 2 parameter file.
+
+    The file has the shape ``{"/**": {"ros__parameters": {section: {...}}}}``; the
+    wildcard node name means every node started with ``--params-file`` sees it.
+    """
+    path = Path(path)
+    try:
+        document = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"configuration file not found: {path}") from None
+    except yaml.YAMLError as error:
+        raise ValueError(f"{path}: not valid YAML ({error})") from None
+    try:
+        parameters = document["/**"]["ros__parameters"]
+    except (TypeError, KeyError):
+        raise ValueError(f"{path}: expected a ROS 2 parameter file with '/**: ros__parameters:'") from None
+    if section not in parameters:
+        raise ValueError(f"{path}: no '{section}' section under ros__parameters")
+    return parameters[section]
+
+
+def load_config(path: str | Path = "config/bench.yaml") -> BenchConfig:
+    """Read and validate the bench configuration from a YAML parameter file.
+
+    Parameters
+    ----------
+    path : str or Path
+        A ROS 2 parameter file holding a ``bench`` section (``config/bench.yaml``).
+
+    Returns
+    -------
+    BenchConfig
+    """
+    return config_from_dict(read_parameter_file(path, "bench"))

@@ -1,0 +1,80 @@
+"""Coronagraph models: linear maps from the pupil field to the Lyot-stop field.
+
+Both are linear in the pupil field, which is what makes the Jacobian exact and cheap:
+the derivative of the detector field is the coronagraph applied to the derivative of
+the pupil field.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .config import CoronagraphConfig
+from .geometry import centred_axis
+
+__all__ = ["IdealCoronagraph", "PhysicalFQPM", "make_coronagraph"]
+
+
+class IdealCoronagraph:
+    """Perfect coronagraph: removes the projection of the field on the unaberrated pupil
+    mode (Cavarroc et al. 2006, A&A 447, 397), then applies the Lyot stop.
+
+    ``E_L = L (E - <E, P> / <P, P> P)``: a flat wavefront gives exactly no light and a
+    global phase factor leaves every intensity unchanged.
+    """
+
+    def __init__(self, pupil: np.ndarray, lyot_stop: np.ndarray, dtype: np.dtype) -> None:
+        self._pupil = pupil.astype(dtype)
+        self._pupil_energy = float(np.sum(pupil**2))
+        self._stopped_pupil = (lyot_stop * pupil).astype(dtype)
+        # Fields are already zero outside the pupil: a stop at least as large is a no-op.
+        self._lyot_stop = None if np.all(lyot_stop >= (pupil > 0)) else lyot_stop.astype(dtype)
+
+    def mode_amplitude(self, field: np.ndarray) -> np.ndarray:
+        """``<E, P> / <P, P>`` of fields ``(..., n, n)``, accumulated in double precision:
+        a naive single-precision sum over ~5000 pixels leaves a ~1e-6 relative error,
+        i.e. a 1e-11 contrast floor."""
+        weighted = (field * self._pupil).reshape(field.shape[:-2] + (-1,))
+        return (np.sum(weighted, axis=-1, dtype=np.complex128) / self._pupil_energy).astype(field.dtype)
+
+    def lyot_field(self, field: np.ndarray) -> np.ndarray:
+        """Lyot-plane field of pupil fields ``(..., n, n)``."""
+        stopped = field if self._lyot_stop is None else field * self._lyot_stop
+        return stopped - self.mode_amplitude(field)[..., None, None] * self._stopped_pupil
+
+
+class PhysicalFQPM:
+    """Four-quadrant phase mask (Rouan et al. 2000, PASP 112, 1479) by honest propagation.
+
+    Pupil -> focal plane sampled at ``fqpm_sampling`` points per lambda/D over
+    ``|u|, |v| <= fqpm_field_radius`` (no sample on the mask centre) -> mask
+    ``sign(u) sign(v)`` -> back to the pupil plane -> Lyot stop. The mask is an outer
+    product of signs and the Fourier transform is separable, so the whole round trip is
+    ``K @ E @ K.T`` with one small ``(n, n)`` matrix
+    ``K = (du dx) W^H diag(sign(u)) W``; for the full band of the sampled pupil
+    (radius = n/2) and fine sampling, K tends to the discrete Hilbert transform.
+    """
+
+    def __init__(self, config: CoronagraphConfig, n_pupil: int, pupil_diameter_px: float,
+                 lyot_stop: np.ndarray, dtype: np.dtype) -> None:
+        n_focal = 2 * int(round(config.fqpm_field_radius * config.fqpm_sampling))
+        u = centred_axis(n_focal, config.fqpm_sampling)
+        x = centred_axis(n_pupil, pupil_diameter_px)
+        forward = np.exp(-2j * np.pi * np.outer(u, x))
+        step = 1.0 / (config.fqpm_sampling * pupil_diameter_px)
+        self.transfer = (step * forward.conj().T @ (np.sign(u)[:, None] * forward)).astype(dtype)
+        self.lyot_stop = lyot_stop.astype(dtype)
+
+    def lyot_field(self, field: np.ndarray) -> np.ndarray:
+        """Lyot-plane field of pupil fields ``(..., n, n)``."""
+        return self.lyot_stop * (self.transfer @ field @ self.transfer.T)
+
+
+def make_coronagraph(config: CoronagraphConfig, pupil: np.ndarray, lyot_stop: np.ndarray,
+                     pupil_diameter_px: float, dtype: np.dtype) -> IdealCoronagraph | PhysicalFQPM:
+    """Build the coronagraph model named by ``config.model``."""
+    if config.model == "ideal":
+        return IdealCoronagraph(pupil, lyot_stop, dtype)
+    if config.model == "physical":
+        return PhysicalFQPM(config, pupil.shape[0], pupil_diameter_px, lyot_stop, dtype)
+    raise ValueError(f"bench.coronagraph.model: unknown coronagraph {config.model!r}")

@@ -1,0 +1,32 @@
+"""ament_python package: ``colcon build`` + ``ros2 run darkhole_ros <node>`` on a full
+ROS 2 install, ``pip install -e .`` in the project's virtual environment.
+
+Dependency versions are pinned in requirements.txt (pip) and named in package.xml
+(rosdep); this file only lists the package's own contents.
+"""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "darkhole_ros"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    package_data={PACKAGE: ["data/*"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+    ],
+    install_requires=["setuptools"],
+    extras_require={"test": ["pytest"]},
+    zip_safe=True,
+    maintainer="darkhole_ros developers",
+    maintainer_email="darkhole-ros@example.org",
+    description="PWP+EFC and RL dark-hole control of a coronagraphic testbed over ROS 2",
+    license="BSD-3-Clause",
+    entry_points={"console_scripts": []},
+)
