@@ -133,7 +133,22 @@ class Bench:
 
     def propagate(self, pupil_field: np.ndarray) -> np.ndarray:
         """Detector field ``(..., m, m)`` of pupil fields ``(..., n, n)`` (linear map)."""
-        return self._mft_rows @ self._coronagraph.lyot_field(pupil_field) @ self._mft_cols
+        lyot = self._coronagraph.lyot_field(pupil_field)
+        if lyot.ndim == 2:
+            return self._mft_rows @ lyot @ self._mft_cols
+        # A stack: the first product as one large GEMM over the whole batch is faster
+        # (and threads better) than one small GEMM per field.
+        n = lyot.shape[-1]
+        half = (lyot.reshape(-1, n) @ self._mft_cols).reshape(lyot.shape[:-1] + (-1,))
+        return self._mft_rows @ half
+
+    def direct_field(self, command: np.ndarray) -> np.ndarray:
+        """Non-coronagraphic detector field (mask removed, same pupil and Lyot stop).
+
+        Its on-axis value is 1 for a flat wavefront: the contrast normalisation.
+        """
+        command = self._check_commands(command, batched=False)
+        return self._mft_rows @ (self.lyot_stop * self.pupil_field(command)) @ self._mft_cols
 
     def field(self, command: np.ndarray) -> np.ndarray:
         """Noiseless detector field [sqrt(contrast)] for one command ``(n_act,)`` [m]."""

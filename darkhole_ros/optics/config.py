@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import yaml
 
@@ -238,7 +239,7 @@ class BenchConfig:
             if dataclasses.is_dataclass(value):
                 value.validate(f"{prefix}.{field.name}")
 
-    def replace(self, **changes: Any) -> "BenchConfig":
+    def replace(self, **changes: Any) -> BenchConfig:
         """Copy with top-level fields or dotted sub-fields changed.
 
         ``config.replace(**{"noise.snr": 30.0, "coronagraph.model": "physical"})``.

@@ -1,0 +1,230 @@
+"""Physical facts of the simulated bench (issue 2)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from darkhole_ros.optics import Bench, BenchConfig, config_from_dict, config_to_dict, load_config
+from darkhole_ros.optics.aberration import psd_coefficients, psd_model
+from darkhole_ros.optics.coronagraph import IdealCoronagraph
+
+CONFIG = load_config("config/bench.yaml")
+
+
+def make_bench(**changes) -> Bench:
+    return Bench(CONFIG.replace(**changes))
+
+
+def flat(bench: Bench) -> np.ndarray:
+    return np.zeros(bench.n_actuators)
+
+
+@pytest.fixture(scope="module")
+def ideal() -> Bench:
+    return make_bench()
+
+
+@pytest.fixture(scope="module")
+def physical() -> Bench:
+    return make_bench(**{"coronagraph.model": "physical"})
+
+
+def test_yaml_holds_the_paper_defaults():
+    assert CONFIG == BenchConfig()
+    assert CONFIG.wavelength == 500e-9 and CONFIG.aberration.rms == 0.1
+
+
+def test_geometry_counts(ideal):
+    assert ideal.n_actuators == 62
+    assert ideal.dark_hole.sum() == 576
+    assert ideal.pupil.shape == (80, 80) and ideal.dark_hole.shape == (48, 48)
+    # pupil centred between pixels: symmetric under both flips
+    assert np.array_equal(ideal.pupil, ideal.pupil[::-1]) and np.array_equal(ideal.pupil, ideal.pupil[:, ::-1])
+
+
+@pytest.mark.parametrize("precision", ["single", "double"])
+def test_ideal_coronagraph_is_dark_without_aberration(precision):
+    bench = make_bench(precision=precision)
+    assert bench.contrast(bench.image(flat(bench))) < 1e-14
+
+
+def test_physical_floor_is_set_by_the_pixelated_pupil(physical):
+    floor = physical.contrast(physical.image(flat(physical)))
+    # Documented in README: 1.3e-6 with a full-size Lyot stop (HCIPy: 1.2e-6).
+    assert 3e-7 < floor < 1e-5
+    undersized = make_bench(**{"coronagraph.model": "physical", "pupil.lyot_stop_ratio": 0.96})
+    assert undersized.contrast(undersized.image(flat(undersized))) < floor / 2
+
+
+@pytest.mark.parametrize("model", ["ideal", "physical"])
+def test_piston_changes_no_image(model):
+    bench = make_bench(**{"coronagraph.model": model, "precision": "double"})
+    bench.reset(seed=3)
+    reference = bench.image(flat(bench))
+    bench.entrance_phase = bench.entrance_phase + 0.7 * bench.pupil
+    np.testing.assert_allclose(bench.image(flat(bench)), reference, rtol=1e-9, atol=1e-12 * reference.max())
+
+
+def test_direct_psf_peaks_at_one_on_axis():
+    # an odd detector puts a pixel on the optical axis
+    bench = make_bench(**{"detector.size_px": 49})
+    psf = np.abs(bench.direct_field(flat(bench))) ** 2
+    assert psf[24, 24] == pytest.approx(1.0, rel=1e-6)
+    assert psf.max() == psf[24, 24]
+    # a centred-between-pixels detector never reaches the peak
+    standard = make_bench()
+    assert 0.5 < (np.abs(standard.direct_field(flat(standard))) ** 2).max() < 1.0
+
+
+def test_direct_path_conserves_energy():
+    # 1 px per lambda/D over the full 80 lambda/D band: the MFT is a unitary DFT (Parseval)
+    bench = make_bench(**{"detector.size_px": 80, "detector.sampling": 1.0, "precision": "double"})
+    bench.reset(seed=1)
+    pupil_field = bench.lyot_stop * bench.pupil_field(flat(bench))
+    focal = np.abs(bench.direct_field(flat(bench))) ** 2 * np.sum(bench.lyot_stop * bench.pupil) ** 2 / 80**2
+    assert focal.sum() == pytest.approx(np.sum(np.abs(pupil_field) ** 2), rel=1e-10)
+
+
+def test_ideal_coronagraph_removes_exactly_the_pupil_mode_energy():
+    bench = make_bench(precision="double")
+    bench.reset(seed=2)
+    field = bench.pupil_field(flat(bench))
+    coronagraph = IdealCoronagraph(bench.pupil, bench.lyot_stop, np.complex128)
+    removed = abs(np.sum(field * bench.pupil)) ** 2 / np.sum(bench.pupil**2)
+    out = np.sum(np.abs(coronagraph.lyot_field(field)) ** 2)
+    assert out == pytest.approx(np.sum(np.abs(field) ** 2) - removed, rel=1e-10)
+
+
+def test_physical_fqpm_creates_no_energy(physical):
+    physical.reset(seed=2)
+    field = physical.pupil_field(flat(physical))
+    lyot = physical._coronagraph.lyot_field(field)
+    assert np.sum(np.abs(lyot) ** 2) < np.sum(np.abs(field) ** 2)
+
+
+def test_aberration_rms_mean_and_reproducibility(ideal):
+    inside = ideal.pupil > 0
+    ideal.reset(seed=7)
+    first = ideal.entrance_phase.copy()
+    assert np.sqrt(np.mean(first[inside] ** 2)) == pytest.approx(0.1, rel=1e-12)
+    assert abs(first[inside].mean()) < 1e-15
+    assert np.all(first[~inside] == 0)
+    ideal.reset(seed=7)
+    assert np.array_equal(ideal.entrance_phase, first)
+    ideal.reset(seed=8)
+    assert not np.allclose(ideal.entrance_phase, first)
+
+
+def test_aberration_psd_has_the_paper_knee():
+    rng = np.random.default_rng(0)
+    periodogram = np.mean([np.abs(np.fft.fft2(psd_coefficients(rng, 8, 4.3))) ** 2
+                           for _ in range(4000)], axis=0)
+    knees = np.linspace(2.0, 8.0, 601)
+
+    def misfit(knee):
+        model = psd_model(8, knee)
+        scale = np.sum(periodogram * model) / np.sum(model**2)
+        return np.sum((np.log(periodogram) - np.log(scale * model)) ** 2)
+
+    best = knees[np.argmin([misfit(k) for k in knees])]
+    assert best == pytest.approx(4.3, rel=0.05)
+
+
+def test_actuator_poke_is_linear_and_matches_the_jacobian():
+    bench = make_bench(precision="double")
+    bench.reset(seed=4)
+    jacobian = bench.field_jacobian(flat(bench))
+    base = bench.field(flat(bench))
+    poke = np.zeros(bench.n_actuators)
+    poke[30] = 1e-10
+    plus, minus = bench.field(poke) - base, bench.field(-poke) - base
+    assert np.linalg.norm(plus + minus) < 1e-3 * np.linalg.norm(plus)  # antisymmetric to first order
+    np.testing.assert_allclose((plus - minus) / 2e-10, jacobian[30], atol=1e-6 * np.abs(jacobian[30]).max())
+    # a poke moves the field in the dark hole
+    assert np.abs(plus[bench.dark_hole]).max() > 0
+
+
+def test_batched_fields_equal_single_fields(ideal):
+    ideal.reset(seed=5)
+    rng = np.random.default_rng(1)
+    commands = rng.normal(scale=5e-9, size=(70, ideal.n_actuators))
+    batched = ideal.fields(commands)
+    for i in (0, 33, 69):
+        np.testing.assert_allclose(batched[i], ideal.field(commands[i]), rtol=1e-5, atol=1e-9)
+
+
+def test_batched_over_aberrations(ideal):
+    phases = []
+    for seed in (10, 11, 12):
+        ideal.reset(seed=seed)
+        phases.append(ideal.entrance_phase.copy())
+    fields = ideal.fields(np.zeros((3, ideal.n_actuators)), np.array(phases))
+    np.testing.assert_allclose(fields[2], ideal.field(flat(ideal)), rtol=1e-5, atol=1e-9)
+    assert not np.allclose(fields[0], fields[2])
+
+
+@pytest.mark.parametrize("snr", [30.0, 10.0])
+def test_photon_noise_mean_and_snr(snr):
+    bench = make_bench(**{"noise.snr": snr})
+    bench.reset(seed=6)
+    clean = np.abs(bench.field(flat(bench))) ** 2
+    stack = bench.images(np.zeros((600, bench.n_actuators)))
+    mean, spread = stack.mean(axis=0), stack.std(axis=0)
+    dh = bench.dark_hole
+    assert bench.contrast(mean) == pytest.approx(bench.contrast(clean), rel=0.01)
+    measured_snr = np.mean(mean[dh] / spread[dh])
+    assert measured_snr == pytest.approx(snr, rel=0.05)
+
+
+def test_exposure_follows_the_contrast():
+    bench = make_bench(**{"noise.snr": 30.0})
+    bench.reset(seed=6)
+    initial = bench.photons_per_contrast
+    deeper = bench.contrast(np.abs(bench.field(flat(bench))) ** 2) / 10
+    bench._noise.adapt(deeper)
+    assert bench.photons_per_contrast == pytest.approx(10 * initial)
+
+
+def test_noiseless_image_is_deterministic(ideal):
+    ideal.reset(seed=9)
+    assert np.array_equal(ideal.image(flat(ideal)), ideal.image(flat(ideal)))
+    assert math.isinf(ideal.photons_per_contrast)
+
+
+@pytest.mark.parametrize("command, message", [
+    (np.zeros(61), "command: expected shape (62,)"),
+    (np.full(62, np.nan), "command: contains NaN"),
+    (np.zeros((2, 62)), "command: expected shape (62,)"),
+])
+def test_bad_commands_are_rejected(ideal, command, message):
+    with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        ideal.field(command)
+
+
+def test_bad_entrance_phase_is_rejected(ideal):
+    with pytest.raises(ValueError, match="entrance_phase"):
+        ideal.entrance_phase = np.zeros((40, 40))
+
+
+@pytest.mark.parametrize("changes, field", [
+    ({"wavelength": -5e-7}, "bench.wavelength"),
+    ({"coronagraph": {"model": "lyot"}}, "bench.coronagraph.model"),
+    ({"dm": {"actuators": 8}}, "bench.dm.actuators"),
+    ({"detector": {"size_px": 48.5}}, "bench.detector.size_px"),
+    ({"noise": {"snr": -1.0}}, "bench.noise.snr"),
+])
+def test_bad_configuration_names_the_field(changes, field):
+    data = config_to_dict(BenchConfig())
+    for key, value in changes.items():
+        if isinstance(value, dict):
+            data[key].update(value)
+        else:
+            data[key] = value
+    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+        config_from_dict(data)
+
+
+def test_missing_config_file_is_a_clear_error(tmp_path):
+    with pytest.raises(ValueError, match="not found"):
+        load_config(tmp_path / "nope.yaml")
