@@ -48,7 +48,7 @@ def main() -> None:
     for threads in (1, 2):
         with threadpool_limits(threads):
             command = rng.normal(scale=5e-9, size=bench.n_actuators)
-            single = best_time(lambda: bench.image(command), 300)
+            single = best_time(lambda c=command: bench.image(c), 300)
             print(f"{threads:>7} {'one image':>14} {single * 1e6:>15.1f} {1 / single:>10.0f}")
             for batch in (64, 1024):
                 commands = rng.normal(scale=5e-9, size=(batch, bench.n_actuators))

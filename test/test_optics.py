@@ -40,7 +40,8 @@ def test_geometry_counts(ideal):
     assert ideal.dark_hole.sum() == 576
     assert ideal.pupil.shape == (80, 80) and ideal.dark_hole.shape == (48, 48)
     # pupil centred between pixels: symmetric under both flips
-    assert np.array_equal(ideal.pupil, ideal.pupil[::-1]) and np.array_equal(ideal.pupil, ideal.pupil[:, ::-1])
+    assert np.array_equal(ideal.pupil, ideal.pupil[::-1])
+    assert np.array_equal(ideal.pupil, ideal.pupil[:, ::-1])
 
 
 @pytest.mark.parametrize("precision", ["single", "double"])
