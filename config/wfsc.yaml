@@ -1,0 +1,22 @@
+# Wavefront sensing and control (PWP + EFC) of the simulated bench; same SI conventions as
+# config/bench.yaml. This file is both the core's configuration
+# (darkhole_ros.wfsc.load_wfsc_config) and a ROS 2 parameter file
+# (--ros-args --params-file config/wfsc.yaml). ROS 2 arrays are flat and homogeneous.
+/**:
+  ros__parameters:
+    wfsc:
+      steps: 5                    # correction steps per episode (paper: 5)
+      pwp:
+        # Indices into the active-actuator vector (row-major over the 8x8 grid, 62 active).
+        # 27 and 35 are the vertically adjacent pair right of the pupil centre: single
+        # central pokes as in Asterix; see darkhole_ros/wfsc/estimation.py for the choice.
+        probe_actuators: [27, 35]
+        probe_amplitude: 2.0e-8   # [m] OPD of each signed probe (paper: 20 nm)
+        probe_model: flat         # flat (paper: iC[A phi] at flat DM) | relinearised (model at current DM)
+        max_condition: 20.0       # pixels whose 2x2 probe matrix is worse conditioned are not trusted
+      efc:
+        regularisation: tikhonov  # tikhonov | truncation (SVD of the real-valued dark-hole Jacobian)
+        # log10(alpha^2 / s_max^2) per step, the last entry repeating (FALCO's log10reg schedules).
+        schedule: [-4.0]
+        gain: 1.0                 # loop gain on the EFC increment
+        relinearise: false        # rebuild G at the current DM command every step (slow)

@@ -1,0 +1,157 @@
+"""The in-process PWP + EFC closed loop (paper, "PWP + EFC" and "Training and
+Evaluation Setup": one step = one EFC correction from 4 probe images + 1 science image).
+
+Order of the bench calls in one step ``t = 0 .. N-1`` (a ROS implementation issuing the
+same calls in the same order reproduces these numbers bit for bit, photon noise
+included, because the noise generator advances once per ``bench.image`` call):
+
+1. ``science_t = bench.image(u_t)``
+2. ``probe_images = [bench.image(u_t + p) for p in pwp.probe_commands]`` (order
+   ``+p1, -p1, +p2, -p2``); skipped by the perfect estimator, which reads
+   ``bench.field(u_t)`` instead and draws no noise
+3. ``estimate_t = estimator.estimate(...)``
+4. ``delta_t = efc.correction(estimate_t, u_t, t)``; ``u_{t+1} = u_t + delta_t``
+5. ``bench.adapt_exposure(u_{t+1})``
+
+After the last step one more ``science_N = bench.image(u_N)`` gives ``contrast[N]``.
+The episode starts with ``bench.reset(seed)`` and ``u_0 = 0`` (flat DM).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import numpy as np
+
+from darkhole_ros.optics import Bench, BenchConfig
+
+from .config import WfscConfig
+from .control import EFC
+from .estimation import FieldEstimate, PairwiseProbing, PerfectEstimator
+
+__all__ = ["EpisodeRecord", "run_episode", "synthetic_model", "controllers_for", "ESTIMATORS"]
+
+ESTIMATORS = ("pwp", "perfect")
+
+
+@dataclasses.dataclass
+class EpisodeRecord:
+    """Everything one episode produced; index ``t`` is the DM state ``u_t``.
+
+    Attributes
+    ----------
+    seed : int
+    estimator : str
+    contrast : ndarray
+        ``(N+1,)`` noiseless true dark-hole contrast at ``u_t`` (step 0: uncorrected).
+    measured_contrast : ndarray
+        ``(N+1,)`` dark-hole mean of the (possibly noisy) science image.
+    science_images : ndarray
+        ``(N+1, m, m)`` science images [contrast].
+    estimates : list of FieldEstimate
+        ``N`` estimates, the one used for step ``t``.
+    commands : ndarray
+        ``(N+1, n_act)`` DM correction states [m].
+    increments : ndarray
+        ``(N, n_act)`` EFC increments [m].
+    entrance_phase : ndarray
+        ``(n, n)`` static aberration of the episode [rad].
+    final_estimate : FieldEstimate or None
+        Estimate at ``u_N`` when asked for (4 extra probe images after ``science_N``).
+    """
+
+    seed: int
+    estimator: str
+    contrast: np.ndarray
+    measured_contrast: np.ndarray
+    science_images: np.ndarray
+    estimates: list[FieldEstimate]
+    commands: np.ndarray
+    increments: np.ndarray
+    entrance_phase: np.ndarray
+    final_estimate: FieldEstimate | None = None
+
+
+@functools.lru_cache(maxsize=4)
+def synthetic_model(bench_config: BenchConfig) -> Bench:
+    """The synthetic model of a bench configuration: same optics, zero aberration."""
+    return Bench(bench_config)
+
+
+@functools.lru_cache(maxsize=8)
+def controllers_for(bench_config: BenchConfig, config: WfscConfig) -> tuple[PairwiseProbing, EFC]:
+    """Cached PWP estimator and EFC controller built on :func:`synthetic_model`."""
+    model = synthetic_model(bench_config)
+    return PairwiseProbing(model, config.pwp), EFC(model, config.efc)
+
+
+def _true_contrast(bench: Bench, command: np.ndarray) -> float:
+    return bench.contrast(np.abs(bench.field(command)).astype(np.float64) ** 2)
+
+
+def _measure(bench: Bench, estimator: str, pwp: PairwiseProbing, command: np.ndarray) -> FieldEstimate:
+    if estimator == "perfect":
+        return PerfectEstimator(bench).estimate(command)
+    probe_images = np.stack([bench.image(command + probe) for probe in pwp.probe_commands])
+    return pwp.estimate(probe_images, command)
+
+
+def run_episode(bench: Bench, estimator: str = "pwp", seed: int = 0, steps: int | None = None,
+                config: WfscConfig | None = None, *, final_estimate: bool = False,
+                pwp: PairwiseProbing | None = None, efc: EFC | None = None) -> EpisodeRecord:
+    """Reset the bench with ``seed`` and run ``steps`` PWP (or perfect) + EFC corrections.
+
+    Parameters
+    ----------
+    bench : Bench
+        The bench to correct; it is reset.
+    estimator : str
+        ``pwp`` (pair-wise probing) or ``perfect`` (the true field).
+    seed : int
+        Aberration and noise seed; same seed, same aberration for every controller.
+    steps : int, optional
+        Number of corrections N; ``config.steps`` when omitted.
+    config : WfscConfig, optional
+        Loop configuration; the defaults of :class:`WfscConfig` when omitted.
+    final_estimate : bool
+        Also estimate the field at ``u_N`` (after ``science_N``; does not change the
+        recorded contrasts).
+    pwp, efc : optional
+        Prebuilt estimator and controller (default: cached ones for this configuration).
+
+    Returns
+    -------
+    EpisodeRecord
+    """
+    if estimator not in ESTIMATORS:
+        raise ValueError(f"estimator: must be one of {ESTIMATORS}, got {estimator!r}")
+    config = config if config is not None else WfscConfig()
+    steps = config.steps if steps is None else steps
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:
+        raise ValueError(f"steps: must be a non-negative integer, got {steps!r}")
+    if pwp is None or efc is None:
+        default_pwp, default_efc = controllers_for(bench.config, config)
+        pwp, efc = pwp or default_pwp, efc or default_efc
+    bench.reset(seed=seed)
+    command = np.zeros(bench.n_actuators)
+    commands, increments, estimates, images = [command], [], [], []
+    for step in range(steps):
+        images.append(bench.image(command))
+        estimate = _measure(bench, estimator, pwp, command)
+        increment = efc.correction(estimate, command, step)
+        command = command + increment
+        bench.adapt_exposure(command)
+        estimates.append(estimate)
+        increments.append(increment)
+        commands.append(command)
+    images.append(bench.image(command))
+    last = _measure(bench, estimator, pwp, command) if final_estimate else None
+    commands = np.array(commands)
+    return EpisodeRecord(
+        seed=seed, estimator=estimator,
+        contrast=np.array([_true_contrast(bench, u) for u in commands]),
+        measured_contrast=np.asarray(bench.contrast(np.array(images)), dtype=np.float64),
+        science_images=np.array(images), estimates=estimates, commands=commands,
+        increments=np.array(increments).reshape(steps, bench.n_actuators),
+        entrance_phase=bench.entrance_phase.copy(), final_estimate=last)
