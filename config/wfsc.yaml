@@ -13,10 +13,10 @@
         probe_actuators: [27, 35]
         probe_amplitude: 2.0e-8   # [m] OPD of each signed probe (paper: 20 nm)
         probe_model: flat         # flat (paper: iC[A phi] at flat DM) | relinearised (model at current DM)
-        max_condition: 20.0       # pixels whose 2x2 probe matrix is worse conditioned are not trusted
+        max_condition: 100.0      # pixels whose 2x2 probe matrix is worse conditioned are not trusted
       efc:
         regularisation: tikhonov  # tikhonov | truncation (SVD of the real-valued dark-hole Jacobian)
         # log10(alpha^2 / s_max^2) per step, the last entry repeating (FALCO's log10reg schedules).
-        schedule: [-4.0]
+        schedule: [-6.0]
         gain: 1.0                 # loop gain on the EFC increment
         relinearise: false        # rebuild G at the current DM command every step (slow)

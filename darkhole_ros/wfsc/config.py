@@ -49,7 +49,7 @@ class PwpConfig:
     probe_actuators: tuple[int, ...] = (27, 35)
     probe_amplitude: float = 20e-9
     probe_model: str = "flat"
-    max_condition: float = 20.0
+    max_condition: float = 100.0
 
     def validate(self, prefix: str) -> None:
         _require(len(self.probe_actuators) == 2, f"{prefix}.probe_actuators",
@@ -88,7 +88,7 @@ class EfcConfig:
     """
 
     regularisation: str = "tikhonov"
-    schedule: tuple[float, ...] = (-4.0,)
+    schedule: tuple[float, ...] = (-6.0,)
     gain: float = 1.0
     relinearise: bool = False
 

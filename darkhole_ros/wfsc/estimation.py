@@ -19,12 +19,26 @@ pitch vector, one eighth of the pupil), so the probe matrix is singular where
 ``f_y = 0`` and the far edge ``|f_y| = 4 lambda/D``. The detector is centred between
 pixels, so no pixel lies exactly on ``f_y = 0`` (the closest at 1/6 lambda/D, where the
 matrix is merely poorly conditioned). The default pair (27, 35), vertically adjacent
-just right of the centre, is the one whose loop converged deepest in a sweep of the
-adjacent central pairs (docs/wfsc_results.md).
+just right of the centre, converged fastest in a sweep of the central pairs (8 seeds,
+flat probe model): median 6.7e-8, 9.1e-11, 4.9e-11 (the perfect-estimation floor) at
+steps 1-3; the other adjacent pairs reach the floor one or two steps later and the
+diagonal pairs (26, 35), (27, 34) are 30x worse at step 1.
+
+Probe model. ``flat`` (default, the paper's): ``dE_k = iC[A phi_k]`` at flat DM, one
+fixed per-pixel inverse. ``relinearised``: the synthetic model's central difference
+``(E(u + p) - E(u - p)) / 2`` around the current command. On this bench the
+relinearised model is better at step 1 (finite-amplitude probes) but worse afterwards:
+once the DM cancels the aberration (``u ~ -phi``) the true probe field is that of a flat
+wavefront, which the flat model is, while the aberration-blind relinearised model sees
+the DM phase ``u`` alone.
 
 Validity: ``conditioning`` is the condition number ``s_max / s_min`` of the per-pixel
 probe matrix M (1 is perfect, inf singular). Pixels above ``max_condition`` are
-flagged invalid and their estimate is set to zero rather than trusted.
+flagged invalid and their estimate is set to zero rather than trusted. Zero is a
+strong statement to EFC ("this pixel is dark"): with a threshold of 20 the 16 flagged
+pixels of the default probes held the loop 100x above its floor, so the default (100)
+keeps every pixel of the flat-model matrix (largest condition number 80) and only
+flags genuinely singular pixels.
 """
 
 from __future__ import annotations
