@@ -1,0 +1,18 @@
+# RL wavefront control (paper, "RL-based wavefront control"): the gymnasium environment
+# and the action/observation conventions shared by training and the ROS rl_policy node.
+# This file is both the core's configuration (darkhole_ros.rl.load_rl_config) and a ROS 2
+# parameter file (--ros-args --params-file config/rl.yaml). SI units.
+/**:
+  ros__parameters:
+    rl:
+      # residual: increment = EFC proposal + kappa * rms(EFC proposal) * action (the untrained,
+      #           zero-output policy is exactly PWP+EFC)
+      # plain:    increment = stroke * action (the paper's formulation)
+      formulation: residual
+      kappa: 4.0                  # residual action scale, in units of the EFC proposal's rms
+      stroke: 1.0e-8              # [m] plain action scale per actuator
+      min_scale: 1.0e-13          # [m] floor of the residual action scale (EFC proposal ~ 0)
+      episode_steps: 5            # paper: 5 correction steps
+      divergence_factor: 10.0     # early termination: true contrast above factor * initial
+      observation_clip: 100.0     # normalised observation entries are clipped to +-this
+      snr: .nan                   # photon-noise SNR of the episodes; .nan keeps bench.noise.snr

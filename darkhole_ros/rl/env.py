@@ -1,0 +1,170 @@
+"""The dark-hole digging task as a gymnasium environment (paper, "RL-based wavefront
+control" and "Training and Evaluation Setup").
+
+One episode: ``reset`` draws a new static aberration (flat DM, ``u_0 = 0``) and measures
+``u_0``; each ``step`` applies an increment to the DM and measures the new state. The bench
+calls are those of :func:`darkhole_ros.wfsc.run_episode`, in the same order, so an action of
+0 in the ``residual`` formulation reproduces PWP+EFC bit for bit (photon noise included):
+
+- measure ``u_t``: ``bench.image(u_t)``, then the four probe images, PWP estimate, EFC
+  proposal ``efc.correction(estimate_t, u_t, t)``;
+- step: ``u_{t+1} = u_t + increment(action_t)``; ``bench.adapt_exposure(u_{t+1})``;
+  measure ``u_{t+1}``.
+
+Reward (paper, Eq. of ``R_t``): ``R_t = -log10(C_t) * log10(C_{t-1} / C_t)`` with ``C_t`` the
+noiseless true dark-hole mean contrast at ``u_t``, which only a simulator knows; using it
+keeps the reward free of photon noise so the noisy settings train on the same objective.
+
+Termination: the episode is truncated after ``episode_steps`` steps, and terminated early
+when ``C_t > divergence_factor * C_0`` (the correction made the dark hole brighter than the
+aberration alone by that factor, which a useful controller never does).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.env_util import make_vec_env as sb3_make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
+
+from darkhole_ros.optics import Bench, BenchConfig
+from darkhole_ros.wfsc import FieldEstimate, WfscConfig, controllers_for
+
+from .config import RLConfig
+from .observation import increment_from_action, observation, observation_size
+
+__all__ = ["DarkHoleEnv", "ENV_ID", "make_vec_env", "reward", "true_contrast"]
+
+ENV_ID = "DarkHole-v0"
+
+
+def reward(previous_contrast: float, contrast: float) -> float:
+    """Paper's reward ``-log10(C_t) * log10(C_{t-1} / C_t)``."""
+    return float(-np.log10(contrast) * np.log10(previous_contrast / contrast))
+
+
+def true_contrast(bench: Bench, command: np.ndarray) -> float:
+    """Noiseless dark-hole mean contrast of the bench at ``command``."""
+    return bench.contrast(np.abs(bench.field(command)).astype(np.float64) ** 2)
+
+
+def episode_bench_config(bench_config: BenchConfig, rl_config: RLConfig) -> BenchConfig:
+    """The bench configuration with the RL configuration's SNR, when it sets one."""
+    if math.isnan(rl_config.snr):
+        return bench_config
+    return bench_config.replace(**{"noise.snr": rl_config.snr})
+
+
+class DarkHoleEnv(gym.Env):
+    """Five-step dark-hole correction with PWP observations (see the module docstring).
+
+    Parameters
+    ----------
+    bench_config : BenchConfig, optional
+        Bench (and synthetic model) configuration; the paper's defaults when omitted.
+    wfsc_config : WfscConfig, optional
+        PWP and EFC configuration of the observation's estimate and proposal.
+    rl_config : RLConfig, optional
+        Formulation, action scale, episode length, termination rule, noise.
+
+    Attributes
+    ----------
+    bench : Bench
+        The aberrated bench being corrected.
+    command : ndarray
+        ``(n_act,)`` current DM state [m].
+    efc_proposal : ndarray
+        ``(n_act,)`` EFC increment at the current state [m].
+    contrast : float
+        True dark-hole contrast at the current state.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, bench_config: BenchConfig | None = None, wfsc_config: WfscConfig | None = None,
+                 rl_config: RLConfig | None = None) -> None:
+        super().__init__()
+        self.rl_config = rl_config if rl_config is not None else RLConfig()
+        self.rl_config.validate()
+        self.wfsc_config = wfsc_config if wfsc_config is not None else WfscConfig()
+        bench_config = bench_config if bench_config is not None else BenchConfig()
+        self.bench = Bench(episode_bench_config(bench_config, self.rl_config))
+        # The synthetic model is noiseless and never reset, whatever the bench's noise.
+        self.pwp, self.efc = controllers_for(bench_config.replace(**{"noise.snr": math.inf}),
+                                             self.wfsc_config)
+        n_act, n_dh = self.bench.n_actuators, int(self.bench.dark_hole.sum())
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (n_act,), np.float32)
+        bound = self.rl_config.observation_clip
+        self.observation_space = gym.spaces.Box(-bound, bound, (observation_size(n_dh, n_act),), np.float32)
+        self.command = np.zeros(n_act)
+        self.efc_proposal = np.zeros(n_act)
+        self.contrast = self.initial_contrast = self.science_contrast = math.nan
+        self._estimate: FieldEstimate | None = None
+        self._step = 0
+
+    def reset(self, *, seed: int | None = None,
+              options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        """Draw a new aberration (``bench.reset(seed)`` when a seed is given, so that the
+        same seed gives the same aberration as :func:`run_episode`) and measure the flat DM."""
+        super().reset(seed=seed)
+        self.bench.reset(seed=seed if seed is not None else int(self.np_random.integers(2**63)))
+        self.command = np.zeros(self.bench.n_actuators)
+        self._step = 0
+        self._estimate = None
+        self.contrast = self.initial_contrast = true_contrast(self.bench, self.command)
+        return self._measure(), self._info()
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Apply ``action`` in [-1, 1]^n_act (clipped), then measure the new DM state."""
+        if self._estimate is None:
+            raise RuntimeError("DarkHoleEnv.step called before reset")
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != self.action_space.shape or not np.all(np.isfinite(action)):
+            raise ValueError(f"action: expected a finite {self.action_space.shape} vector, "
+                             f"got shape {action.shape}")
+        increment = increment_from_action(action, self.efc_proposal, self.rl_config)
+        return self.apply_increment(increment)
+
+    def apply_increment(self, increment: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """The transition of :meth:`step` for a DM increment [m] given directly."""
+        self.command = self.command + increment
+        self.bench.adapt_exposure(self.command)
+        self._step += 1
+        previous, self.contrast = self.contrast, true_contrast(self.bench, self.command)
+        obs = self._measure()
+        terminated = self.contrast > self.rl_config.divergence_factor * self.initial_contrast
+        truncated = self._step >= self.rl_config.episode_steps
+        return obs, reward(previous, self.contrast), bool(terminated), bool(truncated), self._info()
+
+    def _measure(self) -> np.ndarray:
+        """Science image, probes, estimate and EFC proposal of the current DM state."""
+        science = self.bench.image(self.command)
+        probes = np.stack([self.bench.image(self.command + p) for p in self.pwp.probe_commands])
+        previous, self._estimate = self._estimate, self.pwp.estimate(probes, self.command)
+        self.efc_proposal = self.efc.correction(self._estimate, self.command, self._step)
+        self.science_contrast = self.bench.contrast(science)
+        return observation(science, self._estimate, previous, self.efc_proposal, self.bench.dark_hole,
+                           self.rl_config)
+
+    def _info(self) -> dict[str, Any]:
+        return {"contrast": self.contrast, "measured_contrast": self.science_contrast, "step": self._step}
+
+
+def make_vec_env(n_envs: int = 1, bench_config: BenchConfig | None = None,
+                 wfsc_config: WfscConfig | None = None, rl_config: RLConfig | None = None,
+                 seed: int | None = None, subprocess: bool = False) -> VecEnv:
+    """``n_envs`` :class:`DarkHoleEnv` copies as an SB3 vectorised environment.
+
+    Parameters
+    ----------
+    subprocess : bool
+        One process per copy (``SubprocVecEnv``) instead of a sequential ``DummyVecEnv``.
+    """
+    if isinstance(n_envs, bool) or not isinstance(n_envs, int) or n_envs < 1:
+        raise ValueError(f"n_envs: must be a positive integer, got {n_envs!r}")
+    kwargs = {"bench_config": bench_config, "wfsc_config": wfsc_config, "rl_config": rl_config}
+    return sb3_make_vec_env(DarkHoleEnv, n_envs=n_envs, seed=seed, env_kwargs=kwargs,
+                            vec_env_cls=SubprocVecEnv if subprocess else DummyVecEnv)

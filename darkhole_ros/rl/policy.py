@@ -1,0 +1,170 @@
+"""SAC policy network pieces and the deployed controller.
+
+:class:`PolicyController` is what the ROS ``rl_policy`` node and ``evaluate.py --controller
+rl`` run: it builds the observation with the environment's own function, runs the SAC
+actor deterministically (no exploration noise, as the paper's evaluation) and maps the
+action to a DM increment with the environment's own map.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.resources
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3 import SAC
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+
+from darkhole_ros.optics import BenchConfig, config_from_dict, config_to_dict
+from darkhole_ros.optics.geometry import dark_hole_mask
+from darkhole_ros.wfsc import FieldEstimate, WfscConfig, wfsc_config_from_dict
+
+from .config import RLConfig, rl_config_from_dict
+from .observation import increment_from_action, observation
+
+__all__ = ["DEFAULT_POLICY", "LinearFeatures", "PolicyController", "attach_metadata",
+           "zero_init_actor_mean"]
+
+DEFAULT_POLICY = "sac_policy.zip"
+_METADATA = "darkhole_ros_metadata"
+
+
+class LinearFeatures(BaseFeaturesExtractor):
+    """A learned linear projection of the observation to ``features_dim`` values.
+
+    The dark-hole observation has ~3000 entries; projecting it once, shared by the actor
+    and the critics, keeps the saved SAC model (networks + Adam moments) under 10 MB, and
+    a linear first stage suits the close-to-linear map from field to correction.
+    """
+
+    def __init__(self, observation_space: gym.spaces.Box, features_dim: int = 64) -> None:
+        super().__init__(observation_space, features_dim)
+        self.linear = torch.nn.Linear(int(np.prod(observation_space.shape)), features_dim)
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        return self.linear(observations)
+
+
+def zero_init_actor_mean(model: SAC) -> None:
+    """Zero the actor's mean layer so the deterministic action is exactly 0.
+
+    In the residual formulation the untrained policy is then exactly PWP+EFC.
+    """
+    with torch.no_grad():
+        model.actor.mu.weight.zero_()
+        model.actor.mu.bias.zero_()
+
+
+def attach_metadata(model: SAC, bench_config: BenchConfig, wfsc_config: WfscConfig,
+                    rl_config: RLConfig, **extra: Any) -> None:
+    """Store the configurations in the model so that its zip file is self-describing."""
+    setattr(model, _METADATA, {"bench": config_to_dict(bench_config),
+                               "wfsc": dataclasses.asdict(wfsc_config),
+                               "rl": dataclasses.asdict(rl_config), **extra})
+
+
+def default_policy_path() -> importlib.resources.abc.Traversable:
+    """The policy shipped as package data (``darkhole_ros/data/sac_policy.zip``)."""
+    return importlib.resources.files("darkhole_ros") / "data" / DEFAULT_POLICY
+
+
+class PolicyController:
+    """Deterministic SAC controller with the environment's observation and action maps.
+
+    Parameters
+    ----------
+    model : SAC
+        Trained model whose observation space matches ``rl_config`` and ``dark_hole``.
+    rl_config : RLConfig
+    dark_hole : ndarray
+        ``(m, m)`` bool dark-hole map of the bench the model was trained on.
+    """
+
+    def __init__(self, model: SAC, rl_config: RLConfig, dark_hole: np.ndarray) -> None:
+        self.model, self.rl_config, self.dark_hole = model, rl_config, np.asarray(dark_hole, bool)
+        self._previous: FieldEstimate | None = None
+
+    @classmethod
+    def load(cls, path: str | Path | None = None) -> PolicyController:
+        """Load an SB3 SAC zip saved by ``scripts/train.py`` (the shipped policy when ``None``).
+
+        Raises
+        ------
+        ValueError
+            If the file does not exist or holds no darkhole_ros configuration.
+        """
+        if path is None:
+            with importlib.resources.as_file(default_policy_path()) as shipped:
+                return cls._from_file(Path(shipped))
+        return cls._from_file(Path(path))
+
+    @classmethod
+    def _from_file(cls, path: Path) -> PolicyController:
+        if not path.is_file():
+            raise ValueError(f"policy: no such file {path}")
+        model = SAC.load(path, device="cpu")
+        metadata = getattr(model, _METADATA, None)
+        if metadata is None:
+            raise ValueError(f"policy: {path} is a SAC model without darkhole_ros configuration "
+                             "(save it with scripts/train.py)")
+        bench = config_from_dict(metadata["bench"])
+        return cls(model, rl_config_from_dict(metadata["rl"]),
+                   dark_hole_mask(bench.dark_hole, bench.detector.size_px, bench.detector.sampling))
+
+    @property
+    def metadata(self) -> dict[str, Any]:
+        """Configurations and training record stored with the model."""
+        return getattr(self.model, _METADATA)
+
+    @property
+    def bench_config(self) -> BenchConfig:
+        """Bench configuration the policy was trained on."""
+        return config_from_dict(self.metadata["bench"])
+
+    @property
+    def wfsc_config(self) -> WfscConfig:
+        """PWP+EFC configuration of the policy's observations."""
+        return wfsc_config_from_dict(self.metadata["wfsc"])
+
+    def reset(self) -> None:
+        """Start a new episode: forget the previous estimate."""
+        self._previous = None
+
+    def action(self, obs: np.ndarray) -> np.ndarray:
+        """Deterministic actor output ``tanh(mu(obs))`` in [-1, 1]^n_act."""
+        with torch.no_grad():
+            tensor = torch.as_tensor(np.asarray(obs, np.float32)[None])
+            return self.model.actor(tensor, deterministic=True)[0].numpy().astype(np.float64)
+
+    def increment(self, science_image: np.ndarray, estimate: FieldEstimate,
+                  efc_proposal: np.ndarray) -> np.ndarray:
+        """DM increment [m] for the current step; remembers ``estimate`` for the next one.
+
+        Parameters
+        ----------
+        science_image : ndarray
+            ``(m, m)`` science image [contrast] at the current DM state.
+        estimate : FieldEstimate
+            PWP estimate at the current DM state.
+        efc_proposal : ndarray
+            ``(n_act,)`` EFC increment computed from ``estimate`` with this step's index.
+
+        Returns
+        -------
+        ndarray
+            ``(n_act,)`` OPD increment [m].
+        """
+        if not isinstance(estimate, FieldEstimate):
+            raise ValueError(f"estimate: expected a FieldEstimate, got {type(estimate).__name__}")
+        n_act = self.model.action_space.shape[0]
+        efc_proposal = np.asarray(efc_proposal, dtype=np.float64)
+        if efc_proposal.shape != (n_act,):
+            raise ValueError(f"efc_proposal: expected shape ({n_act},), got {efc_proposal.shape}")
+        obs = observation(science_image, estimate, self._previous, efc_proposal, self.dark_hole,
+                          self.rl_config)
+        self._previous = estimate
+        return increment_from_action(self.action(obs), efc_proposal, self.rl_config)
