@@ -9,7 +9,7 @@
       #           zero-output policy is exactly PWP+EFC)
       # plain:    increment = stroke * action (the paper's formulation)
       formulation: residual
-      kappa: 4.0                  # residual action scale, in units of the EFC proposal's rms
+      kappa: 2.0                  # residual action scale, in units of the EFC proposal's rms
       stroke: 1.0e-8              # [m] plain action scale per actuator
       min_scale: 1.0e-13          # [m] floor of the residual action scale (EFC proposal ~ 0)
       episode_steps: 5            # paper: 5 correction steps

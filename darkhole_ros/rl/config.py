@@ -50,7 +50,7 @@ class RLConfig:
     """
 
     formulation: str = "residual"
-    kappa: float = 4.0
+    kappa: float = 2.0
     stroke: float = 1.0e-8
     min_scale: float = 1.0e-13
     episode_steps: int = 5

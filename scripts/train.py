@@ -1,0 +1,163 @@
+#!/usr/bin/env python3
+"""Train the RL dark-hole controller: behaviour-cloning warm start, then SAC fine-tuning.
+
+Resumable: a run folder holds its resolved configuration (``run.yaml``), the latest
+checkpoint with its replay buffer, the best model on the held-out seeds, ``eval.csv``,
+``curve.png`` and SB3's ``progress.csv`` per session. Rerunning the same command resumes
+from the last checkpoint until ``n_timesteps`` SAC interactions are done::
+
+    OPENBLAS_NUM_THREADS=1 nohup nice -n 10 .venv/bin/python scripts/train.py --run-dir runs/sac \
+        > runs/sac.log 2>&1 &
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: 2 shared cores
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+import yaml  # noqa: E402
+from stable_baselines3 import SAC  # noqa: E402
+from stable_baselines3.common.logger import configure  # noqa: E402
+
+from darkhole_ros.optics import config_from_dict, config_to_dict, load_config  # noqa: E402
+from darkhole_ros.rl import DarkHoleEnv, load_rl_config, make_vec_env, rl_config_from_dict  # noqa: E402
+from darkhole_ros.rl.bc import behaviour_clone, collect_dataset  # noqa: E402
+from darkhole_ros.rl.policy import attach_metadata  # noqa: E402
+from darkhole_ros.rl.training import ActorWarmup, EvalCheckpoint, load_sac_config, make_sac  # noqa: E402
+from darkhole_ros.wfsc import load_wfsc_config, wfsc_config_from_dict  # noqa: E402
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--run-dir", type=Path, default=Path("runs/sac"))
+    parser.add_argument("--bench-config", default="config/bench.yaml")
+    parser.add_argument("--wfsc-config", default="config/wfsc.yaml")
+    parser.add_argument("--rl-config", default="config/rl.yaml")
+    parser.add_argument("--sac-config", default="config/sac.yaml")
+    parser.add_argument("--formulation", choices=("residual", "plain"), help="override rl.formulation")
+    parser.add_argument("--snr", type=float, help="override rl.snr (photon noise of the episodes)")
+    parser.add_argument("--timesteps", type=int, help="override n_timesteps (SAC interactions)")
+    parser.add_argument("--bc-episodes", type=int, help="override behaviour_cloning.episodes (0: none)")
+    parser.add_argument("--bc-data", type=Path, nargs="*", default=[],
+                        help="precomputed label files (.npz from collect_dataset) used instead")
+    parser.add_argument("--eval-seeds", type=int, help="override training.eval_seeds")
+    parser.add_argument("--eval-freq", type=int, help="override training.eval_freq and checkpoint_freq")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--no-progress", action="store_true")
+    return parser.parse_args(argv)
+
+
+def resolve_run(args: argparse.Namespace) -> dict:
+    """The run's configuration: ``run.yaml`` when resuming, else the files plus overrides."""
+    path = args.run_dir / "run.yaml"
+    if path.is_file():
+        run = yaml.safe_load(path.read_text())
+        if args.timesteps is not None:  # extend (or shorten) a resumed run
+            run["sac"]["n_timesteps"] = args.timesteps
+        return run
+    rl = load_rl_config(args.rl_config)
+    rl = rl.replace(**{k: v for k, v in {"formulation": args.formulation, "snr": args.snr}.items()
+                       if v is not None})
+    sac = load_sac_config(args.sac_config)
+    overrides = {"n_timesteps": args.timesteps}
+    sac.update({k: v for k, v in overrides.items() if v is not None})
+    if args.bc_episodes is not None:
+        sac["behaviour_cloning"]["episodes"] = args.bc_episodes
+    if args.eval_seeds is not None:
+        sac["training"]["eval_seeds"] = args.eval_seeds
+    if args.eval_freq is not None:
+        sac["training"]["eval_freq"] = sac["training"]["checkpoint_freq"] = args.eval_freq
+    run = {"bench": config_to_dict(load_config(args.bench_config)),
+           "wfsc": dataclasses.asdict(load_wfsc_config(args.wfsc_config)),
+           "rl": dataclasses.asdict(rl), "sac": sac, "seed": args.seed,
+           "record": {"bc_interactions": 0, "bc_wall_s": 0.0, "sac_wall_s": 0.0,
+                      "machine": f"{platform.node()} {platform.processor() or platform.machine()}, "
+                                 f"{os.cpu_count()} cores, torch threads {args.threads}"}}
+    args.run_dir.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump(run))
+    return run
+
+
+def warm_start(model: SAC, env: DarkHoleEnv, run: dict, args: argparse.Namespace) -> None:
+    """Collect (or read) the labels and clone them into the actor; record the cost."""
+    bc = run["sac"]["behaviour_cloning"]
+    start = time.time()
+    if args.bc_data:
+        parts = [np.load(path) for path in args.bc_data]
+        dataset = {key: np.concatenate([p[key] for p in parts]) for key in ("observations", "actions")}
+    elif bc["episodes"] > 0:
+        dataset = collect_dataset(env, bc["episodes"], seed=run["seed"], progress=not args.no_progress)
+    else:
+        return
+    losses = behaviour_clone(model, dataset, epochs=bc["epochs"], batch_size=bc["batch_size"],
+                             learning_rate=bc["learning_rate"], seed=run["seed"])
+    print(f"behaviour cloning: {len(dataset['actions'])} labels, loss {losses[0]:.4g} -> {losses[-1]:.4g}",
+          flush=True)
+    run["record"]["bc_interactions"] = int(len(dataset["actions"]))
+    run["record"]["bc_wall_s"] = round(time.time() - start, 1)
+    run["record"]["bc_losses"] = [round(v, 6) for v in losses]
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    torch.set_num_threads(args.threads)
+    run = resolve_run(args)
+    bench, wfsc = config_from_dict(run["bench"]), wfsc_config_from_dict(run["wfsc"])
+    rl, sac, training = rl_config_from_dict(run["rl"]), run["sac"], run["sac"]["training"]
+    env = make_vec_env(training["n_envs"], bench, wfsc, rl, seed=run["seed"])
+    eval_env = DarkHoleEnv(bench, wfsc, rl)
+    checkpoint = args.run_dir / "checkpoint.zip"
+    session_start = time.time()
+
+    def on_save(model: SAC) -> None:
+        run["record"]["sac_interactions"] = int(model.num_timesteps)
+        run["record"]["sac_wall_s"] = round(sac_wall + time.time() - session_start, 1)
+        (args.run_dir / "run.yaml").write_text(yaml.safe_dump(run))
+        attach_metadata(model, bench, wfsc, rl, training=run["record"], sac=sac)
+
+    sac_wall = run["record"]["sac_wall_s"]
+    fresh = not checkpoint.is_file()
+    if fresh:
+        model = make_sac(env, sac, seed=run["seed"])
+        warm_start(model, DarkHoleEnv(bench, wfsc, rl), run, args)
+        session_start = time.time()
+    else:
+        model = SAC.load(checkpoint, env=env, device="cpu")
+        model.load_replay_buffer(args.run_dir / "checkpoint_replay_buffer.pkl")
+        print(f"resumed at {model.num_timesteps} SAC interactions", flush=True)
+    model.set_logger(configure(str(args.run_dir / "logs" / time.strftime("%Y%m%d-%H%M%S")), ["csv"]))
+    callback = EvalCheckpoint(args.run_dir, eval_env, list(range(training["eval_seeds"])),
+                              training["eval_freq"], training["checkpoint_freq"], on_save,
+                              offset=run["record"]["bc_interactions"])
+    callback.init_callback(model)
+    if fresh:
+        print(f"initial evaluation score {callback.evaluate():.3f}", flush=True)
+        callback.checkpoint()
+    warmup = ActorWarmup(sac["learning_starts"] + training["actor_warmup_steps"])
+    remaining = sac["n_timesteps"] - model.num_timesteps
+    if remaining > 0:
+        steps_before = model.num_timesteps
+        model.learn(remaining, callback=[warmup, callback], reset_num_timesteps=False,
+                    progress_bar=not args.no_progress)
+        rate = (model.num_timesteps - steps_before) / (time.time() - session_start)
+        run["record"]["last_session_steps_per_s"] = round(rate, 1)
+        if callback.last_evaluation != model.num_timesteps:
+            callback.evaluate()
+        callback.checkpoint()
+    print(json.dumps(run["record"]), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,141 @@
+"""The RL environment: gymnasium/SB3 compliance, reproducibility, reward, action map,
+termination, and equivalence of the zero residual action with PWP+EFC."""
+
+import math
+
+import gymnasium
+import numpy as np
+import pytest
+from stable_baselines3.common.env_checker import check_env
+
+from darkhole_ros.optics import Bench, BenchConfig
+from darkhole_ros.rl import (
+    ENV_ID,
+    DarkHoleEnv,
+    RLConfig,
+    action_from_increment,
+    increment_from_action,
+    load_rl_config,
+    make_vec_env,
+    reward,
+)
+from darkhole_ros.rl.bc import optimal_increment
+from darkhole_ros.wfsc import WfscConfig, run_episode
+
+
+@pytest.fixture(scope="module")
+def env():
+    return DarkHoleEnv()
+
+
+def test_check_env_passes_and_id_is_registered():
+    check_env(DarkHoleEnv(), warn=True, skip_render_check=True)
+    made = gymnasium.make(ENV_ID)
+    assert made.unwrapped.action_space.shape == (62,)
+    assert made.unwrapped.observation_space.shape == (5 * 576 + 62 + 2,)
+
+
+def test_reset_with_seed_is_reproducible_and_seeds_differ(env):
+    first, _ = env.reset(seed=7)
+    phase = env.bench.entrance_phase.copy()
+    again, _ = env.reset(seed=7)
+    other, _ = env.reset(seed=8)
+    np.testing.assert_array_equal(first, again)
+    assert not np.allclose(first, other)
+    # Same seed, same aberration as the PWP+EFC loop's episode.
+    bench = Bench(BenchConfig())
+    bench.reset(seed=7)
+    np.testing.assert_array_equal(bench.entrance_phase, phase)
+
+
+@pytest.mark.parametrize("snr", [math.inf, 10.0])
+def test_zero_residual_action_reproduces_pwp_efc_bit_for_bit(snr):
+    env = DarkHoleEnv(rl_config=RLConfig(snr=snr))
+    _, info = env.reset(seed=3)
+    contrasts = [info["contrast"]]
+    for _ in range(5):
+        contrasts.append(env.step(np.zeros(62))[4]["contrast"])
+    record = run_episode(Bench(BenchConfig().replace(**{"noise.snr": snr})), "pwp", seed=3, steps=5,
+                         config=WfscConfig())
+    np.testing.assert_array_equal(contrasts, record.contrast)
+
+
+def test_reward_matches_the_formula_on_a_hand_computed_case(env):
+    assert reward(1e-4, 1e-6) == pytest.approx(6.0 * 2.0)      # -log10(1e-6) * log10(100)
+    assert reward(1e-6, 1e-5) == pytest.approx(5.0 * -1.0)     # degradation is penalised
+    _, info = env.reset(seed=1)
+    before = info["contrast"]
+    _, r, _, _, info = env.step(np.zeros(62))
+    assert r == pytest.approx(-math.log10(info["contrast"]) * math.log10(before / info["contrast"]))
+    assert r > 0
+
+
+def test_plain_action_is_clipped_and_scaled_by_the_stroke():
+    config = RLConfig(formulation="plain", stroke=2e-9)
+    env = DarkHoleEnv(rl_config=config)
+    env.reset(seed=0)
+    action = np.linspace(-3.0, 3.0, 62)
+    env.step(action)
+    np.testing.assert_allclose(env.command, 2e-9 * np.clip(action, -1, 1))
+
+
+def test_residual_action_is_efc_plus_kappa_rms_and_inverts(env):
+    env.reset(seed=2)
+    efc = env.efc_proposal.copy()
+    scale = env.rl_config.kappa * np.sqrt(np.mean(efc**2))
+    action = np.full(62, 0.5)
+    np.testing.assert_allclose(increment_from_action(action, efc, env.rl_config), efc + 0.5 * scale)
+    np.testing.assert_allclose(increment_from_action(np.full(62, 9.0), efc, env.rl_config), efc + scale)
+    np.testing.assert_allclose(action_from_increment(efc + 0.25 * scale, efc, env.rl_config), 0.25)
+    env.step(action)
+    np.testing.assert_allclose(env.command, efc + 0.5 * scale)
+
+
+def test_early_termination_fires_when_the_contrast_diverges():
+    env = DarkHoleEnv(rl_config=RLConfig(formulation="plain", stroke=5e-8, divergence_factor=10.0))
+    _, info = env.reset(seed=0)
+    _, _, terminated, truncated, step_info = env.step(np.random.default_rng(0).choice([-1.0, 1.0], 62))
+    assert step_info["contrast"] > 10.0 * info["contrast"]
+    assert terminated and not truncated
+
+
+def test_normal_episode_is_truncated_after_the_configured_steps(env):
+    env.reset(seed=0)
+    flags = [env.step(np.zeros(62))[2:4] for _ in range(5)]
+    assert flags[:-1] == [(False, False)] * 4
+    assert flags[-1] == (False, True)
+
+
+def test_bad_input_raises_clear_value_errors(env):
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action"):
+        env.step(np.zeros(61))
+    with pytest.raises(ValueError, match="action"):
+        env.step(np.full(62, np.nan))
+    with pytest.raises(ValueError, match="rl.formulation"):
+        RLConfig(formulation="hybrid").validate()
+    with pytest.raises(ValueError, match="rl.kappa"):
+        RLConfig().replace(kappa=-1.0)
+    with pytest.raises(ValueError, match="n_envs"):
+        make_vec_env(0)
+
+
+def test_shipped_configuration_file_loads():
+    config = load_rl_config("config/rl.yaml")
+    assert config.formulation == "residual" and config.episode_steps == 5
+
+
+def test_vectorised_env_steps_several_copies():
+    vec = make_vec_env(2, seed=0)
+    obs = vec.reset()
+    obs, rewards, dones, _ = vec.step(np.zeros((2, 62), np.float32))
+    assert obs.shape == (2, 2944) and rewards.shape == (2,)
+    assert not np.allclose(obs[0], obs[1])
+
+
+def test_behaviour_cloning_label_digs_far_deeper_than_one_efc_step(env):
+    env.reset(seed=4)
+    label = optimal_increment(env.bench, env.command)
+    from darkhole_ros.rl import true_contrast
+    efc_contrast = true_contrast(env.bench, env.command + env.efc_proposal)
+    assert true_contrast(env.bench, env.command + label) < efc_contrast / 10
