@@ -16,7 +16,7 @@ from threadpoolctl import threadpool_limits
 
 from darkhole_ros.optics import Bench, load_config
 from darkhole_ros.wfsc import EFC, PairwiseProbing, load_wfsc_config, run_episode
-from darkhole_ros.wfsc.jacobian import _CACHE, model_field_jacobian
+from darkhole_ros.wfsc.jacobian import clear_jacobian_cache, model_field_jacobian
 
 
 def best_of(function, repeats: int) -> float:
@@ -42,7 +42,7 @@ def measure(bench_config, config) -> str:
     model = Bench(bench_config)
 
     def build_jacobian() -> None:
-        _CACHE.pop(model, None)
+        clear_jacobian_cache(model)
         model_field_jacobian(model)
 
     jacobian_ms = best_of(build_jacobian, 20)

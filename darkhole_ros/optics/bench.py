@@ -223,6 +223,16 @@ class Bench:
         return float(values) if values.ndim == 0 else values
 
     # ------------------------------------------------------------- validation
+    def check_command(self, command: np.ndarray) -> np.ndarray:
+        """``command`` as a finite float64 ``(n_actuators,)`` OPD vector [m].
+
+        Raises
+        ------
+        ValueError
+            On a wrong shape or non-finite values, naming ``command``.
+        """
+        return self._check_commands(command, batched=False)
+
     def _check_commands(self, commands: np.ndarray, batched: bool) -> np.ndarray:
         array = np.asarray(commands, dtype=np.float64)
         expected = "(batch, {0})" if batched else "({0},)"

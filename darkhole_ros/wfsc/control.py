@@ -19,7 +19,7 @@ import numpy as np
 from darkhole_ros.optics import Bench
 
 from .config import EfcConfig
-from .estimation import FieldEstimate, check_command
+from .estimation import FieldEstimate
 from .jacobian import dark_hole_jacobian
 
 __all__ = ["EFC", "control_matrix"]
@@ -106,7 +106,7 @@ class EFC:
         ndarray
             ``(n_act,)`` DM increment, OPD [m]; the new state is ``command + increment``.
         """
-        command = check_command(command, self.model.n_actuators)
+        command = self.model.check_command(command)
         field = self._check_estimate(estimate)
         if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or step < 0:
             raise ValueError(f"step: must be a non-negative integer, got {step!r}")

@@ -52,7 +52,7 @@ from darkhole_ros.optics import Bench
 from .config import PwpConfig
 from .jacobian import model_field_jacobian
 
-__all__ = ["FieldEstimate", "PairwiseProbing", "PerfectEstimator", "check_command"]
+__all__ = ["FieldEstimate", "PairwiseProbing", "PerfectEstimator"]
 
 _MIN_VALID_FRACTION = 0.5  # a probe set leaving less of the dark hole usable is "singular"
 
@@ -76,16 +76,6 @@ class FieldEstimate:
     field: np.ndarray
     valid: np.ndarray
     conditioning: np.ndarray
-
-
-def check_command(command: np.ndarray, n_actuators: int) -> np.ndarray:
-    """``command`` as a finite float64 ``(n_actuators,)`` vector, or ``ValueError``."""
-    array = np.asarray(command, dtype=np.float64)
-    if array.shape != (n_actuators,):
-        raise ValueError(f"command: expected shape ({n_actuators},) OPD in metres, got {array.shape}")
-    if not np.all(np.isfinite(array)):
-        raise ValueError("command: contains NaN or infinite values")
-    return array
 
 
 def _per_pixel_inverse(probe_fields: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -180,7 +170,7 @@ class PairwiseProbing:
         -------
         FieldEstimate
         """
-        command = check_command(command, self.model.n_actuators)
+        command = self.model.check_command(command)
         images = self._check_images(probe_images)
         dh = images[:, self._dark_hole]
         differences = dh[0::2] - dh[1::2]  # (K, n_dh): I_k^+ - I_k^-
@@ -231,7 +221,7 @@ class PerfectEstimator:
 
     def estimate(self, command: np.ndarray) -> FieldEstimate:
         """True dark-hole field at DM state ``command`` ``(n_act,)`` [m]."""
-        command = check_command(command, self.bench.n_actuators)
+        command = self.bench.check_command(command)
         dark_hole = self.bench.dark_hole
         values = self.bench.field(command)[dark_hole].astype(np.complex128)
         return _assemble(dark_hole, values, np.ones(values.shape), 1.0)

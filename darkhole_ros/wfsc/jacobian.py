@@ -8,7 +8,7 @@ import numpy as np
 
 from darkhole_ros.optics import Bench
 
-__all__ = ["dark_hole_jacobian", "model_field_jacobian"]
+__all__ = ["clear_jacobian_cache", "dark_hole_jacobian", "model_field_jacobian"]
 
 # One cache per model bench, keyed by the operating point: G is built once per episode
 # set, not once per step. Weak keys so that dropping a model frees its matrices.
@@ -16,16 +16,12 @@ _CACHE: weakref.WeakKeyDictionary[Bench, dict[bytes, np.ndarray]] = weakref.Weak
 _CACHE_SIZE = 8
 
 
-def _operating_point(model: Bench, command: np.ndarray | None) -> np.ndarray:
-    if command is None:
-        return np.zeros(model.n_actuators)
-    command = np.asarray(command, dtype=np.float64)
-    if command.shape != (model.n_actuators,):
-        raise ValueError(f"command: expected shape ({model.n_actuators},) OPD in metres, "
-                         f"got {command.shape}")
-    if not np.all(np.isfinite(command)):
-        raise ValueError("command: contains NaN or infinite values")
-    return command
+def clear_jacobian_cache(model: Bench | None = None) -> None:
+    """Forget the cached Jacobians of ``model`` (of every model when omitted)."""
+    if model is None:
+        _CACHE.clear()
+    else:
+        _CACHE.pop(model, None)
 
 
 def model_field_jacobian(model: Bench, command: np.ndarray | None = None) -> np.ndarray:
@@ -44,7 +40,7 @@ def model_field_jacobian(model: Bench, command: np.ndarray | None = None) -> np.
     ndarray
         ``(n_act, m, m)`` complex128 [sqrt(contrast) per metre], read-only, cached.
     """
-    command = _operating_point(model, command)
+    command = np.zeros(model.n_actuators) if command is None else model.check_command(command)
     per_model = _CACHE.setdefault(model, {})
     key = command.tobytes()
     if key not in per_model:
