@@ -14,7 +14,13 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import yaml
+from darkhole_ros.config_schema import (
+    build_section,
+    read_parameter_file,
+    replace_fields,
+    require,
+    section_to_dict,
+)
 
 __all__ = [
     "PupilConfig",
@@ -28,13 +34,7 @@ __all__ = [
     "load_config",
     "config_from_dict",
     "config_to_dict",
-    "read_parameter_file",
 ]
-
-
-def _require(condition: bool, field: str, message: str, value: Any) -> None:
-    if not condition:
-        raise ValueError(f"{field}: {message}, got {value!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,8 +55,8 @@ class PupilConfig:
     lyot_stop_ratio: float = 1.0
 
     def validate(self, prefix: str) -> None:
-        _require(self.diameter_px >= 8, f"{prefix}.diameter_px", "must be >= 8", self.diameter_px)
-        _require(0.0 < self.lyot_stop_ratio <= 1.0, f"{prefix}.lyot_stop_ratio",
+        require(self.diameter_px >= 8, f"{prefix}.diameter_px", "must be >= 8", self.diameter_px)
+        require(0.0 < self.lyot_stop_ratio <= 1.0, f"{prefix}.lyot_stop_ratio",
                  "must be in (0, 1]", self.lyot_stop_ratio)
 
 
@@ -88,14 +88,14 @@ class DMConfig:
     max_stroke: float = 1.0e-7
 
     def validate(self, prefix: str) -> None:
-        _require(self.actuators_across >= 2, f"{prefix}.actuators_across", "must be >= 2",
+        require(self.actuators_across >= 2, f"{prefix}.actuators_across", "must be >= 2",
                  self.actuators_across)
-        _require(0.0 < self.coupling < 1.0, f"{prefix}.coupling", "must be in (0, 1)", self.coupling)
-        _require(len(self.grid_offset_px) == 2 and all(math.isfinite(v) for v in self.grid_offset_px),
+        require(0.0 < self.coupling < 1.0, f"{prefix}.coupling", "must be in (0, 1)", self.coupling)
+        require(len(self.grid_offset_px) == 2 and all(math.isfinite(v) for v in self.grid_offset_px),
                  f"{prefix}.grid_offset_px", "must be two finite numbers", self.grid_offset_px)
-        _require(0.0 < self.active_threshold < 1.0, f"{prefix}.active_threshold",
+        require(0.0 < self.active_threshold < 1.0, f"{prefix}.active_threshold",
                  "must be in (0, 1)", self.active_threshold)
-        _require(self.max_stroke > 0.0 and math.isfinite(self.max_stroke), f"{prefix}.max_stroke",
+        require(self.max_stroke > 0.0 and math.isfinite(self.max_stroke), f"{prefix}.max_stroke",
                  "must be a positive finite OPD in metres", self.max_stroke)
 
 
@@ -123,11 +123,11 @@ class CoronagraphConfig:
     fqpm_field_radius: float = 40.0
 
     def validate(self, prefix: str) -> None:
-        _require(self.model in CORONAGRAPH_MODELS, f"{prefix}.model",
+        require(self.model in CORONAGRAPH_MODELS, f"{prefix}.model",
                  f"must be one of {CORONAGRAPH_MODELS}", self.model)
-        _require(self.fqpm_sampling >= 1.0, f"{prefix}.fqpm_sampling", "must be >= 1",
+        require(self.fqpm_sampling >= 1.0, f"{prefix}.fqpm_sampling", "must be >= 1",
                  self.fqpm_sampling)
-        _require(self.fqpm_field_radius > 0.0, f"{prefix}.fqpm_field_radius", "must be > 0",
+        require(self.fqpm_field_radius > 0.0, f"{prefix}.fqpm_field_radius", "must be > 0",
                  self.fqpm_field_radius)
 
 
@@ -140,8 +140,8 @@ class DetectorConfig:
     sampling: float = 3.0
 
     def validate(self, prefix: str) -> None:
-        _require(self.size_px >= 2, f"{prefix}.size_px", "must be >= 2", self.size_px)
-        _require(self.sampling > 0.0, f"{prefix}.sampling", "must be > 0", self.sampling)
+        require(self.size_px >= 2, f"{prefix}.size_px", "must be >= 2", self.size_px)
+        require(self.sampling > 0.0, f"{prefix}.sampling", "must be > 0", self.sampling)
 
 
 DARK_HOLE_SHAPES = ("square", "circle")
@@ -162,12 +162,12 @@ class DarkHoleConfig:
     side: str = "both"
 
     def validate(self, prefix: str) -> None:
-        _require(self.shape in DARK_HOLE_SHAPES, f"{prefix}.shape",
+        require(self.shape in DARK_HOLE_SHAPES, f"{prefix}.shape",
                  f"must be one of {DARK_HOLE_SHAPES}", self.shape)
-        _require(self.outer_radius > 0.0, f"{prefix}.outer_radius", "must be > 0", self.outer_radius)
-        _require(0.0 <= self.inner_radius < self.outer_radius, f"{prefix}.inner_radius",
+        require(self.outer_radius > 0.0, f"{prefix}.outer_radius", "must be > 0", self.outer_radius)
+        require(0.0 <= self.inner_radius < self.outer_radius, f"{prefix}.inner_radius",
                  "must be in [0, outer_radius)", self.inner_radius)
-        _require(self.side in ("both", "left", "right"), f"{prefix}.side",
+        require(self.side in ("both", "left", "right"), f"{prefix}.side",
                  "must be both, left or right", self.side)
 
 
@@ -187,9 +187,9 @@ class AberrationConfig:
     psd_knee: float = 4.3
 
     def validate(self, prefix: str) -> None:
-        _require(self.rms >= 0.0 and math.isfinite(self.rms), f"{prefix}.rms",
+        require(self.rms >= 0.0 and math.isfinite(self.rms), f"{prefix}.rms",
                  "must be finite and >= 0", self.rms)
-        _require(self.psd_knee > 0.0, f"{prefix}.psd_knee", "must be > 0", self.psd_knee)
+        require(self.psd_knee > 0.0, f"{prefix}.psd_knee", "must be > 0", self.psd_knee)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -200,7 +200,7 @@ class NoiseConfig:
     snr: float = math.inf
 
     def validate(self, prefix: str) -> None:
-        _require(self.snr > 0.0, f"{prefix}.snr", "must be > 0 (use .inf for no noise)", self.snr)
+        require(self.snr > 0.0, f"{prefix}.snr", "must be > 0 (use .inf for no noise)", self.snr)
 
 
 PRECISIONS = ("single", "double")
@@ -230,9 +230,9 @@ class BenchConfig:
     noise: NoiseConfig = dataclasses.field(default_factory=NoiseConfig)
 
     def validate(self, prefix: str = "bench") -> None:
-        _require(self.wavelength > 0.0 and math.isfinite(self.wavelength), f"{prefix}.wavelength",
+        require(self.wavelength > 0.0 and math.isfinite(self.wavelength), f"{prefix}.wavelength",
                  "must be a positive finite length in metres", self.wavelength)
-        _require(self.precision in PRECISIONS, f"{prefix}.precision",
+        require(self.precision in PRECISIONS, f"{prefix}.precision",
                  f"must be one of {PRECISIONS}", self.precision)
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)
@@ -240,76 +240,11 @@ class BenchConfig:
                 value.validate(f"{prefix}.{field.name}")
 
     def replace(self, **changes: Any) -> BenchConfig:
-        """Copy with top-level fields or dotted sub-fields changed.
+        """Validated copy with dotted fields changed.
 
         ``config.replace(**{"noise.snr": 30.0, "coronagraph.model": "physical"})``.
         """
-        data = config_to_dict(self)
-        for dotted, value in changes.items():
-            node = data
-            *parents, leaf = dotted.split(".")
-            for name in parents:
-                if name not in node or not isinstance(node[name], dict):
-                    raise ValueError(f"bench.{dotted}: unknown configuration field")
-                node = node[name]
-            if leaf not in node:
-                raise ValueError(f"bench.{dotted}: unknown configuration field")
-            node[leaf] = value
-        return config_from_dict(data)
-
-
-def _coerce(value: Any, annotation: Any, field: str) -> Any:
-    """Convert a YAML scalar or sequence to the field's declared type, or raise."""
-    text = str(annotation)
-    if text == "int":
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or float(value) != int(value):
-            raise ValueError(f"{field}: must be an integer, got {value!r}")
-        return int(value)
-    if text == "float":
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ValueError(f"{field}: must be a number, got {value!r}")
-        value = float(value)
-        if math.isnan(value):
-            raise ValueError(f"{field}: must not be NaN")
-        return value
-    if text == "str":
-        if not isinstance(value, str):
-            raise ValueError(f"{field}: must be a string, got {value!r}")
-        return value
-    if text.startswith("tuple"):
-        if not isinstance(value, (list, tuple)):
-            raise ValueError(f"{field}: must be a list of numbers, got {value!r}")
-        return tuple(_coerce(v, "float", field) for v in value)
-    raise TypeError(f"{field}: unsupported annotation {annotation!r}")  # programming error
-
-
-def _build(cls: type, data: Mapping[str, Any], prefix: str) -> Any:
-    if not isinstance(data, Mapping):
-        raise ValueError(f"{prefix}: must be a mapping, got {data!r}")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(fields))
-    if unknown:
-        raise ValueError(f"{prefix}.{unknown[0]}: unknown configuration field")
-    kwargs = {}
-    for name, value in data.items():
-        field_type = fields[name].type
-        nested = _NESTED.get(str(field_type))
-        if nested is not None:
-            kwargs[name] = _build(nested, value, f"{prefix}.{name}")
-        else:
-            kwargs[name] = _coerce(value, field_type, f"{prefix}.{name}")
-    return cls(**kwargs)
-
-
-_NESTED = {
-    "PupilConfig": PupilConfig,
-    "DMConfig": DMConfig,
-    "CoronagraphConfig": CoronagraphConfig,
-    "DetectorConfig": DetectorConfig,
-    "DarkHoleConfig": DarkHoleConfig,
-    "AberrationConfig": AberrationConfig,
-    "NoiseConfig": NoiseConfig,
-}
+        return replace_fields(self, changes, "bench")
 
 
 def config_from_dict(data: Mapping[str, Any]) -> BenchConfig:
@@ -321,43 +256,14 @@ def config_from_dict(data: Mapping[str, Any]) -> BenchConfig:
         On an unknown field, a value of the wrong type or out of range; the message
         starts with the dotted name of the offending field.
     """
-    config = _build(BenchConfig, data, "bench")
+    config = build_section(BenchConfig, data, "bench")
     config.validate()
     return config
 
 
 def config_to_dict(config: BenchConfig) -> dict[str, Any]:
     """Nested plain-Python mapping of a configuration (tuples become lists)."""
-    def plain(value: Any) -> Any:
-        if isinstance(value, dict):
-            return {k: plain(v) for k, v in value.items()}
-        if isinstance(value, tuple):
-            return [plain(v) for v in value]
-        return value
-
-    return plain(dataclasses.asdict(config))
-
-
-def read_parameter_file(path: str | Path, section: str) -> dict[str, Any]:
-    """Read one section of a ROS 2 parameter file.
-
-    The file has the shape ``{"/**": {"ros__parameters": {section: {...}}}}``; the
-    wildcard node name means every node started with ``--params-file`` sees it.
-    """
-    path = Path(path)
-    try:
-        document = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"configuration file not found: {path}") from None
-    except yaml.YAMLError as error:
-        raise ValueError(f"{path}: not valid YAML ({error})") from None
-    try:
-        parameters = document["/**"]["ros__parameters"]
-    except (TypeError, KeyError):
-        raise ValueError(f"{path}: expected a ROS 2 parameter file with '/**: ros__parameters:'") from None
-    if section not in parameters:
-        raise ValueError(f"{path}: no '{section}' section under ros__parameters")
-    return parameters[section]
+    return section_to_dict(config)
 
 
 def load_config(path: str | Path = "config/bench.yaml") -> BenchConfig:

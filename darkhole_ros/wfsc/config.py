@@ -13,18 +13,13 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from darkhole_ros.optics.config import read_parameter_file
+from darkhole_ros.config_schema import build_section, read_parameter_file, replace_fields, require
 
 __all__ = ["PwpConfig", "EfcConfig", "WfscConfig", "load_wfsc_config", "wfsc_config_from_dict",
            "PROBE_MODELS", "REGULARISATIONS"]
 
 PROBE_MODELS = ("flat", "relinearised")
 REGULARISATIONS = ("tikhonov", "truncation")
-
-
-def _require(condition: bool, field: str, message: str, value: Any) -> None:
-    if not condition:
-        raise ValueError(f"{field}: {message}, got {value!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,19 +47,19 @@ class PwpConfig:
     max_condition: float = 100.0
 
     def validate(self, prefix: str) -> None:
-        _require(len(self.probe_actuators) == 2, f"{prefix}.probe_actuators",
+        require(len(self.probe_actuators) == 2, f"{prefix}.probe_actuators",
                  "must name exactly two actuators (4 probe images)", self.probe_actuators)
-        _require(len(set(self.probe_actuators)) == len(self.probe_actuators),
+        require(len(set(self.probe_actuators)) == len(self.probe_actuators),
                  f"{prefix}.probe_actuators", "must be distinct (a repeated probe is singular)",
                  self.probe_actuators)
-        _require(all(a >= 0 for a in self.probe_actuators), f"{prefix}.probe_actuators",
+        require(all(a >= 0 for a in self.probe_actuators), f"{prefix}.probe_actuators",
                  "must be non-negative actuator indices", self.probe_actuators)
-        _require(0.0 < self.probe_amplitude < 1e-6 and math.isfinite(self.probe_amplitude),
+        require(0.0 < self.probe_amplitude < 1e-6 and math.isfinite(self.probe_amplitude),
                  f"{prefix}.probe_amplitude", "must be a positive OPD below 1 micron, in metres",
                  self.probe_amplitude)
-        _require(self.probe_model in PROBE_MODELS, f"{prefix}.probe_model",
+        require(self.probe_model in PROBE_MODELS, f"{prefix}.probe_model",
                  f"must be one of {PROBE_MODELS}", self.probe_model)
-        _require(self.max_condition >= 1.0, f"{prefix}.max_condition", "must be >= 1",
+        require(self.max_condition >= 1.0, f"{prefix}.max_condition", "must be >= 1",
                  self.max_condition)
 
 
@@ -93,12 +88,12 @@ class EfcConfig:
     relinearise: bool = False
 
     def validate(self, prefix: str) -> None:
-        _require(self.regularisation in REGULARISATIONS, f"{prefix}.regularisation",
+        require(self.regularisation in REGULARISATIONS, f"{prefix}.regularisation",
                  f"must be one of {REGULARISATIONS}", self.regularisation)
-        _require(len(self.schedule) >= 1 and all(math.isfinite(v) and v <= 0.0 for v in self.schedule),
+        require(len(self.schedule) >= 1 and all(math.isfinite(v) and v <= 0.0 for v in self.schedule),
                  f"{prefix}.schedule", "must be a non-empty list of finite log10 values <= 0",
                  self.schedule)
-        _require(0.0 < self.gain <= 2.0, f"{prefix}.gain", "must be in (0, 2]", self.gain)
+        require(0.0 < self.gain <= 2.0, f"{prefix}.gain", "must be in (0, 2]", self.gain)
 
     def log10_regularisation(self, step: int) -> float:
         """Schedule entry of ``step`` (the last entry repeats)."""
@@ -114,70 +109,16 @@ class WfscConfig:
     efc: EfcConfig = dataclasses.field(default_factory=EfcConfig)
 
     def validate(self, prefix: str = "wfsc") -> None:
-        _require(self.steps >= 1, f"{prefix}.steps", "must be >= 1", self.steps)
+        require(self.steps >= 1, f"{prefix}.steps", "must be >= 1", self.steps)
         self.pwp.validate(f"{prefix}.pwp")
         self.efc.validate(f"{prefix}.efc")
 
     def replace(self, **changes: Any) -> WfscConfig:
-        """Copy with dotted fields changed: ``config.replace(**{"pwp.probe_model": "relinearised"})``."""
-        data = dataclasses.asdict(self)
-        for dotted, value in changes.items():
-            node = data
-            *parents, leaf = dotted.split(".")
-            for name in parents:
-                if not isinstance(node.get(name), dict):
-                    raise ValueError(f"wfsc.{dotted}: unknown configuration field")
-                node = node[name]
-            if leaf not in node:
-                raise ValueError(f"wfsc.{dotted}: unknown configuration field")
-            node[leaf] = value
-        return wfsc_config_from_dict(data)
+        """Validated copy with dotted fields changed.
 
-
-def _coerce(value: Any, annotation: str, field: str) -> Any:
-    """Convert a YAML value to the declared field type, or raise naming the field."""
-    if annotation == "bool":
-        if not isinstance(value, bool):
-            raise ValueError(f"{field}: must be true or false, got {value!r}")
-        return value
-    if annotation == "int":
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or float(value) != int(value):
-            raise ValueError(f"{field}: must be an integer, got {value!r}")
-        return int(value)
-    if annotation == "float":
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
-            raise ValueError(f"{field}: must be a number, got {value!r}")
-        return float(value)
-    if annotation == "str":
-        if not isinstance(value, str):
-            raise ValueError(f"{field}: must be a string, got {value!r}")
-        return value
-    if annotation.startswith("tuple"):
-        if not isinstance(value, (list, tuple)):
-            raise ValueError(f"{field}: must be a list, got {value!r}")
-        item = annotation[len("tuple["):].split(",")[0].strip()
-        return tuple(_coerce(v, item, field) for v in value)
-    raise TypeError(f"{field}: unsupported annotation {annotation!r}")  # programming error
-
-
-_NESTED = {"PwpConfig": PwpConfig, "EfcConfig": EfcConfig}
-
-
-def _build(cls: type, data: Mapping[str, Any], prefix: str) -> Any:
-    if not isinstance(data, Mapping):
-        raise ValueError(f"{prefix}: must be a mapping, got {data!r}")
-    fields = {f.name: str(f.type) for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(fields))
-    if unknown:
-        raise ValueError(f"{prefix}.{unknown[0]}: unknown configuration field")
-    kwargs = {}
-    for name, value in data.items():
-        nested = _NESTED.get(fields[name])
-        if nested is not None:
-            kwargs[name] = _build(nested, value, f"{prefix}.{name}")
-        else:
-            kwargs[name] = _coerce(value, fields[name], f"{prefix}.{name}")
-    return cls(**kwargs)
+        ``config.replace(**{"pwp.probe_model": "relinearised"})``.
+        """
+        return replace_fields(self, changes, "wfsc")
 
 
 def wfsc_config_from_dict(data: Mapping[str, Any]) -> WfscConfig:
@@ -189,7 +130,7 @@ def wfsc_config_from_dict(data: Mapping[str, Any]) -> WfscConfig:
         On an unknown field, a wrong type or an out-of-range value; the message starts
         with the dotted field name (``wfsc.efc.gain: ...``).
     """
-    config = _build(WfscConfig, data, "wfsc")
+    config = build_section(WfscConfig, data, "wfsc")
     config.validate()
     return config
 

@@ -1,0 +1,129 @@
+"""Typed configuration sections read from ROS 2 parameter files (no ROS dependency).
+
+Each core (optics, wfsc, rl) describes its settings as frozen dataclasses with a
+``validate(prefix)`` method; this module turns the YAML mapping into those dataclasses,
+checking every field's type against its annotation, so that a bad value raises a
+``ValueError`` whose message starts with the dotted name of the field
+(``bench.coronagraph.model: ...``). The YAML files are ROS 2 parameter files
+(``/**: ros__parameters: <section>: {...}``), which the nodes load as parameters.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, TypeVar
+
+import yaml
+
+__all__ = ["require", "build_section", "section_to_dict", "replace_fields", "read_parameter_file"]
+
+Section = TypeVar("Section")
+
+
+def require(condition: bool, field: str, message: str, value: Any) -> None:
+    """Raise ``ValueError("<field>: <message>, got <value>")`` unless ``condition``."""
+    if not condition:
+        raise ValueError(f"{field}: {message}, got {value!r}")
+
+
+def _coerce(value: Any, annotation: Any, field: str) -> Any:
+    """Convert a YAML value to the annotated type, or raise naming the field."""
+    origin = typing.get_origin(annotation)
+    if dataclasses.is_dataclass(annotation):
+        return build_section(annotation, value, field)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ValueError(f"{field}: must be a list, got {value!r}")
+        items = typing.get_args(annotation)
+        if len(items) == 2 and items[1] is Ellipsis:
+            items = (items[0],) * len(value)
+        elif len(items) != len(value):
+            raise ValueError(f"{field}: must have {len(items)} entries, got {value!r}")
+        return tuple(_coerce(v, item, field) for v, item in zip(value, items, strict=True))
+    if annotation is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"{field}: must be true or false, got {value!r}")
+        return value
+    if annotation is int:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or float(value) != int(value):
+            raise ValueError(f"{field}: must be an integer, got {value!r}")
+        return int(value)
+    if annotation is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
+            raise ValueError(f"{field}: must be a number, got {value!r}")
+        return float(value)
+    if annotation is str:
+        if not isinstance(value, str):
+            raise ValueError(f"{field}: must be a string, got {value!r}")
+        return value
+    raise TypeError(f"{field}: unsupported annotation {annotation!r}")  # programming error
+
+
+def build_section(cls: type[Section], data: Any, prefix: str) -> Section:
+    """Dataclass ``cls`` from a mapping; unknown keys and wrong types raise ``ValueError``.
+
+    Missing keys take the dataclass defaults. Ranges are checked by ``validate``.
+    """
+    if not isinstance(data, Mapping):
+        raise ValueError(f"{prefix}: must be a mapping, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    unknown = sorted(set(data) - set(hints))
+    if unknown:
+        raise ValueError(f"{prefix}.{unknown[0]}: unknown configuration field")
+    return cls(**{name: _coerce(value, hints[name], f"{prefix}.{name}") for name, value in data.items()})
+
+
+def section_to_dict(config: Any) -> dict[str, Any]:
+    """Nested plain-Python mapping of a section (tuples become lists), YAML-ready."""
+    def plain(value: Any) -> Any:
+        if isinstance(value, dict):
+            return {k: plain(v) for k, v in value.items()}
+        if isinstance(value, tuple):
+            return [plain(v) for v in value]
+        return value
+
+    return plain(dataclasses.asdict(config))
+
+
+def replace_fields(config: Section, changes: Mapping[str, Any], prefix: str) -> Section:
+    """Validated copy of ``config`` with dotted fields changed (``{"noise.snr": 30.0}``)."""
+    data = section_to_dict(config)
+    for dotted, value in changes.items():
+        node = data
+        *parents, leaf = dotted.split(".")
+        for name in parents:
+            if not isinstance(node.get(name), dict):
+                raise ValueError(f"{prefix}.{dotted}: unknown configuration field")
+            node = node[name]
+        if leaf not in node:
+            raise ValueError(f"{prefix}.{dotted}: unknown configuration field")
+        node[leaf] = value
+    new = build_section(type(config), data, prefix)
+    new.validate(prefix)
+    return new
+
+
+def read_parameter_file(path: str | Path, section: str) -> dict[str, Any]:
+    """Read one section of a ROS 2 parameter file.
+
+    The file has the shape ``{"/**": {"ros__parameters": {section: {...}}}}``; the
+    wildcard node name means every node started with ``--params-file`` sees it.
+    """
+    path = Path(path)
+    try:
+        document = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"configuration file not found: {path}") from None
+    except yaml.YAMLError as error:
+        raise ValueError(f"{path}: not valid YAML ({error})") from None
+    try:
+        parameters = document["/**"]["ros__parameters"]
+    except (TypeError, KeyError):
+        raise ValueError(f"{path}: expected a ROS 2 parameter file with '/**: ros__parameters:'") from None
+    if section not in parameters:
+        raise ValueError(f"{path}: no '{section}' section under ros__parameters")
+    return parameters[section]
