@@ -53,13 +53,23 @@ class WfscController:
 CONTROLLERS: dict[str, Callable[[Bench, WfscConfig, argparse.Namespace], Controller]] = {
     "efc": lambda bench, config, args: WfscController(bench, config, "pwp"),
     "perfect": lambda bench, config, args: WfscController(bench, config, "perfect"),
+    "rl": lambda bench, config, args: rl_controller(bench, config, args),
 }
+
+
+def rl_controller(bench: Bench, config: WfscConfig, args: argparse.Namespace) -> Controller:
+    """SAC policy (``--policy``, default: the shipped one) on PWP + EFC observations."""
+    from darkhole_ros.rl import PolicyController
+    from darkhole_ros.rl.episode import PolicyEpisodes
+
+    return PolicyEpisodes(bench, config, PolicyController.load(args.policy))
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--controller", choices=sorted(CONTROLLERS), default="efc",
-                        help="efc: PWP+EFC; perfect: EFC on the true field")
+                        help="efc: PWP+EFC; perfect: EFC on the true field; rl: SAC policy")
+    parser.add_argument("--policy", type=Path, help="rl: SB3 SAC zip (default: the shipped policy)")
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--seed-start", type=int, default=0)
     parser.add_argument("--steps", type=int, default=None, help="corrections per episode (config)")

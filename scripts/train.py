@@ -102,11 +102,11 @@ def warm_start(model: SAC, env: DarkHoleEnv, run: dict, args: argparse.Namespace
         return
     losses = behaviour_clone(model, dataset, epochs=bc["epochs"], batch_size=bc["batch_size"],
                              learning_rate=bc["learning_rate"], seed=run["seed"])
-    print(f"behaviour cloning: {len(dataset['actions'])} labels, loss {losses[0]:.4g} -> {losses[-1]:.4g}",
-          flush=True)
+    print(f"behaviour cloning: {len(dataset['actions'])} labels, train loss {losses['train'][-1]:.4g}, "
+          f"validation loss {losses['validation'][-1]:.4g}", flush=True)
     run["record"]["bc_interactions"] = int(len(dataset["actions"]))
     run["record"]["bc_wall_s"] = round(time.time() - start, 1)
-    run["record"]["bc_losses"] = [round(v, 6) for v in losses]
+    run["record"]["bc_validation_losses"] = [round(v, 6) for v in losses["validation"]]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -67,28 +67,36 @@ def collect_dataset(env: DarkHoleEnv, episodes: int, seed: int = 0,
 
 
 def behaviour_clone(model: SAC, dataset: dict[str, np.ndarray], epochs: int = 30, batch_size: int = 256,
-                    learning_rate: float = 1e-3, seed: int = 0) -> list[float]:
+                    learning_rate: float = 1e-3, validation_fraction: float = 0.1,
+                    seed: int = 0) -> dict[str, list[float]]:
     """Regress the actor's deterministic action ``tanh(mu(obs))`` onto the dataset's actions.
 
     Trains the actor's features extractor, latent network and mean layer with Adam on the
-    mean squared error; the log-std layer is left as is.
+    mean squared error (learning rate decayed linearly to 0); the log-std layer is left as
+    is. A random ``validation_fraction`` of the samples is held out to report the fit.
 
     Returns
     -------
-    list of float
-        Training loss after each epoch.
+    dict
+        ``train`` and ``validation`` mean squared errors after each epoch.
     """
     observations = torch.as_tensor(dataset["observations"])
     targets = torch.as_tensor(dataset["actions"])
-    if len(observations) != len(targets) or len(observations) == 0:
-        raise ValueError("dataset: needs as many (non-zero) observations as actions")
+    if len(observations) != len(targets) or len(observations) < 2:
+        raise ValueError("dataset: needs as many observations as actions, at least 2")
+    if not 0.0 <= validation_fraction < 1.0:
+        raise ValueError(f"validation_fraction: must be in [0, 1), got {validation_fraction!r}")
+    generator = torch.Generator().manual_seed(seed)
+    shuffled = torch.randperm(len(observations), generator=generator)
+    n_validation = int(validation_fraction * len(shuffled))
+    held_out, train = shuffled[:n_validation], shuffled[n_validation:]
     actor = model.actor
     parameters = [p for name, p in actor.named_parameters() if not name.startswith("log_std")]
     optimiser = torch.optim.Adam(parameters, lr=learning_rate)
-    generator = torch.Generator().manual_seed(seed)
-    losses = []
+    schedule = torch.optim.lr_scheduler.LambdaLR(optimiser, lambda epoch: 1.0 - epoch / epochs)
+    history: dict[str, list[float]] = {"train": [], "validation": []}
     for _ in range(epochs):
-        order = torch.randperm(len(observations), generator=generator)
+        order = train[torch.randperm(len(train), generator=generator)]
         total = 0.0
         for start in range(0, len(order), batch_size):
             batch = order[start:start + batch_size]
@@ -97,5 +105,10 @@ def behaviour_clone(model: SAC, dataset: dict[str, np.ndarray], epochs: int = 30
             loss.backward()
             optimiser.step()
             total += loss.item() * len(batch)
-        losses.append(total / len(order))
-    return losses
+        schedule.step()
+        history["train"].append(total / len(order))
+        if n_validation:
+            with torch.no_grad():
+                error = actor(observations[held_out], deterministic=True) - targets[held_out]
+            history["validation"].append(float(torch.mean(error**2)))
+    return history

@@ -26,7 +26,7 @@ from darkhole_ros.wfsc import FieldEstimate, WfscConfig, wfsc_config_from_dict
 from .config import RLConfig, rl_config_from_dict
 from .observation import increment_from_action, observation
 
-__all__ = ["DEFAULT_POLICY", "LinearFeatures", "PolicyController", "attach_metadata",
+__all__ = ["DEFAULT_POLICY", "LinearFeatures", "PolicyController", "actor_action", "attach_metadata",
            "zero_init_actor_mean"]
 
 DEFAULT_POLICY = "sac_policy.zip"
@@ -57,6 +57,17 @@ def zero_init_actor_mean(model: SAC) -> None:
     with torch.no_grad():
         model.actor.mu.weight.zero_()
         model.actor.mu.bias.zero_()
+
+
+def actor_action(model: SAC, obs: np.ndarray) -> np.ndarray:
+    """Deterministic action ``tanh(mu(obs))`` in [-1, 1]^n_act of the model's actor.
+
+    The actor directly, not ``model.predict``: no rescaling round trip through the action
+    space bounds, and about ten times less overhead per call.
+    """
+    with torch.no_grad():
+        tensor = torch.as_tensor(np.asarray(obs, np.float32)[None])
+        return model.actor(tensor, deterministic=True)[0].numpy().astype(np.float64)
 
 
 def attach_metadata(model: SAC, bench_config: BenchConfig, wfsc_config: WfscConfig,
@@ -136,9 +147,7 @@ class PolicyController:
 
     def action(self, obs: np.ndarray) -> np.ndarray:
         """Deterministic actor output ``tanh(mu(obs))`` in [-1, 1]^n_act."""
-        with torch.no_grad():
-            tensor = torch.as_tensor(np.asarray(obs, np.float32)[None])
-            return self.model.actor(tensor, deterministic=True)[0].numpy().astype(np.float64)
+        return actor_action(self.model, obs)
 
     def increment(self, science_image: np.ndarray, estimate: FieldEstimate,
                   efc_proposal: np.ndarray) -> np.ndarray:

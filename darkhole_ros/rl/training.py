@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import functools
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -15,7 +16,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
 from .env import ENV_ID, DarkHoleEnv
-from .policy import LinearFeatures, zero_init_actor_mean
+from .policy import LinearFeatures, actor_action, zero_init_actor_mean
 
 __all__ = ["ActorWarmup", "EvalCheckpoint", "evaluate_contrast", "load_sac_config", "make_sac",
            "score"]
@@ -86,10 +87,8 @@ def score(contrasts: np.ndarray) -> float:
 
 
 def deterministic_actor(model: SAC) -> Callable[[np.ndarray], np.ndarray]:
-    """``obs -> tanh(mu(obs))`` of the model's actor."""
-    def act(obs: np.ndarray) -> np.ndarray:
-        return model.predict(obs, deterministic=True)[0]
-    return act
+    """``obs -> tanh(mu(obs))`` of the model's actor, as :class:`PolicyController` runs it."""
+    return functools.partial(actor_action, model)
 
 
 class ActorWarmup(BaseCallback):
