@@ -1,0 +1,154 @@
+"""The topic contract of ``msg_docs/README.md`` in code: names, types, QoS, conversions.
+
+Every DM state is identified by one stamp (``header.stamp``): the surface, the exposure
+taken under it and everything derived from that exposure carry the same stamp.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from collections.abc import Callable, Iterable
+from typing import Any
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Image, JointState
+from std_msgs.msg import Header, UInt32
+
+__all__ = [
+    "COMMAND_QOS", "LATCHED_QOS", "STREAM_QOS", "TOPICS", "IMAGE_ENCODINGS",
+    "StampJoin", "actuator_names", "array_to_image", "image_to_array", "joint_state",
+    "record_values", "stamp_key",
+]
+
+# Commands and exposures: reliable, every message matters to the handshake.
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+STREAM_QOS = COMMAND_QOS
+# Latched state: a late joiner (a restarted controller) gets the latest value.
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+# topic -> (message type, QoS); relative names so that a namespace or remapping moves them all.
+TOPICS: dict[str, tuple[type, QoSProfile]] = {
+    "dm/correction": (JointState, COMMAND_QOS),
+    "dm/probe": (JointState, COMMAND_QOS),
+    "dm/surface": (JointState, LATCHED_QOS),
+    "dm/saturation": (JointState, STREAM_QOS),
+    "camera/image": (Image, STREAM_QOS),
+    "bench/reset": (UInt32, COMMAND_QOS),
+    "bench/episode": (JointState, LATCHED_QOS),
+    "wfsc/science": (Image, LATCHED_QOS),
+    "wfsc/estimate": (Image, LATCHED_QOS),
+    "wfsc/valid": (Image, LATCHED_QOS),
+    "wfsc/conditioning": (Image, LATCHED_QOS),
+    "wfsc/step": (JointState, LATCHED_QOS),
+    "efc/proposal": (JointState, LATCHED_QOS),
+}
+
+# encoding -> (numpy dtype, channels); 64-bit encodings are lossless for float64 data.
+IMAGE_ENCODINGS: dict[str, tuple[type, int]] = {
+    "32FC1": (np.float32, 1), "64FC1": (np.float64, 1), "64FC2": (np.float64, 2), "mono8": (np.uint8, 1),
+}
+
+
+def stamp_key(stamp: Time) -> tuple[int, int]:
+    """Hashable identity of a DM state: its ``(sec, nanosec)`` stamp."""
+    return (stamp.sec, stamp.nanosec)
+
+
+def actuator_names(count: int) -> list[str]:
+    """``act_00`` .. : the names of the active actuators, in command-vector order."""
+    return [f"act_{index:02d}" for index in range(count)]
+
+
+def joint_state(stamp: Time, names: list[str], values: Iterable[float]) -> JointState:
+    """A stamped vector of named values (actuator OPD [m], or a record's fields)."""
+    return JointState(header=_header(stamp, ""), name=names, position=[float(v) for v in values])
+
+
+def record_values(message: JointState) -> dict[str, float]:
+    """``{name: value}`` of a named record (``wfsc/step``, ``bench/episode``)."""
+    return dict(zip(message.name, message.position, strict=False))
+
+
+def array_to_image(array: np.ndarray, stamp: Time, encoding: str, frame_id: str = "camera") -> Image:
+    """``sensor_msgs/Image`` of a 2-D (or 2-D x channels) array in one of :data:`IMAGE_ENCODINGS`."""
+    dtype, channels = IMAGE_ENCODINGS[encoding]
+    data = np.ascontiguousarray(array, dtype=dtype)
+    height, width = data.shape[:2]
+    return Image(header=_header(stamp, frame_id), height=height, width=width, encoding=encoding,
+                 is_bigendian=0, step=width * channels * data.itemsize, data=data.tobytes())
+
+
+def image_to_array(message: Image, accepted: Iterable[str]) -> np.ndarray:
+    """Float64 (or complex128 for ``64FC2``) array of an Image.
+
+    Raises
+    ------
+    ValueError
+        If the encoding is not in ``accepted`` or the buffer does not match the header.
+    """
+    accepted = tuple(accepted)
+    if message.encoding not in accepted:
+        raise ValueError(f"image encoding {message.encoding!r} not accepted (expected one of {accepted})")
+    dtype, channels = IMAGE_ENCODINGS[message.encoding]
+    row = message.width * channels * np.dtype(dtype).itemsize
+    if message.is_bigendian or message.step != row or len(message.data) != row * message.height:
+        raise ValueError(f"image {message.width}x{message.height} {message.encoding}: step {message.step} "
+                         f"and {len(message.data)} data bytes do not match (little-endian, packed rows)")
+    array = np.frombuffer(bytes(message.data), dtype=dtype).reshape(message.height, message.width, channels)
+    if message.encoding == "64FC2":
+        return array[..., 0] + 1j * array[..., 1]
+    return array[..., 0].astype(np.float64)
+
+
+def _header(stamp: Time, frame_id: str) -> Header:
+    return Header(stamp=stamp, frame_id=frame_id)
+
+
+class StampJoin:
+    """Collect messages of several topics by stamp and call back once a stamp has them all.
+
+    Topics published by different nodes reach a subscriber in no guaranteed relative
+    order, so a consumer that needs e.g. the estimate *and* the step record of one DM
+    state waits for both. Stamps still incomplete after ``max_pending`` newer ones are
+    dropped (a lost or superseded state).
+
+    Parameters
+    ----------
+    parts : iterable of str
+        Names of the parts a stamp needs.
+    callback : callable
+        ``callback(key, {part: value})`` for each complete stamp, once.
+    max_pending : int
+        Incomplete stamps kept.
+    """
+
+    def __init__(self, parts: Iterable[str], callback: Callable[[tuple[int, int], dict[str, Any]], None],
+                 max_pending: int = 16) -> None:
+        self._parts = frozenset(parts)
+        self._callback = callback
+        self._max_pending = max_pending
+        self._pending: OrderedDict[tuple[int, int], dict[str, Any]] = OrderedDict()
+        self._done: OrderedDict[tuple[int, int], None] = OrderedDict()
+
+    def add(self, part: str, key: tuple[int, int], value: Any) -> None:
+        """Store ``value`` as ``part`` of stamp ``key``; fire when the stamp is complete."""
+        if key in self._done:
+            return
+        entry = self._pending.setdefault(key, {})
+        entry[part] = value
+        if self._parts <= entry.keys():
+            del self._pending[key]
+            self._remember(key)
+            self._callback(key, entry)
+        while len(self._pending) > self._max_pending:
+            self._pending.popitem(last=False)
+
+    def _remember(self, key: tuple[int, int]) -> None:
+        self._done[key] = None
+        while len(self._done) > self._max_pending:
+            self._done.popitem(last=False)
