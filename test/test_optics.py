@@ -199,8 +199,19 @@ def test_noiseless_image_is_deterministic(ideal):
     (np.zeros((2, 62)), "command: expected shape (62,)"),
 ])
 def test_bad_commands_are_rejected(ideal, command, message):
-    with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
-        ideal.field(command)
+    pattern = message.replace("(", r"\(").replace(")", r"\)")
+    for call in (ideal.field, ideal.image, ideal.field_jacobian, ideal.direct_field):
+        with pytest.raises(ValueError, match=pattern):
+            call(command)
+
+
+def test_bad_batches_are_rejected(ideal):
+    with pytest.raises(ValueError, match="command"):
+        ideal.fields(np.zeros((3, 61)))
+    with pytest.raises(ValueError, match="entrance_phases: batch of 2"):
+        ideal.fields(np.zeros((3, 62)), np.zeros((2, 80, 80)))
+    with pytest.raises(ValueError, match="pupil_field"):
+        ideal.propagate(np.zeros((3, 64, 64), complex))
 
 
 def test_bad_entrance_phase_is_rejected(ideal):

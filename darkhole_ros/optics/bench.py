@@ -121,7 +121,22 @@ class Bench:
 
     # ------------------------------------------------------------ propagation
     def pupil_field(self, commands: np.ndarray, entrance_phase: np.ndarray | None = None) -> np.ndarray:
-        """Pupil-plane field ``P exp(i (phi + 2 pi OPD / lambda))`` for commands ``(..., n_act)``."""
+        """Pupil-plane field ``P exp(i (phi + 2 pi OPD / lambda))``.
+
+        Parameters
+        ----------
+        commands : ndarray
+            ``(n_act,)`` or ``(batch, n_act)`` OPD [m].
+        entrance_phase : ndarray, optional
+            ``(n, n)`` or ``(batch, n, n)`` [rad]; the bench's own when omitted.
+        """
+        array = np.asarray(commands)
+        commands = self._check_commands(array, batched=array.ndim == 2)
+        if entrance_phase is not None:
+            entrance_phase = self._check_phase(entrance_phase, batched=array.ndim == 2)
+        return self._pupil_field(commands, entrance_phase)
+
+    def _pupil_field(self, commands: np.ndarray, entrance_phase: np.ndarray | None = None) -> np.ndarray:
         grid = self.dm.grid(commands.astype(self._real))
         phase = self._phase_rows @ grid @ self._phase_cols
         phase += self._entrance_phase_real if entrance_phase is None else entrance_phase.astype(self._real)
@@ -132,7 +147,13 @@ class Bench:
         return field
 
     def propagate(self, pupil_field: np.ndarray) -> np.ndarray:
-        """Detector field ``(..., m, m)`` of pupil fields ``(..., n, n)`` (linear map)."""
+        """Detector field ``(..., m, m)`` of pupil fields ``(..., n, n)`` (a linear map)."""
+        if pupil_field.shape[-2:] != self.pupil.shape:
+            raise ValueError(f"pupil_field: expected (..., {self.pupil.shape[0]}, "
+                             f"{self.pupil.shape[1]}), got {pupil_field.shape}")
+        return self._propagate(pupil_field)
+
+    def _propagate(self, pupil_field: np.ndarray) -> np.ndarray:
         lyot = self._coronagraph.lyot_field(pupil_field)
         if lyot.ndim == 2:
             return self._mft_rows @ lyot @ self._mft_cols
@@ -148,12 +169,12 @@ class Bench:
         Its on-axis value is 1 for a flat wavefront: the contrast normalisation.
         """
         command = self._check_commands(command, batched=False)
-        return self._mft_rows @ (self.lyot_stop * self.pupil_field(command)) @ self._mft_cols
+        return self._mft_rows @ (self.lyot_stop * self._pupil_field(command)) @ self._mft_cols
 
     def field(self, command: np.ndarray) -> np.ndarray:
         """Noiseless detector field [sqrt(contrast)] for one command ``(n_act,)`` [m]."""
         command = self._check_commands(command, batched=False)
-        return self.propagate(self.pupil_field(command))
+        return self._propagate(self._pupil_field(command))
 
     def fields(self, commands: np.ndarray, entrance_phases: np.ndarray | None = None) -> np.ndarray:
         """Batched :meth:`field`.
@@ -181,7 +202,7 @@ class Bench:
         for start in range(0, commands.shape[0], _CHUNK):
             chunk = slice(start, start + _CHUNK)
             chunk_phase = phases[chunk] if phases.ndim == 3 else phases
-            out[chunk] = self.propagate(self.pupil_field(commands[chunk], chunk_phase))
+            out[chunk] = self._propagate(self._pupil_field(commands[chunk], chunk_phase))
         return out
 
     def field_jacobian(self, command: np.ndarray, entrance_phase: np.ndarray | None = None) -> np.ndarray:
@@ -198,9 +219,9 @@ class Bench:
         command = self._check_commands(command, batched=False)
         phase = self._entrance_phase if entrance_phase is None else self._check_phase(
             entrance_phase, batched=False)
-        pupil_field = self.pupil_field(command, phase)
+        pupil_field = self._pupil_field(command, phase)
         pokes = (1j * self._radians_per_metre * self.dm.influence_functions()).astype(self._complex)
-        return self.propagate(pokes * pupil_field)
+        return self._propagate(pokes * pupil_field)
 
     # ---------------------------------------------------------------- imaging
     def image(self, command: np.ndarray) -> np.ndarray:
