@@ -15,7 +15,7 @@ from std_msgs.msg import UInt32
 
 from darkhole_ros.optics import Bench
 
-from .contract import TOPICS, actuator_names, array_to_image, joint_state
+from .contract import TOPICS, actuator_names, array_to_image, joint_state, reader_qos
 from .params import bench_config, declare_value
 from .runtime import later_stamp, run_node
 
@@ -114,7 +114,7 @@ class BenchSim(LifecycleNode):
             self._subs.append(self.create_subscription(
                 JointState, topic, lambda message, c=channel: self._on_command(c, message), TOPICS[topic][1]))
         self._subs.append(self.create_subscription(UInt32, "bench/reset", self._on_reset,
-                                                            TOPICS["bench/reset"][1]))
+                                                            reader_qos("bench/reset")))
         self.get_logger().info(f"configured: {self._bench.n_actuators} actuators, stroke limit "
                                f"{config.dm.max_stroke:.3g} m, snr {config.noise.snr}, {self._encoding}")
         return TransitionCallbackReturn.SUCCESS

@@ -17,7 +17,8 @@ from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Header, UInt32
 
 __all__ = [
-    "COMMAND_QOS", "LATCHED_QOS", "STREAM_QOS", "TOPICS", "IMAGE_ENCODINGS",
+    "COMMAND_QOS", "LATCHED_QOS", "LATCHED_READER_QOS", "STREAM_QOS", "TOPICS", "IMAGE_ENCODINGS",
+    "reader_qos",
     "StampJoin", "actuator_names", "array_to_image", "image_to_array", "joint_state",
     "record_values", "stamp_key",
 ]
@@ -31,7 +32,13 @@ LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
-# topic -> (message type, QoS); relative names so that a namespace or remapping moves them all.
+# Subscribers of latched topics keep a deep history: a depth-1 reader would drop states
+# arriving faster than its callbacks run (the publisher's depth only bounds late joiners).
+LATCHED_READER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
+                                reliability=ReliabilityPolicy.RELIABLE,
+                                durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+# topic -> (message type, publisher QoS); relative names so that a namespace or remapping moves them all.
 TOPICS: dict[str, tuple[type, QoSProfile]] = {
     "dm/correction": (JointState, COMMAND_QOS),
     "dm/probe": (JointState, COMMAND_QOS),
@@ -52,6 +59,12 @@ TOPICS: dict[str, tuple[type, QoSProfile]] = {
 IMAGE_ENCODINGS: dict[str, tuple[type, int]] = {
     "32FC1": (np.float32, 1), "64FC1": (np.float64, 1), "64FC2": (np.float64, 2), "mono8": (np.uint8, 1),
 }
+
+
+def reader_qos(topic: str) -> QoSProfile:
+    """Subscription QoS of a contract topic (compatible with its publisher's)."""
+    qos = TOPICS[topic][1]
+    return LATCHED_READER_QOS if qos is LATCHED_QOS else qos
 
 
 def stamp_key(stamp: Time) -> tuple[int, int]:

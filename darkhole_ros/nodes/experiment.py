@@ -1,0 +1,236 @@
+"""Run the nodes as processes and drive episodes over ROS (``scripts/run_loop.py``, tests).
+
+Each node runs in its own session with the parent-death signal set, so neither a node
+that dies nor a killed parent leaves a process behind.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+import rclpy
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from sensor_msgs.msg import JointState
+from std_msgs.msg import UInt32
+
+from .contract import TOPICS, reader_qos, record_values
+
+__all__ = ["NodeProcess", "ProcessGroup", "LoopClient", "ros_environment", "READY_TOPICS"]
+
+# Exec the node with PR_SET_PDEATHSIG = SIGTERM: it stops when its parent dies, even by SIGKILL.
+_EXEC_WITH_PARENT_DEATH_SIGNAL = (
+    "import ctypes, os, sys; ctypes.CDLL(None).prctl(1, 15); "
+    "os.execv(sys.executable, [sys.executable, '-m', *sys.argv[1:]])"
+)
+
+# node -> a subscription that exists once the node is up (checked in the ROS graph).
+RESET_RETRY = 3.0  # [s] see LoopClient.run_episode
+
+READY_TOPICS = {"bench_sim": "bench/reset", "pwp_estimator": "camera/image",
+                "efc_controller": "wfsc/step", "rl_policy": "efc/proposal", "episode_recorder": "dm/probe"}
+
+
+def ros_environment(domain_id: int | None = None) -> dict[str, str]:
+    """Environment of a ROS process of this project: loopback-only DDS, optional domain."""
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+    if domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(domain_id)
+    return env
+
+
+class NodeProcess:
+    """One node as a child process (``python -m darkhole_ros.nodes.<node> --ros-args ...``).
+
+    Parameters
+    ----------
+    node : str
+        Module name in :mod:`darkhole_ros.nodes` (``bench_sim``, ...).
+    ros_args : list of str
+        Arguments after ``--ros-args`` (``--params-file``, ``-p name:=value``).
+    env : dict
+        Environment (see :func:`ros_environment`).
+    log : Path
+        File receiving the node's stdout and stderr.
+    """
+
+    def __init__(self, node: str, ros_args: list[str], env: dict[str, str], log: Path) -> None:
+        self.node, self.log = node, Path(log)
+        self.command = [sys.executable, "-c", _EXEC_WITH_PARENT_DEATH_SIGNAL, f"darkhole_ros.nodes.{node}",
+                        "--ros-args", *ros_args]
+        self.log.parent.mkdir(parents=True, exist_ok=True)
+        with self.log.open("ab") as stream:
+            self.popen = subprocess.Popen(self.command, env=env, stdout=stream, stderr=subprocess.STDOUT,
+                                          stdin=subprocess.DEVNULL, start_new_session=True)
+
+    @property
+    def alive(self) -> bool:
+        """Whether the process is still running."""
+        return self.popen.poll() is None
+
+    def output(self) -> str:
+        """Everything the node has logged so far."""
+        return self.log.read_text(errors="replace")
+
+    def stop(self, timeout: float = 10.0) -> int:
+        """SIGINT, then SIGKILL after ``timeout`` s, to the node's whole process group."""
+        if self.alive:
+            self._signal(signal.SIGINT)
+            try:
+                return self.popen.wait(timeout)
+            except subprocess.TimeoutExpired:
+                pass
+        self.kill()
+        return self.popen.returncode
+
+    def kill(self) -> None:
+        """SIGKILL the process group and reap it."""
+        self._signal(signal.SIGKILL)
+        self.popen.wait()
+
+    def _signal(self, number: int) -> None:
+        try:
+            os.killpg(self.popen.pid, number)
+        except ProcessLookupError:
+            pass
+
+
+class ProcessGroup:
+    """Nodes started together and always stopped together (context manager)."""
+
+    def __init__(self, env: dict[str, str], log_dir: Path) -> None:
+        self.env, self.log_dir = env, Path(log_dir)
+        self.processes: dict[str, NodeProcess] = {}
+
+    def start(self, node: str, ros_args: Iterable[str] = ()) -> NodeProcess:
+        """Start ``node`` (replacing a dead process of the same name)."""
+        process = NodeProcess(node, list(ros_args), self.env, self.log_dir / f"{node}.log")
+        self.processes[node] = process
+        return process
+
+    def check(self) -> None:
+        """Raise if a node has exited on its own."""
+        for name, process in self.processes.items():
+            if not process.alive:
+                raise RuntimeError(f"{name} exited with status {process.popen.returncode}; "
+                                   f"its log:\n{process.output()[-2000:]}")
+
+    def stop(self) -> None:
+        """Stop every node, last started first."""
+        for process in reversed(list(self.processes.values())):
+            process.stop()
+
+    def __enter__(self) -> ProcessGroup:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+class LoopClient(Node):
+    """The experiment side of the contract: reset the bench, collect the step records.
+
+    Parameters
+    ----------
+    group : ProcessGroup, optional
+        Nodes whose death aborts a wait.
+    """
+
+    def __init__(self, group: ProcessGroup | None = None, name: str = "run_loop") -> None:
+        super().__init__(name)
+        self.group = group
+        self.records: list[JointState] = []
+        self.episodes: list[JointState] = []
+        self._reset = self.create_publisher(UInt32, "bench/reset", TOPICS["bench/reset"][1])
+        self.create_subscription(JointState, "wfsc/step", self.records.append, reader_qos("wfsc/step"))
+        self.create_subscription(JointState, "bench/episode", self.episodes.append,
+                                 reader_qos("bench/episode"))
+
+    def wait_for(self, condition: Callable[[], bool], timeout: float, what: str) -> None:
+        """Spin until ``condition()``; raise TimeoutError after ``timeout`` s or if a node died."""
+        deadline = time.monotonic() + timeout
+        while not condition():
+            if self.group is not None:
+                self.group.check()
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"timed out after {timeout:.0f} s waiting for {what}")
+            rclpy.spin_once(self, timeout_sec=0.05)
+
+    def subscribed(self, node: str, topic: str) -> bool:
+        """Whether ``node`` has a subscription on ``topic`` in the graph."""
+        infos = self.get_subscriptions_info_by_topic(self.resolve_topic_name(topic))
+        return any(info.node_name == node for info in infos)
+
+    def wait_ready(self, nodes: Iterable[str], timeout: float = 60.0) -> None:
+        """Wait until every node of ``nodes`` has its :data:`READY_TOPICS` subscription."""
+        nodes = list(nodes)
+        self.wait_for(lambda: all(self.subscribed(n, READY_TOPICS[n]) for n in nodes), timeout,
+                      f"nodes {nodes}")
+        self.wait_for(lambda: self._reset.get_subscription_count() > 0, timeout, "bench/reset subscriber")
+
+    def run_episode(self, seed: int, steps: int, timeout: float = 120.0) -> list[float]:
+        """Reset the bench with ``seed`` and return the dark-hole contrast of steps 0..steps.
+
+        A reset whose step-0 record does not come back within ``RESET_RETRY`` s is sent
+        again: right after start-up the bench may not yet be matched with the estimator's
+        image subscription (discovery is per endpoint), and that exposure is then lost. No
+        correction can be in flight before step 0 is published, so the retry is harmless.
+        """
+        deadline = time.monotonic() + timeout
+        start = None
+        while start is None:
+            requested = self.get_clock().now().nanoseconds
+            self._reset.publish(UInt32(data=seed))
+            try:
+                self.wait_for(lambda since=requested: self._step_zero(seed, since) is not None,
+                              min(RESET_RETRY, deadline - time.monotonic()), f"step 0 of seed {seed}")
+            except TimeoutError:
+                if time.monotonic() > deadline:
+                    raise
+                self.get_logger().warning(f"no step-0 record for seed {seed}: resetting again")
+            start = self._step_zero(seed, requested)
+        self.wait_for(lambda: len(self._episode_records(start)) > steps, deadline - time.monotonic(),
+                      f"{steps + 1} step records of seed {seed}")
+        return [record_values(r)["contrast"] for r in self._episode_records(start)[:steps + 1]]
+
+    def _step_zero(self, seed: int, requested: int) -> int | None:
+        """Stamp of this reset's episode once its step-0 record has arrived."""
+        start = self._episode_start(seed, requested)
+        return start if start is not None and self._episode_records(start) else None
+
+    def _episode_start(self, seed: int, requested: int) -> int | None:
+        for marker in self.episodes:
+            stamp = _nanoseconds(marker)
+            if record_values(marker)["seed"] == seed and stamp >= requested:
+                return stamp
+        return None
+
+    def _episode_records(self, start: int) -> list[JointState]:
+        """Records of the episode that starts at ``start``, in step order, up to a gap."""
+        chosen = []
+        for record in self.records:
+            if _nanoseconds(record) >= start and int(record_values(record)["step"]) == len(chosen):
+                chosen.append(record)
+        return chosen
+
+    def set_active(self, node: str, active: bool, timeout: float = 20.0) -> None:
+        """Set the ``active`` parameter of a controller node."""
+        client = AsyncParameterClient(self, node)
+        self.wait_for(lambda: client.services_are_ready(), timeout, f"{node} parameter services")
+        future = client.set_parameters([Parameter("active", value=active)])
+        self.wait_for(future.done, timeout, f"{node}.active := {active}")
+        result = future.result().results[0]
+        if not result.successful:
+            raise RuntimeError(f"{node}.active := {active} refused: {result.reason}")
+
+
+def _nanoseconds(message: JointState) -> int:
+    return message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec

@@ -1,0 +1,125 @@
+"""``pwp_estimator``: drives the probe sequence and publishes one field estimate per step.
+
+For every science state (a DM state that is not one of its own probes: a reset or a
+correction) it publishes the science image and the step record, then applies the four
+probes through ``dm/probe``, one exposure each, and publishes the PWP estimate. Images
+are paired with their DM surface by stamp.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from rclpy.node import Node
+from sensor_msgs.msg import Image, JointState
+
+from darkhole_ros.wfsc import FieldEstimate, PairwiseProbing, synthetic_model
+
+from .contract import (
+    TOPICS,
+    StampJoin,
+    actuator_names,
+    array_to_image,
+    image_to_array,
+    joint_state,
+    reader_qos,
+    stamp_key,
+)
+from .params import bench_config, wfsc_config
+from .runtime import run_node
+
+__all__ = ["PwpEstimator", "main"]
+
+CAMERA_ENCODINGS = ("32FC1", "64FC1")
+OUTPUTS = ("dm/probe", "wfsc/science", "wfsc/estimate", "wfsc/valid", "wfsc/conditioning", "wfsc/step")
+
+
+class PwpEstimator(Node):
+    """ROS shell over :class:`darkhole_ros.wfsc.PairwiseProbing` (see module docstring)."""
+
+    def __init__(self) -> None:
+        super().__init__("pwp_estimator")
+        bench = bench_config(self)
+        self._config = wfsc_config(self)
+        self._model = synthetic_model(bench)
+        self._pwp = PairwiseProbing(self._model, self._config.pwp)
+        self._names = actuator_names(self._model.n_actuators)
+        self._pubs = {topic: self.create_publisher(TOPICS[topic][0], topic, TOPICS[topic][1])
+                      for topic in OUTPUTS}
+        self._join = StampJoin(("image", "surface"), self._on_state)
+        self._episodes: set[tuple[int, int]] = set()
+        self._step = -1
+        self._science: tuple | None = None  # (key, stamp, image, surface) being probed
+        self._probes: list[np.ndarray] = []
+        self._waiting: tuple[int, int] | None = None
+        self.create_subscription(JointState, "bench/episode", self._on_episode, reader_qos("bench/episode"))
+        self.create_subscription(JointState, "dm/surface", self._on_surface, reader_qos("dm/surface"))
+        self.create_subscription(Image, "camera/image", self._on_image, reader_qos("camera/image"))
+
+    def _on_episode(self, message: JointState) -> None:
+        self._episodes.add(stamp_key(message.header.stamp))
+
+    def _on_surface(self, message: JointState) -> None:
+        self._join.add("surface", stamp_key(message.header.stamp), message)
+
+    def _on_image(self, message: Image) -> None:
+        try:
+            image = image_to_array(message, CAMERA_ENCODINGS)
+            if image.shape != self._model.dark_hole.shape:
+                raise ValueError(f"image is {image.shape}, the bench camera is {self._model.dark_hole.shape}")
+        except ValueError as error:
+            self.get_logger().error(f"camera/image: image dropped: {error}")
+            return
+        self._join.add("image", stamp_key(message.header.stamp), (message, image))
+
+    def _on_state(self, key: tuple[int, int], parts: dict) -> None:
+        (message, image), surface = parts["image"], parts["surface"]
+        if key == self._waiting:
+            self._probes.append(image)
+            self._next_probe()
+            return
+        if self._waiting is not None:
+            self.get_logger().warning("probe sequence interrupted by a new DM state; restarting it")
+        self._step = 0 if key in self._episodes else self._step + 1
+        command = np.asarray(surface.position, dtype=np.float64)
+        self._science = (message.header.stamp, message, command)
+        self._publish_science(message, image, command)
+        self._probes, self._waiting = [], None
+        if self._step < self._config.steps:
+            self._next_probe()
+
+    def _publish_science(self, message: Image, image: np.ndarray, command: np.ndarray) -> None:
+        contrast = self._model.contrast(image)
+        self._pubs["wfsc/science"].publish(message)
+        self._pubs["wfsc/step"].publish(joint_state(
+            message.header.stamp, ["step", "contrast", *self._names], [self._step, contrast, *command]))
+
+    def _next_probe(self) -> None:
+        stamp, science, command = self._science
+        if len(self._probes) < len(self._pwp.probe_commands):
+            probe = self._pwp.probe_commands[len(self._probes)]
+            request = self.get_clock().now().to_msg()
+            self._waiting = stamp_key(request)
+            self._pubs["dm/probe"].publish(joint_state(request, [], probe))
+            return
+        self._waiting = None
+        try:
+            estimate = self._pwp.estimate(np.stack(self._probes), command)
+        except ValueError as error:
+            self.get_logger().error(f"estimate failed at step {self._step}: {error}")
+            return
+        self._publish_estimate(stamp, estimate)
+
+    def _publish_estimate(self, stamp, estimate: FieldEstimate) -> None:
+        field = np.stack([estimate.field.real, estimate.field.imag], axis=-1)
+        self._pubs["wfsc/estimate"].publish(array_to_image(field, stamp, "64FC2"))
+        self._pubs["wfsc/valid"].publish(array_to_image(estimate.valid * 255, stamp, "mono8"))
+        self._pubs["wfsc/conditioning"].publish(array_to_image(estimate.conditioning, stamp, "64FC1"))
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script ``pwp_estimator``."""
+    return run_node(PwpEstimator, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

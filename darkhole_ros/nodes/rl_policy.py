@@ -1,0 +1,55 @@
+"""``rl_policy``: the SAC policy as a controller; commands the DM when ``active``
+(default false, so that it can run beside ``efc_controller`` and be switched on).
+
+Its observation needs the science image, the estimate, the change of the estimate and
+the EFC proposal of the same step (``efc_controller`` publishes it even when inactive).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from builtin_interfaces.msg import Time
+
+from darkhole_ros.rl import PolicyController
+from darkhole_ros.wfsc import FieldEstimate
+
+from .controller import ControllerNode
+from .params import declare_value
+from .runtime import run_node
+
+__all__ = ["RlPolicy", "main"]
+
+
+class RlPolicy(ControllerNode):
+    """ROS shell over :class:`darkhole_ros.rl.PolicyController`."""
+
+    def __init__(self) -> None:
+        super().__init__("rl_policy", active=False, extra_images={"wfsc/science": ("32FC1", "64FC1")},
+                         extra_records=("efc/proposal",))
+        path = declare_value(self, "policy", "", "SB3 SAC zip from scripts/train.py; empty: shipped one")
+        self._controller = PolicyController.load(path or None)
+        self._last_step: int | None = None
+        self.get_logger().info(f"policy loaded: {path or 'shipped default'}")
+
+    def increment(self, step: int, command: np.ndarray, estimate: FieldEstimate, parts: dict[str, Any],
+                  stamp: Time) -> np.ndarray | None:
+        if not self.active:
+            self._last_step = None
+            return None
+        # The field-change input needs the previous step's estimate of this same episode.
+        if step == 0 or self._last_step != step - 1:
+            self._controller.reset()
+        self._last_step = step
+        proposal = np.asarray(parts["efc/proposal"].position, dtype=np.float64)
+        return self._controller.increment(parts["wfsc/science"], estimate, proposal)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script ``rl_policy``."""
+    return run_node(RlPolicy, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,130 @@
+#!/usr/bin/env python3
+"""Run N closed-loop episodes through ROS 2, every node a separate process.
+
+    python scripts/run_loop.py --controller efc --episodes 3 --seed-start 0 --out results/ros_efc
+
+DIR receives ``results.json`` (the ``scripts/evaluate.py`` schema), ``bag/`` (MCAP),
+``episodes.yaml``, the parameter files, ``run.json`` (command lines and overrides) and
+``logs/``. Every node is stopped on exit, on an error, on SIGINT/SIGTERM and when one
+of them dies (the run then fails).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import signal
+import sys
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from rclpy.signals import SignalHandlerOptions
+
+from darkhole_ros.nodes.experiment import LoopClient, ProcessGroup, ros_environment
+from darkhole_ros.wfsc import load_wfsc_config
+
+CONTROLLER_NODES = {"efc": ("efc_controller",), "rl": ("efc_controller", "rl_policy")}
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--controller", choices=sorted(CONTROLLER_NODES), default="efc")
+    parser.add_argument("--episodes", type=int, default=1)
+    parser.add_argument("--seed-start", type=int, default=0)
+    parser.add_argument("--steps", type=int, default=None,
+                        help="corrections per episode (default: wfsc.steps)")
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--params", type=Path, nargs="+",
+                        default=[Path("config/bench.yaml"), Path("config/wfsc.yaml")],
+                        help="ROS 2 parameter files given to every node")
+    parser.add_argument("--policy", default="", help="SAC policy zip for --controller rl (default: shipped)")
+    parser.add_argument("--image-encoding", choices=("32FC1", "64FC1"), default="32FC1",
+                        help="camera/image encoding (64FC1: lossless, matches the in-process loop)")
+    parser.add_argument("--domain-id", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "0")))
+    parser.add_argument("--timeout", type=float, default=120.0, help="seconds per wait")
+    return parser.parse_args(argv)
+
+
+def node_arguments(args: argparse.Namespace, steps: int) -> dict[str, list[str]]:
+    """``--ros-args`` of every node; the parameter files are the copies in DIR."""
+    files = [arg for path in args.params for arg in ("--params-file", str(args.out / path.name))]
+    active = {"efc": args.controller == "efc", "rl": args.controller == "rl"}
+    nodes = {
+        "bench_sim": [*files, "-p", f"image_encoding:={args.image_encoding}"],
+        "pwp_estimator": [*files, "-p", f"wfsc.steps:={steps}"],
+        "efc_controller": [*files, "-p", f"active:={str(active['efc']).lower()}"],
+        "rl_policy": [*files, "-p", f"active:={str(active['rl']).lower()}", "-p", f"policy:={args.policy}"],
+        "episode_recorder": ["-p", f"output:={args.out}", "-p",
+                             f"config_files:=[{','.join(str(args.out / p.name) for p in args.params)}]"],
+    }
+    return {name: nodes[name] for name in ("bench_sim", "pwp_estimator", *CONTROLLER_NODES[args.controller],
+                                           "episode_recorder")}
+
+
+def results(controller: str, seeds: list[int], steps: int, contrast: list[list[float]]) -> dict:
+    """The ``scripts/evaluate.py`` result schema."""
+    table = np.array(contrast)
+    return {"controller": controller, "transport": "ros2", "seeds": seeds,
+            "steps": list(range(steps + 1)), "contrast": contrast,
+            "median": np.median(table, axis=0).tolist(), "q25": np.quantile(table, 0.25, axis=0).tolist(),
+            "q75": np.quantile(table, 0.75, axis=0).tolist()}
+
+
+def run(args: argparse.Namespace) -> dict:
+    """Start the nodes, run the episodes, return the results (nodes stopped on return)."""
+    steps = args.steps if args.steps is not None else load_wfsc_config(
+        next(p for p in args.params if p.name == "wfsc.yaml")).steps
+    args.out.mkdir(parents=True, exist_ok=True)
+    for path in args.params:
+        shutil.copy(path, args.out / path.name)
+    arguments = node_arguments(args, steps)
+    seeds = list(range(args.seed_start, args.seed_start + args.episodes))
+    record = {"argv": sys.argv, "domain_id": args.domain_id, "steps": steps, "seeds": seeds,
+              "nodes": arguments}
+    (args.out / "run.json").write_text(json.dumps(record, indent=1))
+    rclpy.init(domain_id=args.domain_id, signal_handler_options=SignalHandlerOptions.NO)
+    with ProcessGroup(ros_environment(args.domain_id), args.out / "logs") as group:
+        client = LoopClient(group)
+        try:
+            # The bench first: its start-up exposure must not start an episode in the others.
+            group.start("bench_sim", arguments.pop("bench_sim"))
+            client.wait_ready(["bench_sim"], args.timeout)
+            for name, ros_args in arguments.items():
+                group.start(name, ros_args)
+            client.wait_ready(arguments, args.timeout)
+            contrast = []
+            for seed in seeds:
+                contrast.append(client.run_episode(seed, steps, args.timeout))
+                print(f"seed {seed}: " + " ".join(f"{c:.3e}" for c in contrast[-1]), flush=True)
+        finally:
+            client.destroy_node()
+            rclpy.try_shutdown()
+    summary = results(args.controller, seeds, steps, contrast)
+    (args.out / "results.json").write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def _terminate(number: int, frame: object) -> None:
+    raise SystemExit(128 + number)
+
+
+def main(argv: list[str] | None = None) -> int:
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    signal.signal(signal.SIGTERM, _terminate)
+    signal.signal(signal.SIGINT, _terminate)
+    args = parse_args(argv)
+    try:
+        summary = run(args)
+    except (RuntimeError, TimeoutError) as error:
+        print(f"run_loop: {error}", file=sys.stderr)
+        return 1
+    print("median " + " ".join(f"{c:.3e}" for c in summary["median"]))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
