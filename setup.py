@@ -20,6 +20,8 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+        (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
+        (f"share/{PACKAGE}/msg_docs", glob("msg_docs/*.md")),
     ],
     install_requires=["setuptools"],
     extras_require={"test": ["pytest"]},
@@ -28,5 +30,8 @@ setup(
     maintainer_email="darkhole-ros@example.org",
     description="PWP+EFC and RL dark-hole control of a coronagraphic testbed over ROS 2",
     license="BSD-3-Clause",
-    entry_points={"console_scripts": []},
+    entry_points={"console_scripts": [
+        f"{node} = {PACKAGE}.nodes.{node}:main"
+        for node in ("bench_sim", "pwp_estimator", "efc_controller", "rl_policy", "episode_recorder")
+    ]},
 )

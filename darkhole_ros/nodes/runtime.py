@@ -8,6 +8,7 @@ from collections.abc import Callable
 
 import rclpy
 from builtin_interfaces.msg import Time
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
@@ -30,7 +31,8 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except ValueError as error:  # a configuration the core rejects
+    except (ValueError, InvalidParameterTypeException, InvalidParameterValueException) as error:
+        # a configuration the core or a parameter descriptor rejects
         print(f"[ERROR] {error}", file=sys.stderr, flush=True)
         status = 1
     finally:

@@ -1,0 +1,63 @@
+"""Helpers of the ROS integration tests (``test_ros_*.py``): one DDS domain per test,
+loopback-only discovery, nodes as subprocesses that never outlive the test."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PARAMS = [str(ROOT / "config" / "bench.yaml"), str(ROOT / "config" / "wfsc.yaml")]
+
+
+def params_args(*overrides: str) -> list[str]:
+    """``--params-file`` for the shipped configuration, then ``-p`` overrides."""
+    args = [a for path in PARAMS for a in ("--params-file", path)]
+    for override in overrides:
+        args += ["-p", override]
+    return args
+
+
+def domain_processes(domain_id: int) -> list[int]:
+    """Pids of live darkhole_ros node processes in ``domain_id`` (read from /proc)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            command = (entry / "cmdline").read_bytes()
+            environ = (entry / "environ").read_bytes().split(b"\0")
+            state = (entry / "stat").read_text().split(") ")[1][0]
+        except OSError:
+            continue
+        if b"darkhole_ros.nodes." in command and f"ROS_DOMAIN_ID={domain_id}".encode() in environ \
+                and state != "Z":
+            found.append(int(entry.name))
+    return found
+
+
+@pytest.fixture
+def ros(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator:
+    """``(group, client)`` in the domain given by ``@pytest.mark.parametrize('ros', [id], indirect=True)``.
+
+    The test process joins the domain with a :class:`LoopClient`; every node started
+    with ``group.start`` is stopped (SIGINT, then SIGKILL) at teardown.
+    """
+    import rclpy
+
+    from darkhole_ros.nodes.experiment import LoopClient, ProcessGroup, ros_environment
+
+    domain_id = request.param
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    rclpy.init(domain_id=domain_id)
+    group = ProcessGroup(ros_environment(domain_id), tmp_path / "logs")
+    client = LoopClient(group, name="test_client")
+    try:
+        yield group, client
+    finally:
+        group.stop()
+        client.destroy_node()
+        rclpy.shutdown()
