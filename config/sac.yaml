@@ -2,7 +2,7 @@
 # environment id, SB3 SAC keyword arguments plus n_timesteps and policy), with this
 # project's training extras in their own sections. Read by scripts/train.py.
 DarkHole-v0:
-  n_timesteps: 100000             # SAC fine-tuning interactions after the warm start
+  n_timesteps: 30000              # SAC fine-tuning interactions after the warm start
   policy: MlpPolicy
   learning_rate: 1.0e-4
   buffer_size: 50000              # x 2944 float32 observations: 0.6 GB with the option below
@@ -11,7 +11,7 @@ DarkHole-v0:
     # Required by optimize_memory_usage; the 5th step ends the task, so it is terminal anyway.
     handle_timeout_termination: false
   batch_size: 256
-  learning_starts: 2000           # filled by the warm-started policy (plus its SAC noise)
+  learning_starts: 1000           # uniform random actions before (SB3), teaching the critic
   gamma: 0.95                     # 5-step episodes
   tau: 0.005
   train_freq: 1
@@ -22,16 +22,18 @@ DarkHole-v0:
     log_std_init: -3.0            # pre-tanh std 0.05 action units at the start
     share_features_extractor: true
     features_extractor_class: LinearFeatures
-    features_extractor_kwargs: {features_dim: 64}
+    features_extractor_kwargs: {features_dim: 128}
   # --- darkhole_ros extras (not SAC arguments) ---
   behaviour_cloning:
     episodes: 4000                # labelled episodes of 5 steps (20000 interactions)
-    epochs: 40
+    epochs: 150
     batch_size: 256
     learning_rate: 1.0e-3
+    loss: contrast                # contrast: |G e|^2 / |G a*|^2 (rl/bc.py contrast_metric) | mse
+    excess_floor: 1.0             # contrast loss denominators floored at this x their median
   training:
     n_envs: 1
     actor_warmup_steps: 5000      # critic-only updates after learning_starts (actor frozen)
-    eval_freq: 5000               # interactions between evaluations
+    eval_freq: 2500               # interactions between evaluations
     eval_seeds: 20                # held-out seeds 0..N-1 (training draws others)
-    checkpoint_freq: 5000         # interactions between resumable checkpoints
+    checkpoint_freq: 2500         # interactions between resumable checkpoints

@@ -31,9 +31,15 @@ from stable_baselines3.common.logger import configure  # noqa: E402
 
 from darkhole_ros.optics import config_from_dict, config_to_dict, load_config  # noqa: E402
 from darkhole_ros.rl import DarkHoleEnv, load_rl_config, make_vec_env, rl_config_from_dict  # noqa: E402
-from darkhole_ros.rl.bc import behaviour_clone, collect_dataset  # noqa: E402
-from darkhole_ros.rl.policy import attach_metadata  # noqa: E402
-from darkhole_ros.rl.training import ActorWarmup, EvalCheckpoint, load_sac_config, make_sac  # noqa: E402
+from darkhole_ros.rl.bc import behaviour_clone, collect_dataset, contrast_metric  # noqa: E402
+from darkhole_ros.rl.policy import attach_metadata, standardise_inputs  # noqa: E402
+from darkhole_ros.rl.training import (  # noqa: E402
+    ActorWarmup,
+    EvalCheckpoint,
+    export_policy,
+    load_sac_config,
+    make_sac,
+)
 from darkhole_ros.wfsc import load_wfsc_config, wfsc_config_from_dict  # noqa: E402
 
 
@@ -52,6 +58,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         help="precomputed label files (.npz from collect_dataset) used instead")
     parser.add_argument("--eval-seeds", type=int, help="override training.eval_seeds")
     parser.add_argument("--eval-freq", type=int, help="override training.eval_freq and checkpoint_freq")
+    parser.add_argument("--collect", type=Path, metavar="NPZ",
+                        help="only collect behaviour-cloning labels into this file and exit")
+    parser.add_argument("--collect-episodes", type=int, default=1000)
+    parser.add_argument("--collect-steps", type=int, default=5, help="steps per labelled episode")
+    parser.add_argument("--export", type=Path, metavar="ZIP",
+                        help="after training, write the best model without optimizer state here")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--no-progress", action="store_true")
@@ -100,8 +112,12 @@ def warm_start(model: SAC, env: DarkHoleEnv, run: dict, args: argparse.Namespace
         dataset = collect_dataset(env, bc["episodes"], seed=run["seed"], progress=not args.no_progress)
     else:
         return
+    if bc["loss"] not in ("contrast", "mse"):
+        raise ValueError(f"behaviour_cloning.loss: must be contrast or mse, got {bc['loss']!r}")
+    metric = None if bc["loss"] == "mse" else contrast_metric(env, dataset["actions"], bc["excess_floor"])
+    standardise_inputs(model, dataset["observations"])
     losses = behaviour_clone(model, dataset, epochs=bc["epochs"], batch_size=bc["batch_size"],
-                             learning_rate=bc["learning_rate"], seed=run["seed"])
+                             learning_rate=bc["learning_rate"], metric=metric, seed=run["seed"])
     print(f"behaviour cloning: {len(dataset['actions'])} labels, train loss {losses['train'][-1]:.4g}, "
           f"validation loss {losses['validation'][-1]:.4g}", flush=True)
     run["record"]["bc_interactions"] = int(len(dataset["actions"]))
@@ -109,9 +125,22 @@ def warm_start(model: SAC, env: DarkHoleEnv, run: dict, args: argparse.Namespace
     run["record"]["bc_validation_losses"] = [round(v, 6) for v in losses["validation"]]
 
 
+def collect(args: argparse.Namespace) -> int:
+    """Label ``--collect-episodes`` episodes of ``--collect-steps`` steps into ``--collect``."""
+    rl = load_rl_config(args.rl_config).replace(episode_steps=args.collect_steps)
+    env = DarkHoleEnv(load_config(args.bench_config), load_wfsc_config(args.wfsc_config), rl)
+    dataset = collect_dataset(env, args.collect_episodes, seed=args.seed, progress=not args.no_progress)
+    args.collect.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(args.collect, **dataset)
+    print(f"{len(dataset['actions'])} labels -> {args.collect}", flush=True)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     torch.set_num_threads(args.threads)
+    if args.collect is not None:
+        return collect(args)
     run = resolve_run(args)
     bench, wfsc = config_from_dict(run["bench"]), wfsc_config_from_dict(run["wfsc"])
     rl, sac, training = rl_config_from_dict(run["rl"]), run["sac"], run["sac"]["training"]
@@ -155,6 +184,8 @@ def main(argv: list[str] | None = None) -> int:
         if callback.last_evaluation != model.num_timesteps:
             callback.evaluate()
         callback.checkpoint()
+    if args.export is not None:
+        export_policy(args.run_dir / "best_model.zip", args.export)
     print(json.dumps(run["record"]), flush=True)
     return 0
 

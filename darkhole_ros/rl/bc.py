@@ -19,11 +19,12 @@ from stable_baselines3 import SAC
 from tqdm import tqdm
 
 from darkhole_ros.optics import Bench
+from darkhole_ros.wfsc import dark_hole_jacobian
 
 from .env import DarkHoleEnv
 from .observation import action_from_increment
 
-__all__ = ["behaviour_clone", "collect_dataset", "optimal_increment"]
+__all__ = ["behaviour_clone", "collect_dataset", "contrast_metric", "optimal_increment"]
 
 
 def optimal_increment(bench: Bench, command: np.ndarray, iterations: int = 2,
@@ -66,23 +67,61 @@ def collect_dataset(env: DarkHoleEnv, episodes: int, seed: int = 0,
     return {"observations": np.array(observations, np.float32), "actions": np.array(actions, np.float32)}
 
 
+def contrast_metric(env: DarkHoleEnv, actions: np.ndarray,
+                    floor: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Per-sample weights and matrix of the behaviour-cloning loss for target ``actions``.
+
+    The loss of an action error ``e`` is ``|G e|^2 / |G a*|^2`` with ``G`` the real-form
+    model Jacobian ``[Re; Im]`` of the dark hole and ``a*`` the target: to first order the
+    contrast the error leaves above the optimum, as a fraction of what PWP+EFC (action 0)
+    leaves. It weighs every step alike (the excess contrast spans 1e-8 to 1e-11 across an
+    episode) and, unlike the squared action error, ignores weak modes that hardly change
+    the contrast. Denominators are floored at ``floor`` times their median, so that samples
+    already at the optimum (whose small residual is mostly unpredictable) do not dominate.
+    """
+    jacobian = dark_hole_jacobian(env.pwp.model)
+    real = np.concatenate([jacobian.real, jacobian.imag])
+    matrix = real.T @ real
+    actions = np.asarray(actions, dtype=np.float64)
+    excess = np.einsum("ni,ij,nj->n", actions, matrix, actions)
+    return 1.0 / np.maximum(excess, floor * np.median(excess)), matrix
+
+
 def behaviour_clone(model: SAC, dataset: dict[str, np.ndarray], epochs: int = 30, batch_size: int = 256,
                     learning_rate: float = 1e-3, validation_fraction: float = 0.1,
+                    metric: tuple[np.ndarray, np.ndarray] | None = None,
                     seed: int = 0) -> dict[str, list[float]]:
     """Regress the actor's deterministic action ``tanh(mu(obs))`` onto the dataset's actions.
 
-    Trains the actor's features extractor, latent network and mean layer with Adam on the
-    mean squared error (learning rate decayed linearly to 0); the log-std layer is left as
-    is. A random ``validation_fraction`` of the samples is held out to report the fit.
+    Trains the actor's features extractor, latent network and mean layer with Adam
+    (learning rate decayed linearly to 0); the log-std layer is left as is. A random
+    ``validation_fraction`` of the samples is held out to report the fit.
+
+    Parameters
+    ----------
+    metric : tuple of ndarray, optional
+        ``(weights (N,), matrix (n_act, n_act))``: loss ``weights_i e_i^T matrix e_i`` of the
+        action error ``e_i`` (see :func:`contrast_metric`); mean squared error when omitted.
 
     Returns
     -------
     dict
-        ``train`` and ``validation`` mean squared errors after each epoch.
+        ``train`` and ``validation`` losses after each epoch.
     """
     observations = torch.as_tensor(dataset["observations"])
     targets = torch.as_tensor(dataset["actions"])
-    if len(observations) != len(targets) or len(observations) < 2:
+    n_act = targets.shape[1]
+    weights, matrix = (np.ones(len(targets)), np.eye(n_act)) if metric is None else metric
+    weights = torch.as_tensor(np.asarray(weights, np.float32))
+    eigenvalues, vectors = np.linalg.eigh(np.asarray(matrix, dtype=np.float64))
+    factor = torch.as_tensor((vectors * np.sqrt(np.clip(eigenvalues, 0.0, None))).astype(np.float32))
+    actor = model.actor
+
+    def loss_of(indices: torch.Tensor) -> torch.Tensor:
+        error = (actor(observations[indices], deterministic=True) - targets[indices]) @ factor
+        return torch.mean(weights[indices] * torch.sum(error**2, dim=1))
+
+    if len(observations) != len(targets) or len(observations) < 2 or len(weights) != len(targets):
         raise ValueError("dataset: needs as many observations as actions, at least 2")
     if not 0.0 <= validation_fraction < 1.0:
         raise ValueError(f"validation_fraction: must be in [0, 1), got {validation_fraction!r}")
@@ -90,7 +129,6 @@ def behaviour_clone(model: SAC, dataset: dict[str, np.ndarray], epochs: int = 30
     shuffled = torch.randperm(len(observations), generator=generator)
     n_validation = int(validation_fraction * len(shuffled))
     held_out, train = shuffled[:n_validation], shuffled[n_validation:]
-    actor = model.actor
     parameters = [p for name, p in actor.named_parameters() if not name.startswith("log_std")]
     optimiser = torch.optim.Adam(parameters, lr=learning_rate)
     schedule = torch.optim.lr_scheduler.LambdaLR(optimiser, lambda epoch: 1.0 - epoch / epochs)
@@ -100,7 +138,7 @@ def behaviour_clone(model: SAC, dataset: dict[str, np.ndarray], epochs: int = 30
         total = 0.0
         for start in range(0, len(order), batch_size):
             batch = order[start:start + batch_size]
-            loss = torch.mean((actor(observations[batch], deterministic=True) - targets[batch]) ** 2)
+            loss = loss_of(batch)
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()
@@ -109,6 +147,5 @@ def behaviour_clone(model: SAC, dataset: dict[str, np.ndarray], epochs: int = 30
         history["train"].append(total / len(order))
         if n_validation:
             with torch.no_grad():
-                error = actor(observations[held_out], deterministic=True) - targets[held_out]
-            history["validation"].append(float(torch.mean(error**2)))
+                history["validation"].append(float(loss_of(held_out)))
     return history

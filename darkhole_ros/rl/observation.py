@@ -103,3 +103,4 @@ def observation(science: np.ndarray, estimate: FieldEstimate, previous: FieldEst
     vector = np.concatenate([pixels / contrast, field.real, field.imag, change.real, change.imag,
                              efc_proposal / action_scale(efc_proposal, config), scalars])
     return np.clip(vector, -config.observation_clip, config.observation_clip).astype(np.float32)
+

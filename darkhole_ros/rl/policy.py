@@ -27,7 +27,7 @@ from .config import RLConfig, rl_config_from_dict
 from .observation import increment_from_action, observation
 
 __all__ = ["DEFAULT_POLICY", "LinearFeatures", "PolicyController", "actor_action", "attach_metadata",
-           "zero_init_actor_mean"]
+           "standardise_inputs", "zero_init_actor_mean"]
 
 DEFAULT_POLICY = "sac_policy.zip"
 _METADATA = "darkhole_ros_metadata"
@@ -37,16 +37,34 @@ class LinearFeatures(BaseFeaturesExtractor):
     """A learned linear projection of the observation to ``features_dim`` values.
 
     The dark-hole observation has ~3000 entries; projecting it once, shared by the actor
-    and the critics, keeps the saved SAC model (networks + Adam moments) under 10 MB, and
-    a linear first stage suits the close-to-linear map from field to correction.
+    and the critics, keeps the saved SAC model (networks + Adam moments) under 10 MB.
+
+    The input is first standardised per entry with fixed statistics (buffers, saved with
+    the model; identity until :func:`standardise_inputs` sets them): the entries are
+    heavy-tailed (speckles tens of times the mean), which otherwise stalls gradient descent.
     """
 
     def __init__(self, observation_space: gym.spaces.Box, features_dim: int = 64) -> None:
         super().__init__(observation_space, features_dim)
-        self.linear = torch.nn.Linear(int(np.prod(observation_space.shape)), features_dim)
+        size = int(np.prod(observation_space.shape))
+        self.linear = torch.nn.Linear(size, features_dim)
+        self.register_buffer("offset", torch.zeros(size))
+        self.register_buffer("scale", torch.ones(size))
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
-        return self.linear(observations)
+        return self.linear((observations - self.offset) / self.scale)
+
+
+def standardise_inputs(model: SAC, observations: np.ndarray) -> None:
+    """Set every :class:`LinearFeatures` of the model (actor, critics, targets) to standardise
+    with the mean and standard deviation (floored at 1e-3) of ``observations`` ``(N, obs)``."""
+    observations = np.asarray(observations, dtype=np.float64)
+    offset = torch.as_tensor(observations.mean(axis=0), dtype=torch.float32)
+    scale = torch.as_tensor(np.maximum(observations.std(axis=0), 1e-3), dtype=torch.float32)
+    for module in model.policy.modules():
+        if isinstance(module, LinearFeatures):
+            module.offset.copy_(offset)
+            module.scale.copy_(scale)
 
 
 def zero_init_actor_mean(model: SAC) -> None:

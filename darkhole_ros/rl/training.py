@@ -18,8 +18,8 @@ from stable_baselines3.common.vec_env import VecEnv
 from .env import ENV_ID, DarkHoleEnv
 from .policy import LinearFeatures, actor_action, zero_init_actor_mean
 
-__all__ = ["ActorWarmup", "EvalCheckpoint", "evaluate_contrast", "load_sac_config", "make_sac",
-           "score"]
+__all__ = ["ActorWarmup", "EvalCheckpoint", "evaluate_contrast", "export_policy", "load_sac_config",
+           "make_sac", "score"]
 
 _EXTRAS = ("behaviour_cloning", "training")
 _FEATURE_EXTRACTORS = {"LinearFeatures": LinearFeatures}
@@ -60,6 +60,19 @@ def make_sac(env: VecEnv | DarkHoleEnv, config: dict[str, Any], seed: int | None
                 device="cpu", verbose=0, **kwargs)
     zero_init_actor_mean(model)
     return model
+
+
+def export_policy(source: Path, destination: Path) -> None:
+    """Copy a saved SAC model without its optimizers' moments (half its size).
+
+    The result loads and acts like the source (networks, metadata) but a resumed training
+    would restart Adam; resume from the run's ``checkpoint.zip`` instead.
+    """
+    model = SAC.load(source, device="cpu")
+    for optimizer in (model.actor.optimizer, model.critic.optimizer):
+        optimizer.state.clear()
+    destination.parent.mkdir(parents=True, exist_ok=True)
+    model.save(destination)
 
 
 def evaluate_contrast(env: DarkHoleEnv, act: Callable[[np.ndarray], np.ndarray],
