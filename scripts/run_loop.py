@@ -91,11 +91,8 @@ def run(args: argparse.Namespace) -> dict:
         client = LoopClient(group)
         try:
             # The bench first: its start-up exposure must not start an episode in the others.
-            group.start("bench_sim", arguments.pop("bench_sim"))
-            client.wait_ready(["bench_sim"], args.timeout)
             for name, ros_args in arguments.items():
-                group.start(name, ros_args)
-            client.wait_ready(arguments, args.timeout)
+                client.start(name, ros_args, args.timeout)
             contrast = []
             for seed in seeds:
                 contrast.append(client.run_episode(seed, steps, args.timeout))

@@ -42,12 +42,11 @@ def command(client, publisher, values):
 @pytest.mark.parametrize("ros", [41], indirect=True)
 def test_bad_commands_are_rejected_and_strokes_clamped(ros):
     group, client = ros
-    bench = group.start("bench_sim", params_args())
-    controller = group.start("efc_controller", params_args())
+    bench = client.start("bench_sim", params_args())
+    controller = client.start("efc_controller", params_args())
     images, surfaces = listen(client, "camera/image", Image), listen(client, "dm/surface", JointState)
     saturation = listen(client, "dm/saturation", JointState)
     correction = client.create_publisher(JointState, "dm/correction", TOPICS["dm/correction"][1])
-    client.wait_ready(["bench_sim", "efc_controller"])
     client.wait_for(lambda: correction.get_subscription_count() > 0 and surfaces
                     and matched(client, "camera/image", "dm/saturation"), 30,
                     "bench surface")

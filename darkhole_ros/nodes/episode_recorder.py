@@ -33,6 +33,8 @@ def ros_type_name(message_type: type) -> str:
 class EpisodeRecorder(Node):
     """Records :data:`darkhole_ros.nodes.contract.TOPICS` into ``<output>/bag``."""
 
+    drain_on_shutdown = True
+
     def __init__(self) -> None:
         super().__init__("episode_recorder")
         output = declare_value(self, "output", "episode_bag", "folder that receives bag/, episodes.yaml "

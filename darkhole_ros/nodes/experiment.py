@@ -124,8 +124,8 @@ class ProcessGroup:
                                    f"its log:\n{process.output()[-2000:]}")
 
     def stop(self) -> None:
-        """Stop every node, last started first."""
-        for process in reversed(list(self.processes.values())):
+        """Stop every node in start order: start the recorder last and it records to the end."""
+        for process in self.processes.values():
             process.stop()
 
     def __enter__(self) -> ProcessGroup:
@@ -175,6 +175,16 @@ class LoopClient(Node):
         self.wait_for(lambda: all(self.subscribed(n, READY_TOPICS[n]) for n in nodes), timeout,
                       f"nodes {nodes}")
         self.wait_for(lambda: self._reset.get_subscription_count() > 0, timeout, "bench/reset subscriber")
+
+    def start(self, node: str, ros_args: Iterable[str] = (), timeout: float = 60.0) -> NodeProcess:
+        """Start ``node`` in :attr:`group` and wait until it is up.
+
+        Nodes are started one at a time: DDS participants created at the same instant can
+        pick the same participant id, and some pairs of them then never discover each other.
+        """
+        process = self.group.start(node, ros_args)
+        self.wait_ready([node], timeout)
+        return process
 
     def run_episode(self, seed: int, steps: int, timeout: float = 120.0) -> list[float]:
         """Reset the bench with ``seed`` and return the dark-hole contrast of steps 0..steps.

@@ -1,0 +1,116 @@
+"""The closed loop across processes: same contrasts as the in-process loop, a readable bag
+with every message in order and tied by stamps, and ``scripts/run_loop.py`` leaving no
+process behind."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from collections import Counter, defaultdict
+
+import numpy as np
+import pytest
+from conftest import ROOT, domain_processes
+from rosbags.rosbag2 import Reader
+from rosbags.typesys import Stores, get_typestore
+
+from darkhole_ros.optics import Bench, load_config
+from darkhole_ros.wfsc import load_wfsc_config, run_episode
+
+STEPS, SEEDS = 3, [4, 9]
+RUN_DOMAIN = 51
+
+
+def run_loop(out, domain_id, *extra, **kwargs):
+    command = [sys.executable, str(ROOT / "scripts" / "run_loop.py"), "--out", str(out),
+               "--domain-id", str(domain_id), *extra]
+    return subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            **kwargs)
+
+
+@pytest.fixture(scope="module")
+def efc_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ros_efc")
+    process = run_loop(out, RUN_DOMAIN, "--controller", "efc", "--episodes", str(len(SEEDS)), "--seed-start",
+                       str(SEEDS[0]), "--steps", str(STEPS), "--image-encoding", "64FC1", "--timeout", "60")
+    # seeds 4 and 5... the fixture uses consecutive seeds from --seed-start
+    output, _ = process.communicate(timeout=120)
+    assert process.returncode == 0, output
+    return out
+
+
+def test_ros_loop_matches_the_in_process_loop(efc_run):
+    results = json.loads((efc_run / "results.json").read_text())
+    assert results["controller"] == "efc" and results["steps"] == list(range(STEPS + 1))
+    bench = Bench(load_config("config/bench.yaml"))
+    for seed, contrast in zip(results["seeds"], results["contrast"], strict=True):
+        reference = run_episode(bench, "pwp", seed, STEPS, load_wfsc_config("config/wfsc.yaml")).contrast
+        np.testing.assert_allclose(contrast, reference, rtol=1e-6)
+    assert np.all(np.diff(results["median"]) < 0) and results["median"][-1] < 1e-9
+    np.testing.assert_allclose(results["median"], np.median(results["contrast"], axis=0))
+
+
+def read_bag(path):
+    typestore = get_typestore(Stores.ROS2_KILTED)
+    messages = defaultdict(list)
+    with Reader(path) as reader:
+        assert reader.connections[0].msgtype  # metadata.yaml complete
+        for connection, _, raw in reader.messages():
+            messages[connection.topic].append(typestore.deserialize_cdr(raw, connection.msgtype))
+    return messages
+
+
+def key(message):
+    return (message.header.stamp.sec, message.header.stamp.nanosec)
+
+
+def test_bag_holds_every_message_in_order_tied_by_stamps(efc_run):
+    bag = read_bag(efc_run / "bag")
+    episodes = len(SEEDS)
+    counts = Counter({topic: len(messages) for topic, messages in bag.items()})
+    assert counts["/bench/episode"] >= episodes  # plus the latched start-up marker
+    assert counts["/dm/probe"] == 4 * STEPS * episodes
+    assert counts["/dm/correction"] == counts["/efc/proposal"] == counts["/wfsc/estimate"] == STEPS * episodes
+    assert counts["/wfsc/step"] == (STEPS + 1) * episodes
+    images = bag["/camera/image"]
+    assert len(images) == 5 * STEPS * episodes + episodes  # 4 probes + 1 science per step, + final
+    stamps = [key(m) for m in images]
+    assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
+    # Each exposure has exactly one surface with its stamp; each command names its state.
+    surfaces = {key(m) for m in bag["/dm/surface"]}
+    assert set(stamps) <= surfaces
+    commands = [key(m) for m in bag["/dm/probe"] + bag["/dm/correction"]]
+    assert set(commands) <= set(stamps)
+    science = {key(m) for m in bag["/wfsc/step"]}
+    assert science <= set(stamps) and {key(m) for m in bag["/wfsc/estimate"]} <= science
+    assert (efc_run / "episodes.yaml").exists() and (efc_run / "bench.yaml").exists()
+    assert (efc_run / "run.json").exists()
+
+
+def test_run_loop_left_no_process(efc_run):
+    assert domain_processes(RUN_DOMAIN) == []
+
+
+def test_run_loop_stops_everything_when_a_node_dies(tmp_path):
+    process = run_loop(tmp_path / "out", 52, "--controller", "rl", "--policy", str(tmp_path / "missing.zip"),
+                       "--timeout", "60")
+    output, _ = process.communicate(timeout=120)
+    assert process.returncode == 1
+    assert "rl_policy exited with status 1" in output and "no such file" in output
+    assert domain_processes(52) == []
+
+
+def test_killed_run_loop_takes_its_nodes_with_it(tmp_path):
+    process = run_loop(tmp_path / "out", 53, "--episodes", "50", "--timeout", "60")
+    for line in process.stdout:  # the first episode proves that every node is up
+        if line.startswith("seed 0:"):
+            break
+    assert len(domain_processes(53)) == 4, line
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+    deadline_polls = 0
+    while domain_processes(53) and deadline_polls < 200:
+        deadline_polls += 1
+        subprocess.run(["sleep", "0.05"], check=True)
+    assert domain_processes(53) == []
