@@ -17,6 +17,7 @@ from darkhole_ros.wfsc import FieldEstimate
 
 from .contract import TOPICS, StampJoin, image_to_array, joint_state, reader_qos, record_values, stamp_key
 from .params import declare_value
+from .runtime import publish_when_matched
 
 __all__ = ["ControllerNode", "estimate_from_parts"]
 
@@ -85,7 +86,8 @@ class ControllerNode(Node):
             self.get_logger().error(f"step {step}: no increment: {error}")
             return
         if delta is not None and self.active:
-            self._correction.publish(joint_state(self.get_clock().now().to_msg(), [], command + delta))
+            message = joint_state(self.get_clock().now().to_msg(), [], command + delta)
+            publish_when_matched(self, self._correction, message)
 
     def increment(self, step: int, command: np.ndarray, estimate: FieldEstimate, parts: dict[str, Any],
                   stamp: Any) -> np.ndarray | None:

@@ -6,6 +6,7 @@ that dies nor a killed parent leaves a process behind.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -15,11 +16,13 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import rclpy
+from rclpy.client import Client
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt32
+from std_srvs.srv import Trigger
 
 from .contract import TOPICS, reader_qos, record_values
 
@@ -33,6 +36,14 @@ _EXEC_WITH_PARENT_DEATH_SIGNAL = (
 
 # node -> a subscription that exists once the node is up (checked in the ROS graph).
 RESET_RETRY = 3.0  # [s] see LoopClient.run_episode
+
+# topic -> nodes that publish it ("run_loop": the orchestrator, this module's LoopClient).
+PUBLISHED_BY = {
+    "dm/correction": ("efc_controller", "rl_policy"), "dm/probe": ("pwp_estimator",),
+    "bench/reset": ("run_loop",), "efc/proposal": ("efc_controller",),
+    **{topic: ("bench_sim",) for topic in ("dm/surface", "dm/saturation", "camera/image", "bench/episode")},
+    **{topic: ("pwp_estimator",) for topic in TOPICS if topic.startswith("wfsc/")},
+}
 
 READY_TOPICS = {"bench_sim": "bench/reset", "pwp_estimator": "camera/image",
                 "efc_controller": "wfsc/step", "rl_policy": "efc/proposal", "episode_recorder": "dm/probe"}
@@ -184,7 +195,34 @@ class LoopClient(Node):
         """
         process = self.group.start(node, ros_args)
         self.wait_ready([node], timeout)
+        self.wait_matched(timeout)
         return process
+
+    def wait_matched(self, timeout: float = 60.0) -> None:
+        """Wait until every started node's subscriptions are matched with every started
+        publisher of their topic (asked through each node's ``~/ready`` service)."""
+        started = {"run_loop", *self.group.processes}
+        for node in self.group.processes:
+            client = self.create_client(Trigger, f"{node}/ready")
+            try:
+                self.wait_for(lambda c=client: self._inputs_matched(c, started), timeout,
+                              f"{node} to see all its publishers")
+            finally:
+                self.destroy_client(client)
+
+    def _inputs_matched(self, client: Client, started: set[str]) -> bool:
+        if not client.service_is_ready():
+            return False
+        future = client.call_async(Trigger.Request())
+        try:
+            # A node killed a moment ago still advertises its service until its lease ends.
+            self.wait_for(future.done, 2.0, "a ~/ready answer")
+        except TimeoutError:
+            client.remove_pending_request(future)
+            return False
+        counts = json.loads(future.result().message)
+        return all(count >= len(started.intersection(PUBLISHED_BY.get(topic, ())))
+                   for topic, count in counts.items())
 
     def run_episode(self, seed: int, steps: int, timeout: float = 120.0) -> list[float]:
         """Reset the bench with ``seed`` and return the dark-hole contrast of steps 0..steps.

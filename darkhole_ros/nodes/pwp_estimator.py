@@ -25,7 +25,7 @@ from .contract import (
     stamp_key,
 )
 from .params import bench_config, wfsc_config
-from .runtime import run_node
+from .runtime import publish_when_matched, run_node
 
 __all__ = ["PwpEstimator", "main"]
 
@@ -99,7 +99,7 @@ class PwpEstimator(Node):
             probe = self._pwp.probe_commands[len(self._probes)]
             request = self.get_clock().now().to_msg()
             self._waiting = stamp_key(request)
-            self._pubs["dm/probe"].publish(joint_state(request, [], probe))
+            publish_when_matched(self, self._pubs["dm/probe"], joint_state(request, [], probe))
             return
         self._waiting = None
         try:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import sys
@@ -12,9 +13,11 @@ from builtin_interfaces.msg import Time
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.publisher import Publisher
 from rclpy.signals import SignalHandlerOptions
+from std_srvs.srv import Trigger
 
-__all__ = ["run_node", "later_stamp"]
+__all__ = ["run_node", "later_stamp", "publish_when_matched", "add_ready_service"]
 
 _DRAIN_ROUNDS = 10  # spins of 20 ms after a stop signal for nodes with ``drain_on_shutdown``
 
@@ -37,6 +40,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     status = 0
     try:
         node = factory()
+        add_ready_service(node)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         while not stop:
@@ -57,6 +61,18 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     return status
 
 
+def add_ready_service(node: Node) -> None:
+    """``~/ready`` (std_srvs/Trigger): the message is JSON ``{topic: matched publishers}``
+    of the node's subscriptions, so that an orchestrator can wait until every node sees
+    its inputs (discovery completes pair by pair, sometimes seconds apart)."""
+    def ready(request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        counts = {s.topic_name.lstrip("/"): s.get_publisher_count() for s in node.subscriptions}
+        response.success, response.message = True, json.dumps(counts)
+        return response
+
+    node.create_service(Trigger, "~/ready", ready)
+
+
 def later_stamp(candidate: Time, previous: Time, now: Time) -> Time:
     """``candidate`` when set and later than ``previous``, else the later of ``now`` and
     ``previous`` + 1 ns: DM-state stamps are unique and increasing."""
@@ -67,3 +83,22 @@ def later_stamp(candidate: Time, previous: Time, now: Time) -> Time:
         return candidate
     value = max(ns(now), ns(previous) + 1)
     return Time(sec=value // 1_000_000_000, nanosec=value % 1_000_000_000)
+
+
+def publish_when_matched(node: Node, publisher: Publisher, message: object, period: float = 0.01) -> None:
+    """Publish ``message`` now if ``publisher`` has a matched subscriber, else as soon as it has.
+
+    A volatile command sent before discovery has matched the bench would be lost and the
+    loop would wait forever for its exposure; waiting for the match costs nothing after it.
+    """
+    if publisher.get_subscription_count() > 0:
+        publisher.publish(message)
+        return
+
+    def retry() -> None:
+        if publisher.get_subscription_count() > 0:
+            timer.cancel()
+            node.destroy_timer(timer)
+            publisher.publish(message)
+
+    timer = node.create_timer(period, retry)
