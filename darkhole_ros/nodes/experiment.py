@@ -52,6 +52,10 @@ READY_TOPICS = {"bench_sim": "bench/reset", "pwp_estimator": "camera/image",
 def ros_environment(domain_id: int | None = None) -> dict[str, str]:
     """Environment of a ROS process of this project: loopback-only DDS, optional domain."""
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    # Several node processes share the cores: BLAS worker threads spinning in each of them
+    # cost far more latency than the small per-node matrix products gain.
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        env.setdefault(name, "1")
     env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
     if domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(domain_id)

@@ -69,14 +69,15 @@ class PwpEstimator(Node):
         except ValueError as error:
             self.get_logger().error(f"camera/image: image dropped: {error}")
             return
-        self._join.add("image", stamp_key(message.header.stamp), (message, image))
-
-    def _on_state(self, key: tuple[int, int], parts: dict) -> None:
-        (message, image), surface = parts["image"], parts["surface"]
-        if key == self._waiting:
+        key = stamp_key(message.header.stamp)
+        if key == self._waiting:  # a probe reply needs no surface: its state is known
             self._probes.append(image)
             self._next_probe()
             return
+        self._join.add("image", key, (message, image))
+
+    def _on_state(self, key: tuple[int, int], parts: dict) -> None:
+        (message, image), surface = parts["image"], parts["surface"]
         if self._waiting is not None:
             self.get_logger().warning("probe sequence interrupted by a new DM state; restarting it")
         self._step = 0 if key in self._episodes else self._step + 1
