@@ -78,6 +78,8 @@ def run(args: argparse.Namespace) -> dict:
     """Start the nodes, run the episodes, return the results (nodes stopped on return)."""
     steps = args.steps if args.steps is not None else load_wfsc_config(
         next(p for p in args.params if p.name == "wfsc.yaml")).steps
+    if (args.out / "bag").exists():
+        raise RuntimeError(f"{args.out / 'bag'} exists: give a new --out (a bag is never overwritten)")
     args.out.mkdir(parents=True, exist_ok=True)
     for path in args.params:
         shutil.copy(path, args.out / path.name)
