@@ -34,6 +34,7 @@ DarkHole-v0:
   training:
     n_envs: 1
     actor_warmup_steps: 5000      # critic-only updates after learning_starts (actor frozen)
+    actor_learning_rate_factor: 0.01  # actor lr = this x learning_rate (rl/training.py FineTuneSAC)
     eval_freq: 2500               # interactions between evaluations
     eval_seeds: 20                # held-out seeds 0..N-1 (training draws others)
     checkpoint_freq: 2500         # interactions between resumable checkpoints

@@ -36,6 +36,7 @@ from darkhole_ros.rl.policy import attach_metadata, standardise_inputs  # noqa: 
 from darkhole_ros.rl.training import (  # noqa: E402
     ActorWarmup,
     EvalCheckpoint,
+    FineTuneSAC,
     export_policy,
     load_sac_config,
     make_sac,
@@ -162,9 +163,13 @@ def main(argv: list[str] | None = None) -> int:
         warm_start(model, DarkHoleEnv(bench, wfsc, rl), run, args)
         session_start = time.time()
     else:
-        model = SAC.load(checkpoint, env=env, device="cpu")
-        model.load_replay_buffer(args.run_dir / "checkpoint_replay_buffer.pkl")
-        print(f"resumed at {model.num_timesteps} SAC interactions", flush=True)
+        model = FineTuneSAC.load(checkpoint, env=env, device="cpu")
+        model.actor_learning_rate_factor = float(training.get("actor_learning_rate_factor", 1.0))
+        buffer = args.run_dir / "checkpoint_replay_buffer.pkl"
+        if buffer.is_file():
+            model.load_replay_buffer(buffer)
+        print(f"resumed at {model.num_timesteps} SAC interactions "
+              f"({'with' if buffer.is_file() else 'without'} replay buffer)", flush=True)
     model.set_logger(configure(str(args.run_dir / "logs" / time.strftime("%Y%m%d-%H%M%S")), ["csv"]))
     callback = EvalCheckpoint(args.run_dir, eval_env, list(range(training["eval_seeds"])),
                               training["eval_freq"], training["checkpoint_freq"], on_save,

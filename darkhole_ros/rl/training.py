@@ -18,8 +18,8 @@ from stable_baselines3.common.vec_env import VecEnv
 from .env import ENV_ID, DarkHoleEnv
 from .policy import LinearFeatures, actor_action, zero_init_actor_mean
 
-__all__ = ["ActorWarmup", "EvalCheckpoint", "evaluate_contrast", "export_policy", "load_sac_config",
-           "make_sac", "score"]
+__all__ = ["ActorWarmup", "EvalCheckpoint", "FineTuneSAC", "evaluate_contrast", "export_policy",
+           "load_sac_config", "make_sac", "score"]
 
 _EXTRAS = ("behaviour_cloning", "training")
 _FEATURE_EXTRACTORS = {"LinearFeatures": LinearFeatures}
@@ -46,6 +46,22 @@ def load_sac_config(path: str | Path, env_id: str = ENV_ID) -> dict[str, Any]:
     return config
 
 
+class FineTuneSAC(SAC):
+    """SAC whose actor learns ``actor_learning_rate_factor`` times slower than its critic.
+
+    Measured here: with one learning rate, the first actor updates after the warm start
+    followed a critic that had not yet learnt the warm-started policy's values and undid
+    the cloned correction within ~1500 interactions (runs/sac_residual/eval.csv).
+    """
+
+    actor_learning_rate_factor: float = 1.0
+
+    def _update_learning_rate(self, optimizers: Any) -> None:
+        super()._update_learning_rate(optimizers)
+        for group in self.actor.optimizer.param_groups:
+            group["lr"] *= self.actor_learning_rate_factor
+
+
 def make_sac(env: VecEnv | DarkHoleEnv, config: dict[str, Any], seed: int | None = None) -> SAC:
     """SAC from the hyperparameters, its actor mean layer zeroed (action 0 = PWP+EFC)."""
     kwargs = {k: v for k, v in config.items() if k not in _EXTRAS + ("n_timesteps", "policy")}
@@ -56,8 +72,9 @@ def make_sac(env: VecEnv | DarkHoleEnv, config: dict[str, Any], seed: int | None
             raise ValueError(f"policy_kwargs.features_extractor_class: unknown {name!r}, "
                              f"expected one of {sorted(_FEATURE_EXTRACTORS)}")
         policy_kwargs["features_extractor_class"] = _FEATURE_EXTRACTORS[name]
-    model = SAC(config.get("policy", "MlpPolicy"), env, policy_kwargs=policy_kwargs, seed=seed,
-                device="cpu", verbose=0, **kwargs)
+    model = FineTuneSAC(config.get("policy", "MlpPolicy"), env, policy_kwargs=policy_kwargs, seed=seed,
+                        device="cpu", verbose=0, **kwargs)
+    model.actor_learning_rate_factor = float(config["training"].get("actor_learning_rate_factor", 1.0))
     zero_init_actor_mean(model)
     return model
 
