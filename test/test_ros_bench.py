@@ -15,11 +15,21 @@ from darkhole_ros.optics import load_config
 MAX_STROKE = load_config("config/bench.yaml").dm.max_stroke
 
 
+class Listener(list):
+    """Received messages of a topic (fills while the client spins)."""
+
+    def __init__(self, client, topic, message_type):
+        super().__init__()
+        self.subscription = client.create_subscription(message_type, topic, self.append, reader_qos(topic))
+
+    @property
+    def matched(self) -> bool:
+        """Whether this subscription is matched with a publisher (so none of its messages is lost)."""
+        return self.subscription.get_publisher_count() > 0
+
+
 def listen(client, topic, message_type):
-    """Received messages of ``topic`` (a list that fills while the client spins)."""
-    messages = []
-    client.create_subscription(message_type, topic, messages.append, reader_qos(topic))
-    return messages
+    return Listener(client, topic, message_type)
 
 
 def exposed(images, message):
@@ -27,9 +37,7 @@ def exposed(images, message):
     return any(stamp_key(i.header.stamp) == stamp_key(message.header.stamp) for i in images)
 
 
-def matched(client, *topics):
-    """Whether the client's subscriptions on ``topics`` are matched with a publisher."""
-    return all(client.count_publishers(topic) > 0 for topic in topics)
+
 
 
 def command(client, publisher, values):
@@ -48,11 +56,16 @@ def test_bad_commands_are_rejected_and_strokes_clamped(ros):
     saturation = listen(client, "dm/saturation", JointState)
     correction = client.create_publisher(JointState, "dm/correction", TOPICS["dm/correction"][1])
     client.wait_for(lambda: correction.get_subscription_count() > 0 and surfaces
-                    and matched(client, "camera/image", "dm/saturation"), 30,
+                    and images.matched and saturation.matched, 30,
                     "bench surface")
     good = np.full(62, 1e-9)
-    first = command(client, correction, good)
-    client.wait_for(lambda: exposed(images, first), 30, "exposure of the first command")
+    for _ in range(10):  # until the bench has matched our image subscription too
+        first = command(client, correction, good)
+        try:
+            client.wait_for(lambda command=first: exposed(images, command), 3, "first exposure")
+            break
+        except TimeoutError:
+            continue
     # Wrong length, NaN, wrong actuator names: logged, no exposure, DM unchanged.
     command(client, correction, good[:61])
     command(client, correction, np.where(np.arange(62) == 5, np.nan, good))
