@@ -11,7 +11,6 @@ checking every field's type against its annotation, so that a bad value raises a
 from __future__ import annotations
 
 import dataclasses
-import math
 import typing
 from collections.abc import Mapping
 from pathlib import Path
@@ -53,7 +52,8 @@ def _coerce(value: Any, annotation: Any, field: str) -> Any:
             raise ValueError(f"{field}: must be an integer, got {value!r}")
         return int(value)
     if annotation is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
+        # NaN passes here (it can mean "unset"); every range check in validate() rejects it.
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ValueError(f"{field}: must be a number, got {value!r}")
         return float(value)
     if annotation is str:

@@ -12,7 +12,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from darkhole_ros.optics.config import read_parameter_file
+from darkhole_ros.config_schema import build_section, read_parameter_file, replace_fields
 
 __all__ = ["FORMULATIONS", "RLConfig", "load_rl_config", "rl_config_from_dict"]
 
@@ -76,21 +76,7 @@ class RLConfig:
 
     def replace(self, **changes: Any) -> RLConfig:
         """Validated copy with some fields changed."""
-        return rl_config_from_dict({**dataclasses.asdict(self), **changes})
-
-
-def _coerce(value: Any, annotation: str, field: str) -> Any:
-    if annotation == "str":
-        if not isinstance(value, str):
-            raise ValueError(f"{field}: must be a string, got {value!r}")
-        return value
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f"{field}: must be a number, got {value!r}")
-    if annotation == "int":
-        if float(value) != int(value):
-            raise ValueError(f"{field}: must be an integer, got {value!r}")
-        return int(value)
-    return float(value)
+        return replace_fields(self, changes, "rl")
 
 
 def rl_config_from_dict(data: Mapping[str, Any]) -> RLConfig:
@@ -101,13 +87,7 @@ def rl_config_from_dict(data: Mapping[str, Any]) -> RLConfig:
     ValueError
         On an unknown field, a wrong type or an out-of-range value.
     """
-    if not isinstance(data, Mapping):
-        raise ValueError(f"rl: must be a mapping, got {data!r}")
-    fields = {f.name: str(f.type) for f in dataclasses.fields(RLConfig)}
-    unknown = sorted(set(data) - set(fields))
-    if unknown:
-        raise ValueError(f"rl.{unknown[0]}: unknown configuration field")
-    config = RLConfig(**{k: _coerce(v, fields[k], f"rl.{k}") for k, v in data.items()})
+    config = build_section(RLConfig, data, "rl")
     config.validate()
     return config
 
