@@ -41,13 +41,13 @@ def in_process_step(steps: int, repeats: int = 5) -> float:
     return best
 
 
-def ros_step(steps: int, domain_id: int, encoding: str) -> float:
+def ros_step(steps: int, domain_id: int) -> float:
     """Median seconds between consecutive step records of one ``steps``-step episode."""
     rclpy.init(domain_id=domain_id)
     with tempfile.TemporaryDirectory() as logs, ProcessGroup(ros_environment(domain_id), Path(logs)) as group:
         client = LoopClient(group, name="benchmark_ros")
         try:
-            client.start("bench_sim", [*PARAMS, "-p", f"image_encoding:={encoding}"])
+            client.start("bench_sim", PARAMS)
             client.start("pwp_estimator", [*PARAMS, "-p", f"wfsc.steps:={steps}"])
             client.start("efc_controller", PARAMS)
             client.run_episode(seed=0, steps=steps)
@@ -65,15 +65,14 @@ def main() -> None:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=40)
     parser.add_argument("--domain-id", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "0")))
-    parser.add_argument("--image-encoding", choices=("32FC1", "64FC1"), default="32FC1")
     args = parser.parse_args()
     threads = sorted({info["num_threads"] for info in threadpool_info()})
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"BLAS/OpenMP threads {threads}")
     local = in_process_step(args.steps)
-    remote = ros_step(args.steps, args.domain_id, args.image_encoding)
+    remote = ros_step(args.steps, args.domain_id)
     print(f"in-process step: {local * 1e3:.2f} ms")
-    print(f"ROS step ({args.image_encoding}, 5 exposures + estimate + command over DDS): "
+    print("ROS step (5 exposures + estimate + command over DDS): "
           f"{remote * 1e3:.2f} ms")
     print(f"ratio ROS / in-process: {remote / local:.1f}")
 

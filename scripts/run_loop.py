@@ -42,8 +42,6 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         default=[Path("config/bench.yaml"), Path("config/wfsc.yaml")],
                         help="ROS 2 parameter files given to every node")
     parser.add_argument("--policy", default="", help="SAC policy zip for --controller rl (default: shipped)")
-    parser.add_argument("--image-encoding", choices=("32FC1", "64FC1"), default="32FC1",
-                        help="camera/image encoding (64FC1: lossless, matches the in-process loop)")
     parser.add_argument("--domain-id", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "0")))
     parser.add_argument("--timeout", type=float, default=120.0, help="seconds per wait")
     return parser.parse_args(argv)
@@ -54,7 +52,7 @@ def node_arguments(args: argparse.Namespace, steps: int) -> dict[str, list[str]]
     files = [arg for path in args.params for arg in ("--params-file", str(args.out / path.name))]
     active = {"efc": args.controller == "efc", "rl": args.controller == "rl"}
     nodes = {
-        "bench_sim": [*files, "-p", f"image_encoding:={args.image_encoding}"],
+        "bench_sim": files,
         "pwp_estimator": [*files, "-p", f"wfsc.steps:={steps}"],
         "efc_controller": [*files, "-p", f"active:={str(active['efc']).lower()}"],
         "rl_policy": [*files, "-p", f"active:={str(active['rl']).lower()}", "-p", f"policy:={args.policy}"],

@@ -19,7 +19,6 @@ from darkhole_ros.rl.training import load_sac_config, make_sac
 from darkhole_ros.wfsc import WfscConfig, load_wfsc_config, run_episode
 
 STEPS = 3
-LOSSLESS = "image_encoding:=64FC1"
 
 
 def in_process(controller=None, seed=0):
@@ -46,7 +45,7 @@ def policy_file(tmp_path):
 @pytest.mark.parametrize("ros", [61], indirect=True)
 def test_switching_the_active_controller_between_episodes(ros, policy_file):
     _, client = ros
-    client.start("bench_sim", params_args(LOSSLESS))
+    client.start("bench_sim", params_args())
     client.start("pwp_estimator", params_args(f"wfsc.steps:={STEPS}"))
     client.start("efc_controller", params_args("active:=true"))
     client.start("rl_policy", params_args("active:=false", f"policy:={policy_file}"))

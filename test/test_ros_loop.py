@@ -33,7 +33,7 @@ def run_loop(out, domain_id, *extra, **kwargs):
 def efc_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("ros_efc")
     process = run_loop(out, RUN_DOMAIN, "--controller", "efc", "--episodes", str(len(SEEDS)), "--seed-start",
-                       str(SEEDS[0]), "--steps", str(STEPS), "--image-encoding", "64FC1", "--timeout", "60")
+                       str(SEEDS[0]), "--steps", str(STEPS), "--timeout", "60")
     # seeds 4 and 5... the fixture uses consecutive seeds from --seed-start
     output, _ = process.communicate(timeout=120)
     assert process.returncode == 0, output

@@ -83,8 +83,6 @@ class BenchSim(LifecycleNode):
         super().__init__("bench_sim")
         autostart = declare_value(self, "autostart", True, "configure and activate at start-up")
         declare_value(self, "seed", 0, "aberration seed of the reset at activation", (0, 2**31 - 1))
-        self._encoding = declare_value(self, "image_encoding", "32FC1",
-                                       "camera/image encoding: 32FC1 | 64FC1 (lossless)")
         self._bench: Bench | None = None
         self._stamp = Time()
         self._pubs: dict = {}
@@ -98,8 +96,6 @@ class BenchSim(LifecycleNode):
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         try:
             config = bench_config(self) if self._bench is None else self._bench.config
-            if self._encoding not in ("32FC1", "64FC1"):
-                raise ValueError(f"image_encoding: must be 32FC1 or 64FC1, got {self._encoding!r}")
         except ValueError as error:
             self.get_logger().error(f"configuration rejected: {error}")
             return TransitionCallbackReturn.FAILURE
@@ -116,7 +112,7 @@ class BenchSim(LifecycleNode):
         self._subs.append(self.create_subscription(UInt32, "bench/reset", self._on_reset,
                                                             reader_qos("bench/reset")))
         self.get_logger().info(f"configured: {self._bench.n_actuators} actuators, stroke limit "
-                               f"{config.dm.max_stroke:.3g} m, snr {config.noise.snr}, {self._encoding}")
+                               f"{config.dm.max_stroke:.3g} m, snr {config.noise.snr}")
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -180,7 +176,7 @@ class BenchSim(LifecycleNode):
                 joint_state(self._stamp, [self._names[i] for i in saturated], total[saturated]))
         self._pubs["dm/surface"].publish(joint_state(self._stamp, self._names, surface))
         image = self._bench.image(surface)
-        self._pubs["camera/image"].publish(array_to_image(image, self._stamp, self._encoding))
+        self._pubs["camera/image"].publish(array_to_image(image, self._stamp, "32FC1"))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -225,14 +225,18 @@ class Bench:
 
     # ---------------------------------------------------------------- imaging
     def image(self, command: np.ndarray) -> np.ndarray:
-        """Detector image [contrast] at ``command``, with photon noise when configured."""
+        """Detector frame [contrast] at ``command``, with photon noise when configured.
+
+        Frames are float32, the camera's format (``32FC1`` on ROS), so an image carried
+        over a topic is bit-identical to the one the in-process loop uses.
+        """
         intensity = np.abs(self.field(command)).astype(np.float64) ** 2
-        return self._noise.apply(intensity, self._noise_rng)
+        return self._noise.apply(intensity, self._noise_rng).astype(np.float32)
 
     def images(self, commands: np.ndarray, entrance_phases: np.ndarray | None = None) -> np.ndarray:
-        """Batched :meth:`image` (noise drawn independently for each image)."""
+        """Batched :meth:`image` (noise drawn independently for each frame)."""
         intensity = np.abs(self.fields(commands, entrance_phases)).astype(np.float64) ** 2
-        return self._noise.apply(intensity, self._noise_rng)
+        return self._noise.apply(intensity, self._noise_rng).astype(np.float32)
 
     def contrast(self, image: np.ndarray) -> float | np.ndarray:
         """Dark-hole mean of an image ``(m, m)`` or of a stack ``(..., m, m)``."""
