@@ -18,7 +18,12 @@ $(STAMP): requirements.txt setup.py
 	$(BIN)/pip install --no-deps -e .
 	touch $(STAMP)
 
+# One PWP+EFC episode through ROS 2 (bench, estimator, controller, recorder as separate
+# processes): contrast per step printed, bag + results.json + figure in results/demo.
 demo: $(STAMP)
+	rm -rf results/demo
+	$(BIN)/python scripts/run_loop.py --controller efc --episodes 1 --seed-start 0 --out results/demo
+	$(BIN)/python scripts/evaluate.py --compare results/demo/results.json --plot results/demo/contrast.png
 	$(BIN)/python scripts/demo.py --out results/demo
 
 test: $(STAMP)
@@ -27,6 +32,8 @@ test: $(STAMP)
 
 benchmark: $(STAMP)
 	$(BIN)/python scripts/benchmark_optics.py
+	$(BIN)/python scripts/benchmark_wfsc.py
+	$(BIN)/python scripts/benchmark_ros.py
 
 clean:
 	rm -rf $(VENV) results build install log
