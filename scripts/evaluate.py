@@ -196,8 +196,8 @@ def plot_state(bench: Bench, record: EpisodeRecord, path: Path) -> None:
         ax.set_xticks([])
         ax.set_yticks([])
         figure.colorbar(image, ax=ax, fraction=0.046)
-    figure.suptitle(f"seed {record.seed}, {record.estimator}: contrast {record.contrast[0]:.2e} -> "
-                    f"{record.contrast[-1]:.2e}", fontsize=10)
+    figure.suptitle(f"seed {record.seed}, {record.controller} ({record.estimator}): contrast "
+                    f"{record.contrast[0]:.2e} -> {record.contrast[-1]:.2e}", fontsize=10)
     figure.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path, dpi=90)
@@ -211,6 +211,7 @@ def save_fits(bench: Bench, record: EpisodeRecord, path: Path) -> None:
     primary = fits.PrimaryHDU(record.science_images[-1].astype(np.float64))
     primary.header["SEED"] = record.seed
     primary.header["ESTIMAT"] = record.estimator
+    primary.header["CONTROL"] = record.controller
     primary.header["CONTR0"] = (float(record.contrast[0]), "initial dark-hole contrast")
     primary.header["CONTRN"] = (float(record.contrast[-1]), "final dark-hole contrast")
     primary.header["BUNIT"] = "contrast"

@@ -136,6 +136,5 @@ def test_vectorised_env_steps_several_copies():
 def test_behaviour_cloning_label_digs_far_deeper_than_one_efc_step(env):
     env.reset(seed=4)
     label = optimal_increment(env.bench, env.command)
-    from darkhole_ros.rl import true_contrast
-    efc_contrast = true_contrast(env.bench, env.command + env.efc_proposal)
-    assert true_contrast(env.bench, env.command + label) < efc_contrast / 10
+    efc_contrast = env.bench.noiseless_contrast(env.command + env.efc_proposal)
+    assert env.bench.noiseless_contrast(env.command + label) < efc_contrast / 10

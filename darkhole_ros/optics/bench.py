@@ -117,7 +117,11 @@ class Bench:
 
         ``C(t)`` is the noiseless dark-hole contrast, which only a simulator knows.
         """
-        self._noise.adapt(self.contrast(np.abs(self.field(command)) ** 2))
+        self._noise.adapt(self.noiseless_contrast(command))
+
+    def noiseless_contrast(self, command: np.ndarray) -> float:
+        """True dark-hole mean contrast at ``command`` (no photon noise, float64)."""
+        return self.contrast(np.abs(self.field(command)).astype(np.float64) ** 2)
 
     # ------------------------------------------------------------ propagation
     def pupil_field(self, commands: np.ndarray, entrance_phase: np.ndarray | None = None) -> np.ndarray:

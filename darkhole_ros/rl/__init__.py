@@ -9,7 +9,7 @@
 import gymnasium
 
 from .config import FORMULATIONS, RLConfig, load_rl_config, rl_config_from_dict
-from .env import ENV_ID, DarkHoleEnv, make_vec_env, reward, true_contrast
+from .env import ENV_ID, DarkHoleEnv, make_vec_env, reward
 from .observation import action_from_increment, increment_from_action, observation
 from .policy import PolicyController
 
@@ -29,5 +29,4 @@ __all__ = [
     "observation",
     "reward",
     "rl_config_from_dict",
-    "true_contrast",
 ]

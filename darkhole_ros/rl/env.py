@@ -36,7 +36,7 @@ from darkhole_ros.wfsc import FieldEstimate, WfscConfig, controllers_for
 from .config import RLConfig
 from .observation import increment_from_action, observation, observation_size
 
-__all__ = ["DarkHoleEnv", "ENV_ID", "make_vec_env", "reward", "true_contrast"]
+__all__ = ["DarkHoleEnv", "ENV_ID", "make_vec_env", "reward"]
 
 ENV_ID = "DarkHole-v0"
 
@@ -44,11 +44,6 @@ ENV_ID = "DarkHole-v0"
 def reward(previous_contrast: float, contrast: float) -> float:
     """Paper's reward ``-log10(C_t) * log10(C_{t-1} / C_t)``."""
     return float(-np.log10(contrast) * np.log10(previous_contrast / contrast))
-
-
-def true_contrast(bench: Bench, command: np.ndarray) -> float:
-    """Noiseless dark-hole mean contrast of the bench at ``command``."""
-    return bench.contrast(np.abs(bench.field(command)).astype(np.float64) ** 2)
 
 
 def episode_bench_config(bench_config: BenchConfig, rl_config: RLConfig) -> BenchConfig:
@@ -114,7 +109,7 @@ class DarkHoleEnv(gym.Env):
         self.command = np.zeros(self.bench.n_actuators)
         self._step = 0
         self._estimate = None
-        self.contrast = self.initial_contrast = true_contrast(self.bench, self.command)
+        self.contrast = self.initial_contrast = self.bench.noiseless_contrast(self.command)
         return self._measure(), self._info()
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -133,7 +128,7 @@ class DarkHoleEnv(gym.Env):
         self.command = self.command + increment
         self.bench.adapt_exposure(self.command)
         self._step += 1
-        previous, self.contrast = self.contrast, true_contrast(self.bench, self.command)
+        previous, self.contrast = self.contrast, self.bench.noiseless_contrast(self.command)
         obs = self._measure()
         terminated = self.contrast > self.rl_config.divergence_factor * self.initial_contrast
         truncated = self._step >= self.rl_config.episode_steps

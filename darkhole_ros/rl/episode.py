@@ -7,12 +7,9 @@ science image, the PWP estimate and the EFC proposal of the step.
 
 from __future__ import annotations
 
-import numpy as np
-
 from darkhole_ros.optics import Bench
-from darkhole_ros.wfsc import EpisodeRecord, WfscConfig, controllers_for
+from darkhole_ros.wfsc import EpisodeRecord, WfscConfig, run_episode
 
-from .env import true_contrast
 from .policy import PolicyController
 
 __all__ = ["PolicyEpisodes", "run_policy_episode"]
@@ -25,37 +22,11 @@ def run_policy_episode(bench: Bench, controller: PolicyController, seed: int, st
     Returns
     -------
     EpisodeRecord
-        ``estimator`` is ``"rl"``; ``increments`` are the policy's.
+        ``controller`` is ``"rl"``; ``increments`` are the policy's.
     """
-    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:
-        raise ValueError(f"steps: must be a non-negative integer, got {steps!r}")
-    pwp, efc = controllers_for(bench.config, config)
-    bench.reset(seed=seed)
     controller.reset()
-    command = np.zeros(bench.n_actuators)
-    commands, increments, estimates, images = [command], [], [], []
-
-    def measure(command: np.ndarray):
-        probes = np.stack([bench.image(command + probe) for probe in pwp.probe_commands])
-        return pwp.estimate(probes, command)
-
-    for step in range(steps):
-        images.append(bench.image(command))
-        estimate = measure(command)
-        increment = controller.increment(images[-1], estimate, efc.correction(estimate, command, step))
-        command = command + increment
-        bench.adapt_exposure(command)
-        estimates.append(estimate)
-        increments.append(increment)
-        commands.append(command)
-    images.append(bench.image(command))
-    last = measure(command) if final_estimate else None
-    return EpisodeRecord(
-        seed=seed, estimator="rl", contrast=np.array([true_contrast(bench, u) for u in commands]),
-        measured_contrast=np.asarray(bench.contrast(np.array(images)), dtype=np.float64),
-        science_images=np.array(images), estimates=estimates, commands=np.array(commands),
-        increments=np.array(increments).reshape(steps, bench.n_actuators),
-        entrance_phase=bench.entrance_phase.copy(), final_estimate=last)
+    return run_episode(bench, "pwp", seed, steps, config, final_estimate=final_estimate,
+                       policy=controller.increment, controller="rl")
 
 
 class PolicyEpisodes:

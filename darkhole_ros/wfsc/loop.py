@@ -10,7 +10,8 @@ included, because the noise generator advances once per ``bench.image`` call):
    ``+p1, -p1, +p2, -p2``); skipped by the perfect estimator, which reads
    ``bench.field(u_t)`` instead and draws no noise
 3. ``estimate_t = estimator.estimate(...)``
-4. ``delta_t = efc.correction(estimate_t, u_t, t)``; ``u_{t+1} = u_t + delta_t``
+4. ``delta_t = efc.correction(estimate_t, u_t, t)`` (or, with a ``policy``,
+   ``policy(science_t, estimate_t, efc.correction(...))``); ``u_{t+1} = u_t + delta_t``
 5. ``bench.adapt_exposure(u_{t+1})``
 
 After the last step one more ``science_N = bench.image(u_N)`` gives ``contrast[N]``.
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from collections.abc import Callable
 
 import numpy as np
 
@@ -34,6 +36,8 @@ __all__ = ["EpisodeRecord", "run_episode", "synthetic_model", "controllers_for",
 
 ESTIMATORS = ("pwp", "perfect")
 
+Policy = Callable[[np.ndarray, FieldEstimate, np.ndarray], np.ndarray]
+
 
 @dataclasses.dataclass
 class EpisodeRecord:
@@ -43,6 +47,9 @@ class EpisodeRecord:
     ----------
     seed : int
     estimator : str
+        ``pwp`` or ``perfect``.
+    controller : str
+        ``efc``, or the name of the policy that chose the increments.
     contrast : ndarray
         ``(N+1,)`` noiseless true dark-hole contrast at ``u_t`` (step 0: uncorrected).
     measured_contrast : ndarray
@@ -54,7 +61,7 @@ class EpisodeRecord:
     commands : ndarray
         ``(N+1, n_act)`` DM correction states [m].
     increments : ndarray
-        ``(N, n_act)`` EFC increments [m].
+        ``(N, n_act)`` applied increments [m].
     entrance_phase : ndarray
         ``(n, n)`` static aberration of the episode [rad].
     final_estimate : FieldEstimate or None
@@ -71,6 +78,7 @@ class EpisodeRecord:
     increments: np.ndarray
     entrance_phase: np.ndarray
     final_estimate: FieldEstimate | None = None
+    controller: str = "efc"
 
 
 @functools.lru_cache(maxsize=4)
@@ -86,10 +94,6 @@ def controllers_for(bench_config: BenchConfig, config: WfscConfig) -> tuple[Pair
     return PairwiseProbing(model, config.pwp), EFC(model, config.efc)
 
 
-def _true_contrast(bench: Bench, command: np.ndarray) -> float:
-    return bench.contrast(np.abs(bench.field(command)).astype(np.float64) ** 2)
-
-
 def _measure(bench: Bench, estimator: str, pwp: PairwiseProbing, command: np.ndarray) -> FieldEstimate:
     if estimator == "perfect":
         return PerfectEstimator(bench).estimate(command)
@@ -99,7 +103,8 @@ def _measure(bench: Bench, estimator: str, pwp: PairwiseProbing, command: np.nda
 
 def run_episode(bench: Bench, estimator: str = "pwp", seed: int = 0, steps: int | None = None,
                 config: WfscConfig | None = None, *, final_estimate: bool = False,
-                pwp: PairwiseProbing | None = None, efc: EFC | None = None) -> EpisodeRecord:
+                pwp: PairwiseProbing | None = None, efc: EFC | None = None,
+                policy: Policy | None = None, controller: str = "efc") -> EpisodeRecord:
     """Reset the bench with ``seed`` and run ``steps`` PWP (or perfect) + EFC corrections.
 
     Parameters
@@ -119,6 +124,11 @@ def run_episode(bench: Bench, estimator: str = "pwp", seed: int = 0, steps: int 
         recorded contrasts).
     pwp, efc : optional
         Prebuilt estimator and controller (default: cached ones for this configuration).
+    policy : callable, optional
+        ``policy(science_image, estimate, efc_increment) -> increment`` replaces EFC's
+        increment (a learned controller); the bench calls are unchanged.
+    controller : str
+        Name recorded as :attr:`EpisodeRecord.controller`.
 
     Returns
     -------
@@ -140,6 +150,8 @@ def run_episode(bench: Bench, estimator: str = "pwp", seed: int = 0, steps: int 
         images.append(bench.image(command))
         estimate = _measure(bench, estimator, pwp, command)
         increment = efc.correction(estimate, command, step)
+        if policy is not None:
+            increment = policy(images[-1], estimate, increment)
         command = command + increment
         bench.adapt_exposure(command)
         estimates.append(estimate)
@@ -149,8 +161,8 @@ def run_episode(bench: Bench, estimator: str = "pwp", seed: int = 0, steps: int 
     last = _measure(bench, estimator, pwp, command) if final_estimate else None
     commands = np.array(commands)
     return EpisodeRecord(
-        seed=seed, estimator=estimator,
-        contrast=np.array([_true_contrast(bench, u) for u in commands]),
+        seed=seed, estimator=estimator, controller=controller,
+        contrast=np.array([bench.noiseless_contrast(u) for u in commands]),
         measured_contrast=np.asarray(bench.contrast(np.array(images)), dtype=np.float64),
         science_images=np.array(images), estimates=estimates, commands=commands,
         increments=np.array(increments).reshape(steps, bench.n_actuators),
