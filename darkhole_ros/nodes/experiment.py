@@ -34,7 +34,6 @@ _EXEC_WITH_PARENT_DEATH_SIGNAL = (
     "os.execv(sys.executable, [sys.executable, '-m', *sys.argv[1:]])"
 )
 
-# node -> a subscription that exists once the node is up (checked in the ROS graph).
 RESET_RETRY = 3.0  # [s] see LoopClient.run_episode
 
 # topic -> nodes that publish it ("run_loop": the orchestrator, this module's LoopClient).
@@ -45,6 +44,7 @@ PUBLISHED_BY = {
     **{topic: ("pwp_estimator",) for topic in TOPICS if topic.startswith("wfsc/")},
 }
 
+# node -> a subscription that exists once the node is up (checked in the ROS graph).
 READY_TOPICS = {"bench_sim": "bench/reset", "pwp_estimator": "camera/image",
                 "efc_controller": "wfsc/step", "rl_policy": "efc/proposal", "episode_recorder": "dm/probe"}
 
