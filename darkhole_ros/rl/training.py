@@ -15,6 +15,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
+from .ensemble import EnsembleFeatures
 from .env import ENV_ID, DarkHoleEnv
 from .policy import LinearFeatures, actor_action, zero_init_actor_mean
 
@@ -22,7 +23,7 @@ __all__ = ["ActorWarmup", "EvalCheckpoint", "FineTuneSAC", "evaluate_contrast", 
            "load_sac_config", "make_sac", "score"]
 
 _EXTRAS = ("behaviour_cloning", "training")
-_FEATURE_EXTRACTORS = {"LinearFeatures": LinearFeatures}
+_FEATURE_EXTRACTORS = {"LinearFeatures": LinearFeatures, "EnsembleFeatures": EnsembleFeatures}
 
 
 def load_sac_config(path: str | Path, env_id: str = ENV_ID) -> dict[str, Any]:
@@ -64,7 +65,7 @@ class FineTuneSAC(SAC):
 
 def make_sac(env: VecEnv | DarkHoleEnv, config: dict[str, Any], seed: int | None = None) -> SAC:
     """SAC from the hyperparameters, its actor mean layer zeroed (action 0 = PWP+EFC)."""
-    kwargs = {k: v for k, v in config.items() if k not in _EXTRAS + ("n_timesteps", "policy")}
+    kwargs = {k: v for k, v in config.items() if k not in _EXTRAS + ("n_timesteps", "policy", "ensemble")}
     policy_kwargs = dict(kwargs.pop("policy_kwargs", {}))
     name = policy_kwargs.get("features_extractor_class")
     if name is not None:
