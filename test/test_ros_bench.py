@@ -32,12 +32,9 @@ def listen(client, topic, message_type):
     return Listener(client, topic, message_type)
 
 
-def exposed(images, message):
-    """Whether an exposure stamped like ``message`` has arrived."""
-    return any(stamp_key(i.header.stamp) == stamp_key(message.header.stamp) for i in images)
-
-
-
+def exposed(received, message):
+    """Whether a message stamped like ``message`` (an exposure, a surface) has arrived."""
+    return any(stamp_key(r.header.stamp) == stamp_key(message.header.stamp) for r in received)
 
 
 def command(client, publisher, values):
@@ -73,7 +70,9 @@ def test_bad_commands_are_rejected_and_strokes_clamped(ros):
     beyond = good.copy()
     beyond[[3, 7]] = [3 * MAX_STROKE, -2 * MAX_STROKE]
     clamped = command(client, correction, beyond)
-    client.wait_for(lambda: exposed(images, clamped) and saturation, 30, "exposure of the clamped state")
+    # Topics are not ordered relative to each other: wait for the image and the surface.
+    client.wait_for(lambda: exposed(images, clamped) and exposed(surfaces, clamped) and saturation, 30,
+                    "exposure and surface of the clamped state")
     log = bench.output()
     assert "command rejected, DM unchanged: expected 62 values" in log
     assert "command rejected, DM unchanged: contains NaN" in log
