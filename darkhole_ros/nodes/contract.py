@@ -23,8 +23,10 @@ __all__ = [
     "record_values", "stamp_key",
 ]
 
-# Commands and exposures: reliable, every message matters to the handshake.
-COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+# Commands and exposures: reliable and KEEP_ALL, every message matters to the handshake
+# and to the bag. With KEEP_LAST a writer only repairs (at its next heartbeat) the samples
+# still in its history: a recorder starved of CPU lost all but the last 10 probes.
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=10,
                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 STREAM_QOS = COMMAND_QOS
 # Latched state: a late joiner (a restarted controller) gets the latest value.

@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections import Counter
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
@@ -203,30 +204,45 @@ class LoopClient(Node):
         return process
 
     def wait_matched(self, timeout: float = 60.0) -> None:
-        """Wait until every started node's subscriptions are matched with every started
-        publisher of their topic (asked through each node's ``~/ready`` service)."""
-        started = {"run_loop", *self.group.processes}
-        for node in self.group.processes:
-            client = self.create_client(Trigger, f"{node}/ready")
-            try:
-                self.wait_for(lambda c=client: self._inputs_matched(c, started), timeout,
-                              f"{node} to see all its publishers")
-            finally:
+        """Wait until every pair of started endpoints is matched on both sides: each
+        node's subscriptions with every started publisher of their topic, and each node's
+        publishers with every started subscription of theirs (asked through each node's
+        ``~/ready`` service, which lists its inputs and outputs)."""
+        started = {self.get_name(), *self.group.processes}
+        clients = {node: self.create_client(Trigger, f"{node}/ready") for node in self.group.processes}
+        try:
+            self.wait_for(lambda: self._all_matched(clients, started), timeout,
+                          "every node to match its publishers and subscribers")
+        finally:
+            for client in clients.values():
                 self.destroy_client(client)
 
-    def _inputs_matched(self, client: Client, started: set[str]) -> bool:
-        if not client.service_is_ready():
+    def _all_matched(self, clients: dict[str, Client], started: set[str]) -> bool:
+        answers = [self._ask_ready(client) for client in clients.values()]
+        if any(answer is None for answer in answers):
             return False
+        subscribers = Counter(topic for answer in answers for topic in answer["inputs"])
+        subscribers.update(s.topic_name.lstrip("/") for s in self.subscriptions)
+        for answer in answers:
+            if any(count < len(started.intersection(PUBLISHED_BY.get(topic, ())))
+                   for topic, count in answer["inputs"].items()):
+                return False
+            if any(count < subscribers[topic] for topic, count in answer["outputs"].items()):
+                return False
+        return True
+
+    def _ask_ready(self, client: Client) -> dict | None:
+        """A node's ``~/ready`` answer, or None when it does not answer (yet)."""
+        if not client.service_is_ready():
+            return None
         future = client.call_async(Trigger.Request())
         try:
             # A node killed a moment ago still advertises its service until its lease ends.
             self.wait_for(future.done, 2.0, "a ~/ready answer")
         except TimeoutError:
             client.remove_pending_request(future)
-            return False
-        counts = json.loads(future.result().message)
-        return all(count >= len(started.intersection(PUBLISHED_BY.get(topic, ())))
-                   for topic, count in counts.items())
+            return None
+        return json.loads(future.result().message)
 
     def run_episode(self, seed: int, steps: int, timeout: float = 120.0) -> list[float]:
         """Reset the bench with ``seed`` and return the dark-hole contrast of steps 0..steps.

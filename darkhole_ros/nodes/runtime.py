@@ -62,12 +62,16 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
 
 
 def add_ready_service(node: Node) -> None:
-    """``~/ready`` (std_srvs/Trigger): the message is JSON ``{topic: matched publishers}``
-    of the node's subscriptions, so that an orchestrator can wait until every node sees
-    its inputs (discovery completes pair by pair, sometimes seconds apart)."""
+    """``~/ready`` (std_srvs/Trigger): the message is JSON
+    ``{"inputs": {topic: matched publishers}, "outputs": {topic: matched subscribers}}``,
+    so that an orchestrator can wait until every pair of endpoints is matched. Discovery
+    completes pair by pair and, per pair, on the reader and the writer side separately
+    (under load, seconds apart); a volatile message is only delivered once the *writer*
+    has matched the reader."""
     def ready(request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        counts = {s.topic_name.lstrip("/"): s.get_publisher_count() for s in node.subscriptions}
-        response.success, response.message = True, json.dumps(counts)
+        inputs = {s.topic_name.lstrip("/"): s.get_publisher_count() for s in node.subscriptions}
+        outputs = {p.topic_name.lstrip("/"): p.get_subscription_count() for p in node.publishers}
+        response.success, response.message = True, json.dumps({"inputs": inputs, "outputs": outputs})
         return response
 
     node.create_service(Trigger, "~/ready", ready)
