@@ -8,7 +8,6 @@ with a descriptor, and the values read back go through the core's own validation
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Mapping
 from typing import Any
@@ -16,7 +15,8 @@ from typing import Any
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.node import Node
 
-from darkhole_ros.optics import BenchConfig, config_from_dict, config_to_dict
+from darkhole_ros.config_schema import section_to_dict
+from darkhole_ros.optics import BenchConfig, config_from_dict
 from darkhole_ros.wfsc import WfscConfig, wfsc_config_from_dict
 
 __all__ = ["declare_section", "bench_config", "wfsc_config", "declare_value"]
@@ -90,12 +90,6 @@ def declare_section(node: Node, prefix: str, defaults: Mapping[str, Any]) -> dic
     return values
 
 
-def _plain(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    return list(value) if isinstance(value, tuple) else value
-
-
 def bench_config(node: Node) -> BenchConfig:
     """Declare ``bench.*`` and build the validated bench configuration from it.
 
@@ -104,9 +98,9 @@ def bench_config(node: Node) -> BenchConfig:
     ValueError
         On a value the core rejects (message names the parameter).
     """
-    return config_from_dict(declare_section(node, "bench", config_to_dict(BenchConfig())))
+    return config_from_dict(declare_section(node, "bench", section_to_dict(BenchConfig())))
 
 
 def wfsc_config(node: Node) -> WfscConfig:
     """Declare ``wfsc.*`` and build the validated PWP + EFC configuration from it."""
-    return wfsc_config_from_dict(declare_section(node, "wfsc", _plain(dataclasses.asdict(WfscConfig()))))
+    return wfsc_config_from_dict(declare_section(node, "wfsc", section_to_dict(WfscConfig())))
