@@ -39,14 +39,12 @@ DarkHole-v0:
     eval_seeds: 20                # held-out seeds 0..N-1 (training draws others)
     checkpoint_freq: 2500         # interactions between resumable checkpoints
   ensemble:                       # scripts/build_ensemble.py (rl/ensemble.py): the shipped policy
-    # members: the SAC zips given on the command line, then one closed-form weighted ridge
-    # regression of the first-step labels (rl/ensemble.py ridge_actor)
-    ridge_regularisation: 1.0e-9  # x tr(Gram)/(n+1)
-    ridge_noise_snr: 30.0         # photon noise whose expected loss regularises the ridge fit
-    ridge_noise_seeds: 1000       # first-step (noisy - noiseless) observation samples of it
-    ridge_noise_weight: 0.01      # 1: as if every label's observation had that noise; measured:
-                                  # 0 ruins SNR 30/10, 1e-3 worse at SNR 10, 1e-1 weaker noiseless
-    first_step: [0, 0, 1, 1, 2]   # members averaged (pre-tanh) at the first step; repeats weigh:
-                                  # (0.4, 0.4, 0.2), chosen on seeds 100-199 (not the 0-99 reported)
+    # members: the SAC zips given on the command line, then the noise-gated linear experts
+    gated:                        # rl/gated.py: one closed-form ridge fit of the first-step labels per SNR
+      snrs: [.inf, 300.0, 100.0, 30.0, 10.0]  # noiseless first, then decreasing
+      fade_out_snr: 3.0           # the member's output has faded to 0 (= EFC) at this SNR
+      band_margin: 1.2            # noise band: above band_margin / sampling cycles per pixel
+      regularisation: 1.0e-7      # ridge: x tr(Gram)/(n+1)
+    first_step: [0, 1, 2, 2]      # members averaged (pre-tanh) at the first step; repeats weigh
     later_steps: [0]              # members averaged at later steps
     critic_net_arch: [64, 64]     # unused (no SAC fine-tuning of the ensemble), kept small

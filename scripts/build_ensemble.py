@@ -1,9 +1,11 @@
 #!/usr/bin/env python3
 """Assemble the step-gated ensemble policy (``darkhole_ros/rl/ensemble.py``) into an SB3 SAC zip.
 
-Members: the given SAC zips (behaviour-cloned actors with ``LinearFeatures``), then a
-closed-form weighted ridge regression of the first-step labels of ``--bc-data``; which
-members act at which step: ``ensemble`` section of ``config/sac.yaml``::
+Members: the given SAC zips (behaviour-cloned actors with ``LinearFeatures``), then the
+noise-gated linear experts (``darkhole_ros/rl/gated.py``) fitted in closed form on the
+first-step labels of ``--bc-data``, each labelled state measured again at every expert's
+SNR; which members act at which step, and the experts' settings: ``ensemble`` section of
+``config/sac.yaml``::
 
     OPENBLAS_NUM_THREADS=1 python scripts/build_ensemble.py runs/linear/mlp128.zip \\
         runs/sac_big/best_model.zip --bc-data runs/bc/*.npz --out darkhole_ros/data/sac_policy.zip
@@ -25,11 +27,61 @@ from stable_baselines3 import SAC  # noqa: E402
 
 from darkhole_ros.optics import config_from_dict  # noqa: E402
 from darkhole_ros.rl import DarkHoleEnv, rl_config_from_dict  # noqa: E402
-from darkhole_ros.rl.bc import contrast_metric  # noqa: E402
-from darkhole_ros.rl.ensemble import ensemble_sac, first_step_mask, ridge_actor  # noqa: E402
+from darkhole_ros.rl.bc import contrast_metric, relabel_first_steps  # noqa: E402
+from darkhole_ros.rl.ensemble import ensemble_sac  # noqa: E402
+from darkhole_ros.rl.gated import GatedLinearExperts, dark_hole_box, gate_nodes, ridge_fit  # noqa: E402
+from darkhole_ros.rl.observation import observation_size  # noqa: E402
 from darkhole_ros.rl.policy import attach_metadata  # noqa: E402
 from darkhole_ros.rl.training import load_sac_config  # noqa: E402
 from darkhole_ros.wfsc import wfsc_config_from_dict  # noqa: E402
+
+LABEL_KEYS = ("seeds", "steps", "increments")
+
+
+def read_first_steps(paths: list[Path]) -> tuple[np.ndarray, np.ndarray]:
+    """Episode seeds and label increments of the first-step samples of label files."""
+    seeds, increments = [], []
+    for path in paths:
+        data = np.load(path)
+        missing = [key for key in LABEL_KEYS if key not in data.files]
+        if missing:
+            raise ValueError(f"{path}: label file lacks {missing} (written by an older collect_dataset)")
+        first = data["steps"] == 0
+        seeds.append(data["seeds"][first])
+        increments.append(data["increments"][first])
+    return np.concatenate(seeds), np.concatenate(increments)
+
+
+def fit_gated_member(env: DarkHoleEnv, seeds: np.ndarray, increments: np.ndarray,
+                     settings: dict) -> tuple[GatedLinearExperts, dict]:
+    """Fit one ridge expert per SNR of ``settings`` and calibrate the gate on the same images."""
+    n_dh, n_act = int(env.bench.dark_hole.sum()), env.action_space.shape[0]
+    size = observation_size(n_dh, n_act)
+    columns = [c for c in range(size) if not 3 * n_dh <= c < 5 * n_dh]  # the change block is 0
+    pixel_index, box_shape = dark_hole_box(env.bench.dark_hole)
+    band_cut = float(settings["band_margin"]) / env.bench.config.detector.sampling
+    snrs = [float(s) for s in settings["snrs"]]
+    probe = GatedLinearExperts(n_act, columns, pixel_index, box_shape, band_cut, list(range(len(snrs) + 1)))
+    levels = []
+    for snr in snrs:
+        noisy = DarkHoleEnv(env.bench.config, env.wfsc_config, env.rl_config.replace(snr=snr))
+        observations, actions = relabel_first_steps(noisy, seeds, increments)
+        log_fraction = probe.log_out_of_band(torch.as_tensor(observations)).numpy()
+        levels.append((observations[:, columns], actions, log_fraction))
+    clean = levels[0][0]
+    standardisation = np.stack([clean.mean(axis=0, dtype=np.float64),
+                                np.maximum(clean.std(axis=0, dtype=np.float64), 1e-3)])
+    experts = []
+    for observations, actions, _ in levels:
+        weights, _ = contrast_metric(env, actions)
+        targets = np.arctanh(np.clip(actions, -0.999, 0.999))  # the member's output is pre-tanh
+        experts.append(ridge_fit((observations - standardisation[0]) / standardisation[1], targets, weights,
+                                 float(settings["regularisation"])))
+    nodes = gate_nodes([level[2] for level in levels], snrs, float(settings["fade_out_snr"]))
+    member = GatedLinearExperts(n_act, columns, pixel_index, box_shape, band_cut, nodes)
+    member.set_experts(standardisation, experts)
+    return member, {"snrs": snrs, "nodes": [round(v, 3) for v in nodes],
+                    "log10_out_of_band_median": [round(float(np.median(level[2])), 3) for level in levels]}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -46,29 +98,16 @@ def main(argv: list[str] | None = None) -> int:
     bench, wfsc = config_from_dict(metadata["bench"]), wfsc_config_from_dict(metadata["wfsc"])
     rl = rl_config_from_dict(metadata["rl"])
     env = DarkHoleEnv(bench, wfsc, rl)
-    parts = [np.load(path) for path in args.bc_data]
-    observations = np.concatenate([p["observations"] for p in parts])
-    actions = np.concatenate([p["actions"] for p in parts])
-    weights, _ = contrast_metric(env, actions)
-    first = first_step_mask(torch.as_tensor(observations), env.action_space.shape[0]).numpy()
     sac = load_sac_config(args.sac_config)
-    ensemble = sac["ensemble"]
-    # Standardised with the statistics of all the labelled steps, like the cloned MLPs
-    # (first-step statistics alone give near-constant entries a huge gain under photon noise).
-    standardisation = np.stack([observations.mean(axis=0, dtype=np.float64),
-                                np.maximum(observations.std(axis=0, dtype=np.float64), 1e-3)])
-    noisy_env = DarkHoleEnv(bench, wfsc, rl.replace(snr=float(ensemble["ridge_noise_snr"])))
-    perturbations = []
-    for seed in range(ensemble["ridge_noise_seeds"]):  # first-step observation noise
-        seed += 2 * 10**9  # away from the held-out seeds and the labels' seeds (1e9 + ...)
-        perturbations.append(noisy_env.reset(seed=seed)[0] - env.reset(seed=seed)[0])
-    ridge = ridge_actor(observations[first], actions[first], weights[first], ensemble["ridge_regularisation"],
-                        standardisation, np.array(perturbations), ensemble["ridge_noise_weight"])
-    model = ensemble_sac(env, sac, sources + [ridge])
-    record = {"bc_interactions": int(len(actions)), "sac_interactions": 0,
-              "members": [str(p) for p in args.members] + ["ridge"],
+    seeds, increments = read_first_steps(args.bc_data)
+    member, gate = fit_gated_member(env, seeds, increments, sac["ensemble"]["gated"])
+    model = ensemble_sac(env, sac, sources + [member])
+    labels = sum(len(np.load(path)["actions"]) for path in args.bc_data)
+    record = {"bc_interactions": int(labels), "sac_interactions": 0,
+              "members": [str(p) for p in args.members] + ["gated linear experts"],
               "member_training": [s.darkhole_ros_metadata.get("training") for s in sources],
-              "ridge_labels": int(first.sum()), "assembly_wall_s": round(time.time() - start, 1)}
+              "gated_first_step_labels": int(len(seeds)), "gate": gate,
+              "assembly_wall_s": round(time.time() - start, 1)}
     attach_metadata(model, bench, wfsc, rl, training=record, sac=sac)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     model.save(args.out)

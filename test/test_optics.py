@@ -117,6 +117,25 @@ def test_aberration_rms_mean_and_reproducibility(ideal):
     assert not np.allclose(ideal.entrance_phase, first)
 
 
+@pytest.mark.parametrize("basis", ["all", "active"])
+def test_aberration_basis_decides_whether_the_dm_can_cancel_it(basis):
+    bench = make_bench(**{"aberration.basis": basis})
+    inside = bench.pupil > 0
+    span = np.concatenate([bench.dm.influence_functions()[:, inside], np.ones((1, inside.sum()))]).T
+    residuals = []
+    for seed in range(3):
+        bench.reset(seed=seed)
+        phase = bench.entrance_phase[inside]
+        fit = np.linalg.lstsq(span, phase, rcond=None)[0]
+        residuals.append(np.linalg.norm(phase - span @ fit) / np.linalg.norm(phase))
+    if basis == "active":  # in the span of the 62 controlled actuators (plus piston)
+        assert max(residuals) < 1e-9
+    else:  # the inactive corner actuators' in-pupil tails are outside it
+        assert min(residuals) > 1e-3
+    with pytest.raises(ValueError, match="basis"):
+        make_bench(**{"aberration.basis": "zernike"})
+
+
 def test_aberration_psd_has_the_paper_knee():
     rng = np.random.default_rng(0)
     periodogram = np.mean([np.abs(np.fft.fft2(psd_coefficients(rng, 8, 4.3))) ** 2

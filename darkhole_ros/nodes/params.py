@@ -45,6 +45,7 @@ DESCRIPTIONS: dict[str, tuple[str, tuple[float, float] | None]] = {
     "bench.dark_hole.side": ("dark-hole side: both | left | right", None),
     "bench.aberration.rms": ("static aberration RMS over the pupil [rad]", (0.0, 100.0)),
     "bench.aberration.psd_knee": ("aberration PSD knee [FFT bins of the actuator grid]", (0.0, 1e4)),
+    "bench.aberration.basis": ("aberration basis: all (paper, 8x8 IFs) | active (62 controlled IFs)", None),
     "bench.noise.snr": ("mean dark-hole photon SNR; .inf = noiseless", (0.0, _INF)),
     "wfsc.steps": ("correction steps per episode", (1, 100000)),
     "wfsc.pwp.probe_actuators": ("active-actuator index of each of the two probes", None),

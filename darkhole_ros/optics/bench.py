@@ -101,6 +101,8 @@ class Bench:
         rng = np.random.default_rng(seed)
         aberration = self.config.aberration
         coefficients = psd_coefficients(rng, self.config.dm.actuators_across, aberration.psd_knee)
+        if aberration.basis == "active":
+            coefficients = np.where(self.dm.active, coefficients, 0.0)
         self._set_entrance_phase(phase_screen(coefficients, self.dm.surface_from_grid, self.pupil,
                                               aberration.rms))
         self._noise_rng = np.random.default_rng(rng.integers(2**63))

@@ -181,15 +181,23 @@ class AberrationConfig:
         Phase RMS over the pupil after piston removal [rad].
     psd_knee : float
         rho_c of PSD(rho) ~ 1 / (1 + (rho / rho_c)^2), in FFT bins of the actuator grid.
+    basis : str
+        Influence functions the screen is synthesised on: ``all`` (the paper's "8x8 actuator
+        influence-function basis", active or not) or ``active`` (only the controlled ones).
+        With ``all``, the in-pupil tails of the inactive actuators are a phase the DM cannot
+        fully cancel: the ideal coronagraph's loop floor is then a median 7.9e-11; with
+        ``active`` every aberration is in the DM's span and the floor is numerical.
     """
 
     rms: float = 0.1
     psd_knee: float = 4.3
+    basis: str = "all"
 
     def validate(self, prefix: str) -> None:
         require(self.rms >= 0.0 and math.isfinite(self.rms), f"{prefix}.rms",
                  "must be finite and >= 0", self.rms)
         require(self.psd_knee > 0.0, f"{prefix}.psd_knee", "must be > 0", self.psd_knee)
+        require(self.basis in ("all", "active"), f"{prefix}.basis", "must be all or active", self.basis)
 
 
 @dataclasses.dataclass(frozen=True)

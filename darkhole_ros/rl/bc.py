@@ -24,7 +24,8 @@ from darkhole_ros.wfsc import dark_hole_jacobian
 from .env import DarkHoleEnv
 from .observation import action_from_increment
 
-__all__ = ["behaviour_clone", "collect_dataset", "contrast_metric", "optimal_increment"]
+__all__ = ["behaviour_clone", "collect_dataset", "contrast_metric", "optimal_increment",
+           "relabel_first_steps"]
 
 
 def optimal_increment(bench: Bench, command: np.ndarray, iterations: int = 2,
@@ -50,21 +51,53 @@ def collect_dataset(env: DarkHoleEnv, episodes: int, seed: int = 0,
     -------
     dict
         ``observations`` ``(N, obs)`` float32 and ``actions`` ``(N, n_act)`` float32, the
-        labels mapped to action space and clipped to [-1, 1].
+        labels mapped to action space and clipped to [-1, 1]; ``increments`` ``(N, n_act)``
+        the labels [m] (unclipped), ``seeds`` ``(N,)`` the episode's reset seed and ``steps``
+        ``(N,)`` the step index (0 = flat DM), so that a sample's state can be measured again
+        under other conditions (:func:`relabel_first_steps`).
     """
     rng = np.random.default_rng(seed)
-    observations, actions = [], []
+    columns: dict[str, list] = {"observations": [], "actions": [], "increments": [], "seeds": [], "steps": []}
     for _ in tqdm(range(episodes), disable=not progress, desc="BC labels"):
-        obs, _ = env.reset(seed=int(rng.integers(2**31)) + 10**9)
-        beta, done = rng.uniform(), False
+        episode_seed = int(rng.integers(2**31)) + 10**9
+        obs, _ = env.reset(seed=episode_seed)
+        beta, done, step = rng.uniform(), False, 0
         while not done:
             label = optimal_increment(env.bench, env.command)
-            observations.append(obs)
-            actions.append(action_from_increment(label, env.efc_proposal, env.rl_config))
+            for name, value in (("observations", obs), ("increments", label), ("seeds", episode_seed),
+                                ("steps", step),
+                                ("actions", action_from_increment(label, env.efc_proposal, env.rl_config))):
+                columns[name].append(value)
             executed = env.efc_proposal + beta * (label - env.efc_proposal)
             obs, _, terminated, truncated, _ = env.apply_increment(executed)
-            done = terminated or truncated
-    return {"observations": np.array(observations, np.float32), "actions": np.array(actions, np.float32)}
+            done, step = terminated or truncated, step + 1
+    return {"observations": np.array(columns["observations"], np.float32),
+            "actions": np.array(columns["actions"], np.float32),
+            "increments": np.array(columns["increments"], np.float64),
+            "seeds": np.array(columns["seeds"], np.int64), "steps": np.array(columns["steps"], np.int64)}
+
+
+def relabel_first_steps(env: DarkHoleEnv, seeds: np.ndarray,
+                        increments: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """First-step observations of ``env`` (e.g. with photon noise) for labelled episodes.
+
+    The label of a first step depends on the aberration only (the seed), not on the
+    measurement, so one labelled state serves every noise level: ``env.reset(seed)`` measures
+    it again and the label is mapped to action space against that measurement's EFC proposal.
+
+    Returns
+    -------
+    tuple of ndarray
+        ``observations`` ``(N, obs)`` float32 and ``actions`` ``(N, n_act)`` float32 (clipped).
+    """
+    if len(seeds) != len(increments):
+        raise ValueError(f"relabel_first_steps: {len(seeds)} seeds for {len(increments)} increments")
+    observations, actions = [], []
+    for episode_seed, increment in zip(seeds, increments, strict=True):
+        obs, _ = env.reset(seed=int(episode_seed))
+        observations.append(obs)
+        actions.append(action_from_increment(increment, env.efc_proposal, env.rl_config))
+    return np.array(observations, np.float32), np.array(actions, np.float32)
 
 
 def contrast_metric(env: DarkHoleEnv, actions: np.ndarray,

@@ -2,9 +2,10 @@
 
 Measured on the 100 held-out seeds (``darkhole_ros/data/sac_policy.md``): the first correction
 is where a learned controller can gain most over PWP+EFC, and there the errors of separately
-trained actors (two behaviour-cloned MLPs of different sizes and a closed-form weighted ridge
-regression) are partly independent, so their mean pre-tanh output is better than any one of
-them; at later steps the shipped MLP alone is kept (the larger MLP was harmful there).
+trained actors (two behaviour-cloned MLPs of different sizes and closed-form ridge
+regressions, :class:`~darkhole_ros.rl.gated.GatedLinearExperts`) are partly independent, so
+their mean pre-tanh output is better than any one of them; at later steps the shipped MLP
+alone is kept (the larger MLP was harmful there).
 
 The ensemble is an ordinary SB3 SAC model: :class:`EnsembleFeatures` is its (shared) features
 extractor and outputs the ensemble's pre-tanh mean, the actor has no hidden layer and an
@@ -16,14 +17,14 @@ from __future__ import annotations
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 import torch
 from stable_baselines3 import SAC
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
+from .gated import GatedLinearExperts
 from .policy import LinearFeatures
 
-__all__ = ["EnsembleFeatures", "assemble_ensemble", "ensemble_sac", "first_step_mask", "ridge_actor"]
+__all__ = ["EnsembleFeatures", "assemble_ensemble", "ensemble_sac", "first_step_mask"]
 
 
 def first_step_mask(observations: torch.Tensor, n_actuators: int) -> torch.Tensor:
@@ -55,6 +56,29 @@ class _Member(torch.nn.Module):
         return self.mu(self.latent(self.features(observations)))
 
 
+def _build_member(observation_space: gym.spaces.Box, n_actuators: int,
+                  description: dict[str, Any]) -> torch.nn.Module:
+    kind = description.get("kind", "mlp")
+    if kind == "mlp":
+        return _Member(observation_space, n_actuators, int(description["features_dim"]),
+                       list(description["net_arch"]))
+    if kind == "gated":
+        arguments = {k: v for k, v in description.items() if k != "kind"}
+        if arguments.get("n_actuators", n_actuators) != n_actuators:
+            raise ValueError(f"gated member: built for {arguments['n_actuators']} actuators, "
+                             f"not {n_actuators}")
+        return GatedLinearExperts(**{**arguments, "n_actuators": n_actuators})
+    raise ValueError(f"ensemble member kind: expected 'mlp' or 'gated', got {kind!r}")
+
+
+def _describe(source: SAC | GatedLinearExperts) -> dict[str, Any]:
+    if isinstance(source, GatedLinearExperts):
+        return {"kind": "gated", **source.init_kwargs}
+    return {"kind": "mlp", "features_dim": source.actor.features_extractor.features_dim,
+            "net_arch": [layer.out_features for layer in source.actor.latent_pi
+                         if isinstance(layer, torch.nn.Linear)]}
+
+
 class EnsembleFeatures(BaseFeaturesExtractor):
     """Features extractor whose output is the step-gated mean pre-tanh action of its members.
 
@@ -64,8 +88,9 @@ class EnsembleFeatures(BaseFeaturesExtractor):
     n_actuators : int
         Action size (the output size, ``features_dim``).
     members : list of dict
-        ``{"features_dim": int, "net_arch": [int, ...]}`` per member (weights come from the
-        saved state dict or :func:`assemble_ensemble`).
+        Per member, ``{"kind": "mlp", "features_dim": int, "net_arch": [int, ...]}`` or
+        ``{"kind": "gated", **GatedLinearExperts arguments}`` (weights come from the saved
+        state dict or :func:`assemble_ensemble`).
     first_step, later_steps : list of int
         Indices of the members averaged at the first step (see :func:`first_step_mask`) and
         at the later steps.
@@ -77,72 +102,22 @@ class EnsembleFeatures(BaseFeaturesExtractor):
         if not first_step or not later_steps or not set(first_step + later_steps) <= set(range(len(members))):
             raise ValueError("ensemble: first_step and later_steps must be non-empty member indices")
         self.n_actuators, self.first_step, self.later_steps = n_actuators, list(first_step), list(later_steps)
-        self.members = torch.nn.ModuleList(
-            _Member(observation_space, n_actuators, int(m["features_dim"]), list(m["net_arch"]))
-            for m in members)
+        self.members = torch.nn.ModuleList(_build_member(observation_space, n_actuators, m) for m in members)
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
-        outputs = [member(observations) for member in self.members]
-        first = torch.stack([outputs[i] for i in self.first_step]).mean(dim=0)
-        later = torch.stack([outputs[i] for i in self.later_steps]).mean(dim=0)
-        mask = first_step_mask(observations, self.n_actuators)[:, None]
-        return torch.where(mask, first, later)
+        mask = first_step_mask(observations, self.n_actuators)
+        n_first = int(mask.sum())
+        # Members only the other kind of step uses are not run (a deployed step is a batch of 1).
+        if n_first == len(mask):
+            return self._mean(self.first_step, observations)
+        if n_first == 0:
+            return self._mean(self.later_steps, observations)
+        return torch.where(mask[:, None], self._mean(self.first_step, observations),
+                           self._mean(self.later_steps, observations))
 
-
-def ridge_actor(observations: np.ndarray, actions: np.ndarray, weights: np.ndarray,
-                regularisation: float = 1e-9, standardisation: np.ndarray | None = None,
-                perturbations: np.ndarray | None = None, perturbation_weight: float = 1.0,
-                chunk: int = 5000) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Closed-form weighted ridge regression of the actions on the standardised observations.
-
-    Minimises ``sum_i w_i |F^T (W z_i + b - a_i)|^2 + lambda tr(G)/(n+1) |[W b]|^2`` (plus the
-    noise term below) with
-    ``z_i`` the observation standardised as :func:`~darkhole_ros.rl.policy.standardise_inputs`
-    does (with ``standardisation`` ``(offset, scale)`` when given, else with the statistics of
-    ``observations``); the solution does not depend on the contrast metric ``F F^T`` (the same for every
-    sample), so :func:`~darkhole_ros.rl.bc.contrast_metric`'s weights alone enter.
-
-    Noiseless labels make the fit exploit exact relations between observation blocks (the
-    EFC proposal is a linear map of the estimate) with large weights that amplify photon
-    noise. ``perturbations`` ``(K, n_obs)``, samples of observation noise (noisy minus
-    noiseless observations of the same state), add ``perturbation_weight sum_i w_i E|W d|^2``
-    to the objective: the expected loss of training on observations with that noise (the
-    Tikhonov equivalent of noise injection), ``E d d^T`` estimated by the samples' second
-    moment with its diagonal doubled (``K`` samples alone span only ``K`` directions).
-
-    Returns
-    -------
-    tuple of ndarray
-        ``W (n_act, n_obs)``, ``b (n_act,)``, and the standardisation ``(offset, scale)``
-        stacked as ``(2, n_obs)``.
-    """
-    observations = np.asarray(observations)
-    actions = np.asarray(actions, dtype=np.float64)
-    weights = np.asarray(weights, dtype=np.float64)
-    if standardisation is None:
-        offset = observations.mean(axis=0, dtype=np.float64)
-        scale = np.maximum(observations.std(axis=0, dtype=np.float64), 1e-3)
-    else:
-        offset, scale = np.asarray(standardisation, dtype=np.float64)
-    n_obs = observations.shape[1]
-    gram, right = np.zeros((n_obs + 1, n_obs + 1)), np.zeros((n_obs + 1, actions.shape[1]))
-    for start in range(0, len(observations), chunk):
-        rows = slice(start, start + chunk)
-        design = np.empty((len(observations[rows]), n_obs + 1))
-        design[:, :n_obs] = (observations[rows] - offset) / scale
-        design[:, n_obs] = 1.0
-        weighted = design * weights[rows, None]
-        gram += weighted.T @ design
-        right += weighted.T @ actions[rows]
-    gram += regularisation * np.trace(gram) / (n_obs + 1) * np.eye(n_obs + 1)
-    if perturbations is not None:
-        noise = np.asarray(perturbations, dtype=np.float64) / scale
-        # sample covariance plus its diagonal: K samples span only K of the n_obs directions
-        covariance = noise.T @ noise / len(noise)
-        covariance[np.diag_indices(n_obs)] *= 2.0
-        gram[:n_obs, :n_obs] += perturbation_weight * weights.sum() * covariance
-    solution = np.linalg.solve(gram, right)
-    return solution[:n_obs].T, solution[n_obs], np.stack([offset, scale])
+    def _mean(self, indices: list[int], observations: torch.Tensor) -> torch.Tensor:
+        outputs = {i: self.members[i](observations) for i in set(indices)}
+        return sum(outputs[i] for i in indices) / len(indices)
 
 
 def _copy_actor(member: _Member, model: SAC) -> None:
@@ -152,7 +127,7 @@ def _copy_actor(member: _Member, model: SAC) -> None:
     member.mu.load_state_dict(actor.mu.state_dict())
 
 
-def assemble_ensemble(model: SAC, sources: list[SAC | tuple[np.ndarray, np.ndarray, np.ndarray]]) -> None:
+def assemble_ensemble(model: SAC, sources: list[SAC | GatedLinearExperts]) -> None:
     """Load the members' weights into ``model`` (built with :class:`EnsembleFeatures`).
 
     Parameters
@@ -161,8 +136,7 @@ def assemble_ensemble(model: SAC, sources: list[SAC | tuple[np.ndarray, np.ndarr
         Its actor has ``net_arch`` ``[]``; its mean layer is set to the identity.
     sources : list
         Per member, a SAC model with :class:`LinearFeatures` whose actor has the member's
-        architecture, or the output of :func:`ridge_actor` (a ``features_dim = n_act``,
-        ``net_arch []`` member).
+        architecture, or a fitted :class:`~darkhole_ros.rl.gated.GatedLinearExperts`.
     """
     extractor = model.actor.features_extractor
     if not isinstance(extractor, EnsembleFeatures) or len(sources) != len(extractor.members):
@@ -172,13 +146,7 @@ def assemble_ensemble(model: SAC, sources: list[SAC | tuple[np.ndarray, np.ndarr
             if isinstance(source, SAC):
                 _copy_actor(member, source)
             else:
-                weight, bias, standardisation = source
-                member.features.linear.weight.copy_(torch.as_tensor(weight, dtype=torch.float32))
-                member.features.linear.bias.copy_(torch.as_tensor(bias, dtype=torch.float32))
-                member.features.offset.copy_(torch.as_tensor(standardisation[0], dtype=torch.float32))
-                member.features.scale.copy_(torch.as_tensor(standardisation[1], dtype=torch.float32))
-                member.mu.weight.copy_(torch.eye(extractor.n_actuators))
-                member.mu.bias.zero_()
+                member.load_state_dict(source.state_dict())
         model.actor.mu.weight.copy_(torch.eye(extractor.n_actuators))
         model.actor.mu.bias.zero_()
     # The target critic's copy of the extractor is never used (the ensemble is not trained
@@ -186,8 +154,7 @@ def assemble_ensemble(model: SAC, sources: list[SAC | tuple[np.ndarray, np.ndarr
     model.policy.critic_target.features_extractor = extractor
 
 
-def ensemble_sac(env: gym.Env, config: dict[str, Any],
-                 sources: list[SAC | tuple[np.ndarray, np.ndarray, np.ndarray]]) -> SAC:
+def ensemble_sac(env: gym.Env, config: dict[str, Any], sources: list[SAC | GatedLinearExperts]) -> SAC:
     """SAC model whose actor is the ensemble of ``sources`` (see :func:`assemble_ensemble`).
 
     Parameters
@@ -201,11 +168,7 @@ def ensemble_sac(env: gym.Env, config: dict[str, Any],
     from .training import make_sac  # training imports this module
 
     n_act = env.action_space.shape[0]
-    members = [{"features_dim": n_act, "net_arch": []} if not isinstance(source, SAC) else
-               {"features_dim": source.actor.features_extractor.features_dim,
-                "net_arch": [layer.out_features for layer in source.actor.latent_pi
-                             if isinstance(layer, torch.nn.Linear)]}
-               for source in sources]
+    members = [_describe(source) for source in sources]
     ensemble = config["ensemble"]
     config = {**config, "buffer_size": 1,  # never trained: no replay memory
               "policy_kwargs": {
