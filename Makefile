@@ -34,6 +34,7 @@ benchmark: $(STAMP)
 	$(BIN)/python scripts/benchmark_optics.py
 	$(BIN)/python scripts/benchmark_wfsc.py
 	$(BIN)/python scripts/benchmark_ros.py
+	$(BIN)/python scripts/benchmark_rl.py
 
 clean:
 	rm -rf $(VENV) results build install log

@@ -94,6 +94,13 @@ def test_gated_member_uses_the_noiseless_expert_on_clean_images_and_fades_out_in
         noisy = member(torch.as_tensor(first_observations(10.0, range(2)))).numpy()
     np.testing.assert_allclose(clean, 0.3, atol=1e-6)
     np.testing.assert_allclose(noisy, 0.0, atol=1e-6)
+    pixel_index, box_shape = dark_hole_box(env.bench.dark_hole)
+    with pytest.raises(ValueError, match="pixel_index"):
+        GatedLinearExperts(62, [0], [box_shape[0] * box_shape[1]], box_shape, 0.4, [0.0, 1.0])
+    with pytest.raises(ValueError, match="band_cut"):
+        GatedLinearExperts(62, [0], pixel_index, box_shape, 0.0, [0.0, 1.0])
+    with pytest.raises(ValueError, match="nodes"):
+        GatedLinearExperts(62, [0], pixel_index, box_shape, 0.4, [1.0, 0.0])
 
 
 def test_first_steps_relabelled_under_noise_keep_the_label_increment():

@@ -176,6 +176,12 @@ class GatedLinearExperts(torch.nn.Module):
         super().__init__()
         if len(nodes) < 2 or not np.all(np.diff(nodes) > 0):
             raise ValueError(f"nodes: need at least 2 increasing values, got {nodes}")
+        box_size = int(np.prod(box_shape)) if len(box_shape) == 2 else 0
+        if not pixel_index or not 0 <= min(pixel_index) <= max(pixel_index) < box_size:
+            raise ValueError(f"pixel_index: must index a {box_shape} box, got {len(pixel_index)} entries")
+        if not columns or min(columns) < 0 or not 0.0 < band_cut < 0.5 * np.sqrt(2.0):
+            raise ValueError(f"columns and band_cut: need observation entries and a band cut in (0, 0.71) "
+                             f"cycles/px, got {len(columns)} columns and {band_cut}")
         self.init_kwargs: dict[str, Any] = {
             "n_actuators": int(n_actuators), "columns": [int(c) for c in columns],
             "pixel_index": [int(i) for i in pixel_index], "box_shape": [int(s) for s in box_shape],
