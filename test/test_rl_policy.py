@@ -108,3 +108,18 @@ def test_shipped_policy_digs_orders_of_magnitude_in_five_steps():
                                       config=controller.wfsc_config).contrast
         assert contrast[-1] < 1e-4 * contrast[0]
         assert math.isfinite(contrast[-1])
+
+
+@pytest.mark.parametrize("snr", [math.inf, 30.0])
+def test_shipped_policy_first_step_beats_pwp_efc_noiseless_and_under_photon_noise(snr):
+    # Noiseless the first step is where the learned correction gains most (about 10x in the
+    # median); at SNR 30 the noise-gated experts must not apply the noiseless fit, whose
+    # noise amplification would leave the dark hole brighter than the aberration alone.
+    controller = PolicyController.load()
+    config = controller.bench_config.replace(**{"noise.snr": snr})
+    seeds = range(2000, 2006)
+    policy = [run_policy_episode(Bench(config), controller, seed=seed, steps=1,
+                                 config=controller.wfsc_config).contrast[1] for seed in seeds]
+    efc = [run_episode(Bench(config), "pwp", seed=seed, steps=1, config=controller.wfsc_config).contrast[1]
+           for seed in seeds]
+    assert np.median(policy) < (0.3 if math.isinf(snr) else 1.0) * np.median(efc)
