@@ -10,23 +10,17 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import time
 
 import numpy as np
 from threadpoolctl import threadpool_info, threadpool_limits
 
 from darkhole_ros.optics import Bench, load_config
+from darkhole_ros.timing import wall_times
 
 
 def best_time(call, repeats: int) -> float:
     """Best wall time of ``call()`` over ``repeats`` runs [s] (after one warm-up)."""
-    call()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        call()
-        times.append(time.perf_counter() - start)
-    return min(times)
+    return float(wall_times(call, repeats).min())
 
 
 def main() -> None:

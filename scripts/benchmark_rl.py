@@ -13,7 +13,6 @@ import argparse
 import os
 import platform
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -21,16 +20,12 @@ import torch
 from threadpoolctl import threadpool_limits
 
 from darkhole_ros.rl import DarkHoleEnv, PolicyController
+from darkhole_ros.timing import wall_times
 
 
 def median_ms(function, repeats: int) -> float:
     """Median wall time of ``function()`` in milliseconds."""
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        function()
-        times.append(time.perf_counter() - start)
-    return 1e3 * float(np.median(times))
+    return 1e3 * float(np.median(wall_times(function, repeats)))
 
 
 def measure(controller: PolicyController, repeats: int) -> str:

@@ -9,24 +9,19 @@ from __future__ import annotations
 
 import os
 import platform
-import time
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
 from darkhole_ros.optics import Bench, load_config
+from darkhole_ros.timing import wall_times
 from darkhole_ros.wfsc import EFC, PairwiseProbing, load_wfsc_config, run_episode
 from darkhole_ros.wfsc.jacobian import clear_jacobian_cache, model_field_jacobian
 
 
 def best_of(function, repeats: int) -> float:
     """Median wall time of ``function()`` in milliseconds."""
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        function()
-        times.append(time.perf_counter() - start)
-    return 1e3 * float(np.median(times))
+    return 1e3 * float(np.median(wall_times(function, repeats)))
 
 
 def one_step(bench: Bench, pwp: PairwiseProbing, efc: EFC, command: np.ndarray) -> np.ndarray:

@@ -80,12 +80,18 @@ def zero_init_actor_mean(model: SAC) -> None:
 def actor_action(model: SAC, obs: np.ndarray) -> np.ndarray:
     """Deterministic action ``tanh(mu(obs))`` in [-1, 1]^n_act of the model's actor.
 
-    The actor directly, not ``model.predict``: no rescaling round trip through the action
-    space bounds, and about ten times less overhead per call.
+    The actor's layers directly, not ``model.predict``: no rescaling round trip through the
+    action space bounds and no distribution object (without gSDE, SB3's deterministic
+    squashed-Gaussian action is exactly ``tanh`` of the mean), about ten times less overhead
+    per call.
     """
-    with torch.no_grad():
+    actor = model.actor
+    with torch.inference_mode():
         tensor = torch.as_tensor(np.asarray(obs, np.float32)[None])
-        return model.actor(tensor, deterministic=True)[0].numpy().astype(np.float64)
+        if actor.use_sde:
+            return actor(tensor, deterministic=True)[0].numpy().astype(np.float64)
+        mean = actor.mu(actor.latent_pi(actor.extract_features(tensor, actor.features_extractor)))
+        return torch.tanh(mean)[0].numpy().astype(np.float64)
 
 
 def attach_metadata(model: SAC, bench_config: BenchConfig, wfsc_config: WfscConfig,
