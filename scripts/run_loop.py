@@ -55,7 +55,9 @@ def node_arguments(args: argparse.Namespace, steps: int) -> dict[str, list[str]]
         "bench_sim": files,
         "pwp_estimator": [*files, "-p", f"wfsc.steps:={steps}"],
         "efc_controller": [*files, "-p", f"active:={str(active['efc']).lower()}"],
-        "rl_policy": [*files, "-p", f"active:={str(active['rl']).lower()}", "-p", f"policy:={args.policy}"],
+        # rcl cannot parse an empty override ("policy:="): the node's default is the shipped policy
+        "rl_policy": [*files, "-p", f"active:={str(active['rl']).lower()}",
+                      *(["-p", f"policy:={args.policy}"] if args.policy else [])],
         "episode_recorder": ["-p", f"output:={args.out}", "-p",
                              f"config_files:=[{','.join(str(args.out / p.name) for p in args.params)}]"],
     }

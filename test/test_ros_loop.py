@@ -11,14 +11,17 @@ from collections import Counter, defaultdict
 
 import numpy as np
 import pytest
+import torch
 from conftest import ROOT, domain_processes
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
 from darkhole_ros.optics import Bench, load_config
+from darkhole_ros.rl import PolicyController
+from darkhole_ros.rl.episode import run_policy_episode
 from darkhole_ros.wfsc import load_wfsc_config, run_episode
 
-STEPS, SEEDS = 3, [4, 9]
+STEPS, SEEDS = 3, [4, 5]  # run_loop runs consecutive seeds from --seed-start
 RUN_DOMAIN = 51
 
 
@@ -34,7 +37,6 @@ def efc_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("ros_efc")
     process = run_loop(out, RUN_DOMAIN, "--controller", "efc", "--episodes", str(len(SEEDS)), "--seed-start",
                        str(SEEDS[0]), "--steps", str(STEPS), "--timeout", "60")
-    # seeds 4 and 5... the fixture uses consecutive seeds from --seed-start
     output, _ = process.communicate(timeout=120)
     assert process.returncode == 0, output
     return out
@@ -49,6 +51,25 @@ def test_ros_loop_matches_the_in_process_loop(efc_run):
         np.testing.assert_allclose(contrast, reference, rtol=1e-6)
     assert np.all(np.diff(results["median"]) < 0) and results["median"][-1] < 1e-9
     np.testing.assert_allclose(results["median"], np.median(results["contrast"], axis=0))
+
+
+def test_ros_loop_with_the_shipped_policy_matches_the_in_process_policy(tmp_path):
+    # --controller rl without --policy: the rl_policy node's default, the shipped ensemble
+    # (its noise gate reads the 32FC1 science image that crossed ROS)
+    process = run_loop(tmp_path, 54, "--controller", "rl", "--episodes", "1", "--seed-start", "3",
+                       "--steps", "2", "--timeout", "60")
+    output, _ = process.communicate(timeout=120)
+    assert process.returncode == 0, output
+    contrast = json.loads((tmp_path / "results.json").read_text())["contrast"][0]
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as in the node processes: float32 sums in the same order
+    try:
+        reference = run_policy_episode(Bench(load_config("config/bench.yaml")), PolicyController.load(), 3, 2,
+                                       load_wfsc_config("config/wfsc.yaml")).contrast
+    finally:
+        torch.set_num_threads(threads)
+    np.testing.assert_allclose(contrast, reference, rtol=1e-6)
+    assert contrast[1] < 1e-3 * contrast[0]
 
 
 def read_bag(path):
