@@ -1,8 +1,12 @@
 """The step-gated ensemble actor and its noise-gated linear experts: fit, gate, save and load."""
 
+import importlib.util
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
+import yaml
 
 from darkhole_ros.optics import BenchConfig
 from darkhole_ros.rl import DarkHoleEnv, PolicyController, RLConfig
@@ -20,6 +24,7 @@ from darkhole_ros.rl.policy import attach_metadata
 from darkhole_ros.rl.training import load_sac_config, make_sac
 from darkhole_ros.wfsc import WfscConfig
 
+ROOT = Path(__file__).resolve().parents[1]
 SMALL = {"buffer_size": 400, "learning_starts": 60, "batch_size": 32}
 
 
@@ -144,3 +149,37 @@ def test_ensemble_gates_first_step_members_and_reloads(tmp_path):
         gated_mean = gated(observations).numpy()
     np.testing.assert_allclose(loaded.action(obs0), np.tanh((mlp_mean[0] + gated_mean[0]) / 2), atol=1e-5)
     np.testing.assert_allclose(loaded.action(obs1), np.tanh(mlp_mean[1]), atol=1e-5)
+
+
+def test_build_ensemble_script_fits_the_gated_member_on_the_labels(tmp_path):
+    spec = importlib.util.spec_from_file_location("build_ensemble", ROOT / "scripts" / "build_ensemble.py")
+    build = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(build)
+    env = DarkHoleEnv(rl_config=RLConfig(episode_steps=2))
+    data = collect_dataset(env, 12, seed=5)
+    np.savez(tmp_path / "labels.npz", **data)
+    np.savez(tmp_path / "old.npz", observations=data["observations"], actions=data["actions"])
+    config = {**load_sac_config("config/sac.yaml"), **SMALL}
+    mlp = make_sac(env, config, seed=0)
+    attach_metadata(mlp, BenchConfig(), WfscConfig(), RLConfig())
+    mlp.save(tmp_path / "mlp.zip")
+    sac = yaml.safe_load((ROOT / "config" / "sac.yaml").read_text())
+    sac["DarkHole-v0"]["ensemble"].update(first_step=[0, 1], later_steps=[0])
+    sac["DarkHole-v0"]["ensemble"]["gated"].update(snrs=[float("inf"), 30.0, 10.0])
+    (tmp_path / "sac.yaml").write_text(yaml.safe_dump(sac))
+    common = [str(tmp_path / "mlp.zip"), "--sac-config", str(tmp_path / "sac.yaml"),
+              "--out", str(tmp_path / "e.zip")]
+    with pytest.raises(ValueError, match="lacks"):
+        build.main(common + ["--bc-data", str(tmp_path / "old.npz")])
+    assert build.main(common + ["--bc-data", str(tmp_path / "labels.npz")]) == 0
+    controller = PolicyController.load(tmp_path / "e.zip")
+    gate = controller.metadata["training"]["gate"]
+    assert len(gate["nodes"]) == 4 and np.all(np.diff(gate["nodes"]) > 0)
+    # The ridge experts nearly interpolate 12 first-step labels: the noiseless member
+    # reproduces them far better than PWP+EFC's proposal (action 0) does.
+    first = data["steps"] == 0
+    member = controller.model.actor.features_extractor.members[1]
+    with torch.no_grad():
+        predicted = np.tanh(member(torch.as_tensor(data["observations"][first])).numpy())
+    labels = data["actions"][first]
+    assert np.sum((predicted - labels) ** 2) < 0.01 * np.sum(labels ** 2)
