@@ -75,7 +75,8 @@ def test_killing_the_active_controller_mid_episode(ros, tmp_path):
     assert bench.alive
     client.start("efc_controller", params_args())
     client.wait_for(lambda: record_values(records[-1])["step"] == steps, 60, "final step")
-    assert record_values(records[-1])["contrast"] < 1e-9 and bench.alive
+    history = [(record_values(r)["step"], record_values(r)["contrast"]) for r in records]
+    assert record_values(records[-1])["contrast"] < 1e-9 and bench.alive, history  # (step, contrast)
     recorder.stop()
     with Reader(tmp_path / "rec" / "bag") as reader:
         counts = Counter(connection.topic for connection, _, _ in reader.messages())
