@@ -62,7 +62,10 @@ def rl_controller(bench: Bench, config: WfscConfig, args: argparse.Namespace) ->
     from darkhole_ros.rl import PolicyController
     from darkhole_ros.rl.episode import PolicyEpisodes
 
-    return PolicyEpisodes(bench, config, PolicyController.load(args.policy))
+    controller = PolicyController.load(args.policy)
+    for line in controller.configuration_differences(bench.config, config):
+        print(f"warning: not the policy's training set-up: {line}", file=sys.stderr)
+    return PolicyEpisodes(bench, config, controller)
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:

@@ -123,3 +123,14 @@ def test_shipped_policy_first_step_beats_pwp_efc_noiseless_and_under_photon_nois
     efc = [run_episode(Bench(config), "pwp", seed=seed, steps=1, config=controller.wfsc_config).contrast[1]
            for seed in seeds]
     assert np.median(policy) < (0.3 if math.isinf(snr) else 1.0) * np.median(efc)
+
+
+def test_configuration_differences_name_what_the_policy_was_not_trained_on():
+    controller = PolicyController.load()
+    bench, wfsc = controller.bench_config, controller.wfsc_config
+    assert controller.configuration_differences(bench.replace(**{"noise.snr": 10.0}), wfsc) == []
+    lines = controller.configuration_differences(bench.replace(**{"coronagraph.model": "physical"}),
+                                                 wfsc.replace(**{"pwp.probe_actuators": (27, 36)}))
+    assert len(lines) == 2
+    assert lines[0].startswith("bench.coronagraph.model: 'ideal' (policy) != 'physical'")
+    assert lines[1].startswith("wfsc.pwp.probe_actuators: [27, 35] (policy) != [27, 36]")

@@ -3,6 +3,9 @@
 
 Its observation needs the science image, the estimate, the change of the estimate and
 the EFC proposal of the same step (``efc_controller`` publishes it even when inactive).
+It reads ``bench.*`` and ``wfsc.*`` like the other nodes only to warn, at start-up, about
+every setting that differs from the policy's training (a policy does not transfer to
+another coronagraph, probe set or dark hole).
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ from darkhole_ros.rl import PolicyController
 from darkhole_ros.wfsc import FieldEstimate
 
 from .controller import ControllerNode
-from .params import declare_value
+from .params import bench_config, declare_value, wfsc_config
 from .runtime import run_node
 
 __all__ = ["RlPolicy", "main"]
@@ -32,6 +35,8 @@ class RlPolicy(ControllerNode):
         self._controller = PolicyController.load(path or None)
         self._last_step: int | None = None
         self.get_logger().info(f"policy loaded: {path or 'shipped default'}")
+        for line in self._controller.configuration_differences(bench_config(self), wfsc_config(self)):
+            self.get_logger().warning(f"not the policy's training set-up: {line}")
 
     def increment(self, step: int, command: np.ndarray, estimate: FieldEstimate, parts: dict[str, Any],
                   stamp: Time) -> np.ndarray | None:

@@ -19,6 +19,7 @@ import torch
 from stable_baselines3 import SAC
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
+from darkhole_ros.config_schema import section_to_dict
 from darkhole_ros.optics import BenchConfig, config_from_dict, config_to_dict
 from darkhole_ros.optics.geometry import dark_hole_mask
 from darkhole_ros.wfsc import FieldEstimate, WfscConfig, wfsc_config_from_dict
@@ -94,11 +95,22 @@ def actor_action(model: SAC, obs: np.ndarray) -> np.ndarray:
         return torch.tanh(mean)[0].numpy().astype(np.float64)
 
 
+def _flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Dotted-name view of a nested mapping."""
+    flat: dict[str, Any] = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            flat.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            flat[f"{prefix}{key}"] = list(value) if isinstance(value, tuple) else value
+    return flat
+
+
 def attach_metadata(model: SAC, bench_config: BenchConfig, wfsc_config: WfscConfig,
                     rl_config: RLConfig, **extra: Any) -> None:
     """Store the configurations in the model so that its zip file is self-describing."""
     setattr(model, _METADATA, {"bench": config_to_dict(bench_config),
-                               "wfsc": dataclasses.asdict(wfsc_config),
+                               "wfsc": section_to_dict(wfsc_config),
                                "rl": dataclasses.asdict(rl_config), **extra})
 
 
@@ -164,6 +176,31 @@ class PolicyController:
     def wfsc_config(self) -> WfscConfig:
         """PWP+EFC configuration of the policy's observations."""
         return wfsc_config_from_dict(self.metadata["wfsc"])
+
+    def configuration_differences(self, bench_config: BenchConfig, wfsc_config: WfscConfig) -> list[str]:
+        """Settings in which a bench and loop differ from those the policy was trained on.
+
+        A learned policy is only as good as the match of its inputs to its training: measured
+        here, the shipped policy (trained on the ``ideal`` coronagraph) leaves the first step
+        20x brighter than PWP+EFC on the ``physical`` FQPM model. ``noise.snr`` is not
+        compared (the policy is meant to run at any noise level).
+
+        Returns
+        -------
+        list of str
+            ``"bench.coronagraph.model: ideal (policy) != physical"``-style lines, sorted;
+            empty when everything matches.
+        """
+        # parsed, so that settings newer than the policy file compare as their defaults
+        trained = {"bench": config_to_dict(self.bench_config), "wfsc": section_to_dict(self.wfsc_config)}
+        running = {"bench": config_to_dict(bench_config), "wfsc": section_to_dict(wfsc_config)}
+        ignored = {"bench.noise.snr"}
+        lines = []
+        for name, value in sorted(_flatten(running).items()):
+            expected = _flatten(trained).get(name)
+            if name not in ignored and expected != value:
+                lines.append(f"{name}: {expected!r} (policy) != {value!r}")
+        return lines
 
     def reset(self) -> None:
         """Start a new episode: forget the previous estimate."""
