@@ -29,7 +29,13 @@ from darkhole_ros.optics import config_from_dict  # noqa: E402
 from darkhole_ros.rl import DarkHoleEnv, rl_config_from_dict  # noqa: E402
 from darkhole_ros.rl.bc import contrast_metric, relabel_first_steps  # noqa: E402
 from darkhole_ros.rl.ensemble import ensemble_sac  # noqa: E402
-from darkhole_ros.rl.gated import GatedLinearExperts, dark_hole_box, gate_nodes, ridge_fit  # noqa: E402
+from darkhole_ros.rl.gated import (  # noqa: E402
+    GatedLinearExperts,
+    check_levels,
+    dark_hole_box,
+    gate_nodes,
+    ridge_fit,
+)
 from darkhole_ros.rl.observation import observation_size  # noqa: E402
 from darkhole_ros.rl.policy import attach_metadata  # noqa: E402
 from darkhole_ros.rl.training import load_sac_config  # noqa: E402
@@ -49,7 +55,10 @@ def read_first_steps(paths: list[Path]) -> tuple[np.ndarray, np.ndarray]:
         first = data["steps"] == 0
         seeds.append(data["seeds"][first])
         increments.append(data["increments"][first])
-    return np.concatenate(seeds), np.concatenate(increments)
+    seeds, increments = np.concatenate(seeds), np.concatenate(increments)
+    if len(seeds) < 2:
+        raise ValueError(f"--bc-data: {len(seeds)} first-step labels; the ridge fits need at least 2")
+    return seeds, increments
 
 
 def fit_gated_member(env: DarkHoleEnv, seeds: np.ndarray, increments: np.ndarray,
@@ -61,6 +70,7 @@ def fit_gated_member(env: DarkHoleEnv, seeds: np.ndarray, increments: np.ndarray
     pixel_index, box_shape = dark_hole_box(env.bench.dark_hole)
     band_cut = float(settings["band_margin"]) / env.bench.config.detector.sampling
     snrs = [float(s) for s in settings["snrs"]]
+    check_levels(snrs, float(settings["fade_out_snr"]))  # before minutes of re-measurement
     probe = GatedLinearExperts(n_act, columns, pixel_index, box_shape, band_cut, list(range(len(snrs) + 1)))
     levels = []
     for snr in snrs:

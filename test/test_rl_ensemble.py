@@ -85,6 +85,10 @@ def test_gate_nodes_follow_the_percentiles_and_refuse_overlapping_levels():
         gate_nodes([clean, clean + 0.1], [np.inf, 30.0], fade_out_snr=3.0)
     with pytest.raises(ValueError, match="fade_out_snr"):
         gate_nodes([clean, noisy], [np.inf, 30.0], fade_out_snr=30.0)
+    with pytest.raises(ValueError, match="snrs"):
+        gate_nodes([clean, noisy, noisy], [np.inf, 10.0, 30.0], fade_out_snr=3.0)
+    with pytest.raises(ValueError, match="snrs"):
+        gate_nodes([noisy, clean], [30.0, np.inf], fade_out_snr=3.0)
 
 
 def test_gated_member_uses_the_noiseless_expert_on_clean_images_and_fades_out_in_noise():

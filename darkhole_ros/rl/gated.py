@@ -33,8 +33,8 @@ from typing import Any
 import numpy as np
 import torch
 
-__all__ = ["GatedLinearExperts", "band_filter", "dark_hole_box", "gate_nodes", "interpolation_weights",
-           "out_of_band_fraction", "ridge_fit"]
+__all__ = ["GatedLinearExperts", "band_filter", "check_levels", "dark_hole_box", "gate_nodes",
+           "interpolation_weights", "out_of_band_fraction", "ridge_fit"]
 
 
 def dark_hole_box(mask: np.ndarray) -> tuple[list[int], list[int]]:
@@ -86,6 +86,20 @@ def interpolation_weights(x: torch.Tensor, nodes: torch.Tensor) -> torch.Tensor:
     return torch.clamp(torch.minimum(falling, rising), 0.0, 1.0)
 
 
+def check_levels(snrs: list[float], fade_out_snr: float) -> None:
+    """Raise ``ValueError`` unless ``snrs`` is ``inf``, then finite decreasing SNRs above
+    ``fade_out_snr > 0``."""
+    if len(snrs) < 2 or not np.isinf(snrs[0]) or snrs[0] < 0:
+        raise ValueError(f"snrs: need the noiseless expert (.inf) first and at least one noisy one, "
+                         f"got {snrs}")
+    noisy = np.asarray(snrs[1:], dtype=float)
+    if not np.all(np.isfinite(noisy)) or not np.all(np.diff(noisy) < 0) or not noisy[-1] > 0:
+        raise ValueError(f"snrs: the noisy levels must be finite, positive and decreasing, got {snrs}")
+    if not 0 < fade_out_snr < noisy[-1]:
+        raise ValueError(f"fade_out_snr: must be in (0, {noisy[-1]}), below the noisiest expert's SNR, "
+                         f"got {fade_out_snr}")
+
+
 def gate_nodes(log_fractions: list[np.ndarray], snrs: list[float], fade_out_snr: float) -> list[float]:
     """Gate nodes from the log10 out-of-band fractions of each expert's training images.
 
@@ -104,11 +118,9 @@ def gate_nodes(log_fractions: list[np.ndarray], snrs: list[float], fade_out_snr:
     ValueError
         When the nodes are not strictly increasing (noise levels the gate cannot tell apart).
     """
-    if len(log_fractions) != len(snrs) or not np.isinf(snrs[0]) or len(snrs) < 2:
-        raise ValueError("gate_nodes: need the noiseless expert first and at least one noisy one")
-    if not fade_out_snr < snrs[-1]:
-        raise ValueError(f"fade_out_snr: must be below the noisiest expert's SNR {snrs[-1]}, "
-                         f"got {fade_out_snr}")
+    check_levels(snrs, fade_out_snr)
+    if len(log_fractions) != len(snrs) or min(len(values) for values in log_fractions) == 0:
+        raise ValueError("gate_nodes: need the out-of-band fractions of every expert's images")
     nodes = [float(np.percentile(log_fractions[0], 99))]
     nodes += [float(np.percentile(values, 1)) for values in log_fractions[1:]]
     nodes.append(nodes[-1] + 2.0 * float(np.log10(snrs[-1] / fade_out_snr)))
