@@ -88,10 +88,26 @@ def fit_gated_member(env: DarkHoleEnv, seeds: np.ndarray, increments: np.ndarray
         experts.append(ridge_fit((observations - standardisation[0]) / standardisation[1], targets, weights,
                                  float(settings["regularisation"])))
     nodes = gate_nodes([level[2] for level in levels], snrs, float(settings["fade_out_snr"]))
-    member = GatedLinearExperts(n_act, columns, pixel_index, box_shape, band_cut, nodes)
+    unlimited = GatedLinearExperts(n_act, columns, pixel_index, box_shape, band_cut, nodes)
+    unlimited.set_experts(standardisation, experts)
+    limit = output_limit(unlimited, levels, columns, size)
+    member = GatedLinearExperts(n_act, columns, pixel_index, box_shape, band_cut, nodes, limit)
     member.set_experts(standardisation, experts)
     return member, {"snrs": snrs, "nodes": [round(v, 3) for v in nodes],
-                    "log10_out_of_band_median": [round(float(np.median(level[2])), 3) for level in levels]}
+                    "log10_out_of_band_median": [round(float(np.median(level[2])), 3) for level in levels],
+                    "output_limit": round(member.output_limit, 4)}
+
+
+def output_limit(member: GatedLinearExperts, levels: list, columns: list[int], size: int) -> float:
+    """Largest per-level 99th percentile of the member's output rms on its training images."""
+    limits = []
+    for observations, _, _ in levels:
+        full = np.zeros((len(observations), size), np.float32)
+        full[:, columns] = observations  # the change block, not read by the experts, stays 0
+        with torch.no_grad():
+            output = member.blend(torch.as_tensor(full)).numpy()
+        limits.append(float(np.percentile(np.sqrt(np.mean(output**2, axis=1)), 99)))
+    return max(limits)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -112,6 +112,22 @@ def test_gated_member_uses_the_noiseless_expert_on_clean_images_and_fades_out_in
         GatedLinearExperts(62, [0], pixel_index, box_shape, 0.4, [1.0, 0.0])
 
 
+@pytest.mark.parametrize(("rms", "kept"), [(0.3, 1.0), (0.5, 0.75), (0.8, 0.0), (2.0, 0.0)])
+def test_gated_member_fades_outputs_beyond_its_trust_region(rms, kept):
+    env = DarkHoleEnv()
+    pixel_index, box_shape = dark_hole_box(env.bench.dark_hole)
+    n_obs = env.observation_space.shape[0]
+    member = GatedLinearExperts(62, list(range(n_obs)), pixel_index, box_shape, 0.4, [-6.0, -4.5],
+                                output_limit=0.4)
+    constant = (np.zeros((62, n_obs)), np.full(62, rms))  # an expert whose output rms is `rms`
+    member.set_experts(np.stack([np.zeros(n_obs), np.ones(n_obs)]), [constant])
+    with torch.no_grad():
+        output = member(torch.as_tensor(first_observations(np.inf, range(1)))).numpy()
+    np.testing.assert_allclose(output, kept * rms, atol=1e-6)
+    with pytest.raises(ValueError, match="output_limit"):
+        GatedLinearExperts(62, [0], pixel_index, box_shape, 0.4, [0.0, 1.0], output_limit=0.0)
+
+
 def test_first_steps_relabelled_under_noise_keep_the_label_increment():
     env = DarkHoleEnv(rl_config=RLConfig(episode_steps=2))
     data = collect_dataset(env, 2, seed=0)

@@ -134,3 +134,16 @@ def test_configuration_differences_name_what_the_policy_was_not_trained_on():
     assert len(lines) == 2
     assert lines[0].startswith("bench.coronagraph.model: 'ideal' (policy) != 'physical'")
     assert lines[1].startswith("wfsc.pwp.probe_actuators: [27, 35] (policy) != [27, 36]")
+
+
+def test_shipped_policy_is_not_much_worse_than_pwp_efc_on_a_coronagraph_it_was_not_trained_on():
+    # On the physical FQPM model the gated experts alone leave the first step ~20x brighter
+    # than PWP+EFC; their trust region must fade them (the shipped policy: 1.14x in the median).
+    controller = PolicyController.load()
+    config = controller.bench_config.replace(**{"coronagraph.model": "physical"})
+    seeds = range(3000, 3006)
+    policy = [run_policy_episode(Bench(config), controller, seed=seed, steps=1,
+                                 config=controller.wfsc_config).contrast[1] for seed in seeds]
+    efc = [run_episode(Bench(config), "pwp", seed=seed, steps=1, config=controller.wfsc_config).contrast[1]
+           for seed in seeds]
+    assert np.median(policy) < 2.0 * np.median(efc)

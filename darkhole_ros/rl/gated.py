@@ -24,6 +24,13 @@ with an expert fitted for at least its noise); the weights interpolate linearly 
 adjacent nodes and, beyond the noisiest node, fade out to the zero action (the EFC proposal
 in the ``residual`` formulation) at one more node: outside the noise range it was fitted on,
 the member proposes nothing rather than extrapolate.
+
+Trust region: an output whose rms exceeds ``output_limit`` (calibrated as the 99th
+percentile over the training images of every level) is scaled down linearly, to 0 at twice
+that. Images unlike the training ones then get little correction instead of a large wrong
+one. Measured on the ``physical`` FQPM model, which a ridge fitted on the ``ideal`` one reads
+as a large aberration (output rms median 2.6 against 0.32): first-step median 1.13x PWP+EFC's
+with the fade, 6.8x without; on the training bench, medians unchanged at every SNR.
 """
 
 from __future__ import annotations
@@ -181,10 +188,14 @@ class GatedLinearExperts(torch.nn.Module):
         Spatial frequency [cycles/px] above which image power counts as noise.
     nodes : list of float
         ``n_experts + 1`` increasing log10 out-of-band fractions (:func:`gate_nodes`).
+    output_limit : float
+        Output rms (pre-tanh action units) above which the output is faded (module docstring);
+        ``inf`` disables the fade.
     """
 
     def __init__(self, n_actuators: int, columns: list[int], pixel_index: list[int],
-                 box_shape: list[int], band_cut: float, nodes: list[float]) -> None:
+                 box_shape: list[int], band_cut: float, nodes: list[float],
+                 output_limit: float = float("inf")) -> None:
         super().__init__()
         if len(nodes) < 2 or not np.all(np.diff(nodes) > 0):
             raise ValueError(f"nodes: need at least 2 increasing values, got {nodes}")
@@ -194,10 +205,14 @@ class GatedLinearExperts(torch.nn.Module):
         if not columns or min(columns) < 0 or not 0.0 < band_cut < 0.5 * np.sqrt(2.0):
             raise ValueError(f"columns and band_cut: need observation entries and a band cut in (0, 0.71) "
                              f"cycles/px, got {len(columns)} columns and {band_cut}")
+        if not output_limit > 0:
+            raise ValueError(f"output_limit: must be > 0, got {output_limit}")
         self.init_kwargs: dict[str, Any] = {
             "n_actuators": int(n_actuators), "columns": [int(c) for c in columns],
             "pixel_index": [int(i) for i in pixel_index], "box_shape": [int(s) for s in box_shape],
-            "band_cut": float(band_cut), "nodes": [float(v) for v in nodes]}
+            "band_cut": float(band_cut), "nodes": [float(v) for v in nodes],
+            "output_limit": float(output_limit)}
+        self.output_limit = float(output_limit)
         n_experts, n_columns = len(nodes) - 1, len(columns)
         self.band_cut, self.box_shape = float(band_cut), tuple(int(s) for s in box_shape)
         self.register_buffer("columns", torch.as_tensor(columns, dtype=torch.long))
@@ -233,10 +248,16 @@ class GatedLinearExperts(torch.nn.Module):
         return interpolation_weights(self.log_out_of_band(observations),
                                      self.nodes.to(torch.float64)).to(observations.dtype)
 
-    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+    def blend(self, observations: torch.Tensor) -> torch.Tensor:
+        """``(N, n_act)`` gated mean of the experts' outputs, before the trust-region fade."""
         gate = self.gate(observations)
         standardised = (observations[:, self.columns] - self.offset) / self.scale
         output = torch.zeros(len(observations), self.weight.shape[1], dtype=observations.dtype)
         for k in torch.nonzero(gate.abs().sum(dim=0) > 0).flatten().tolist():  # at most 2 per image
             output += gate[:, k:k + 1] * (standardised @ self.weight[k].T + self.bias[k])
         return output
+
+    def forward(self, observations: torch.Tensor) -> torch.Tensor:
+        output = self.blend(observations)
+        rms = torch.sqrt(torch.mean(output**2, dim=1, keepdim=True))
+        return output * torch.clamp(2.0 - rms / self.output_limit, 0.0, 1.0)
