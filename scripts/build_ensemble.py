@@ -34,6 +34,7 @@ from darkhole_ros.rl.gated import (  # noqa: E402
     check_levels,
     dark_hole_box,
     gate_nodes,
+    log_out_of_band,
     ridge_fit,
 )
 from darkhole_ros.rl.observation import observation_size  # noqa: E402
@@ -71,12 +72,12 @@ def fit_gated_member(env: DarkHoleEnv, seeds: np.ndarray, increments: np.ndarray
     band_cut = float(settings["band_margin"]) / env.bench.config.detector.sampling
     snrs = [float(s) for s in settings["snrs"]]
     check_levels(snrs, float(settings["fade_out_snr"]))  # before minutes of re-measurement
-    probe = GatedLinearExperts(n_act, columns, pixel_index, box_shape, band_cut, list(range(len(snrs) + 1)))
     levels = []
     for snr in snrs:
         noisy = DarkHoleEnv(env.bench.config, env.wfsc_config, env.rl_config.replace(snr=snr))
         observations, actions = relabel_first_steps(noisy, seeds, increments)
-        log_fraction = probe.log_out_of_band(torch.as_tensor(observations)).numpy()
+        images = torch.as_tensor(observations)
+        log_fraction = log_out_of_band(images, pixel_index, box_shape, band_cut).numpy()
         levels.append((observations[:, columns], actions, log_fraction))
     clean = levels[0][0]
     standardisation = np.stack([clean.mean(axis=0, dtype=np.float64),

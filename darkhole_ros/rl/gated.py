@@ -41,7 +41,7 @@ import numpy as np
 import torch
 
 __all__ = ["GatedLinearExperts", "band_filter", "check_levels", "dark_hole_box", "gate_nodes",
-           "interpolation_weights", "out_of_band_fraction", "ridge_fit"]
+           "interpolation_weights", "log_out_of_band", "out_of_band_fraction", "ridge_fit"]
 
 
 def dark_hole_box(mask: np.ndarray) -> tuple[list[int], list[int]]:
@@ -78,6 +78,22 @@ def out_of_band_fraction(images: torch.Tensor, band_cut: float,
     power = torch.abs(torch.fft.fft2(images * window)) ** 2
     total = power.sum(dim=(-2, -1)).clamp_min(torch.finfo(images.dtype).tiny)
     return power[..., outside].sum(dim=-1) / total
+
+
+def log_out_of_band(observations: torch.Tensor, pixel_index: torch.Tensor | list[int],
+                    box_shape: tuple[int, int] | list[int], band_cut: float,
+                    band: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+    """``(N,)`` log10 :func:`out_of_band_fraction` of the science images of observations.
+
+    The image block (the first ``len(pixel_index)`` entries, the dark-hole pixels) is placed
+    at ``pixel_index`` (:func:`dark_hole_box`) in a zero ``box_shape`` box.
+    """
+    pixel_index = torch.as_tensor(pixel_index, dtype=torch.long)
+    rows, cols = (int(n) for n in box_shape)
+    images = torch.zeros(len(observations), rows * cols, dtype=torch.float64)
+    images[:, pixel_index] = observations[:, :len(pixel_index)].to(torch.float64)
+    fraction = out_of_band_fraction(images.reshape(-1, rows, cols), band_cut, band)
+    return torch.log10(fraction.clamp_min(1e-300))
 
 
 def interpolation_weights(x: torch.Tensor, nodes: torch.Tensor) -> torch.Tensor:
@@ -237,11 +253,7 @@ class GatedLinearExperts(torch.nn.Module):
 
     def log_out_of_band(self, observations: torch.Tensor) -> torch.Tensor:
         """``(N,)`` log10 out-of-band power fraction of the observations' science images."""
-        pixels = observations[:, :len(self.pixel_index)].to(torch.float64)
-        images = torch.zeros(len(observations), self.box_shape[0] * self.box_shape[1], dtype=torch.float64)
-        images[:, self.pixel_index] = pixels
-        fraction = out_of_band_fraction(images.reshape(-1, *self.box_shape), self.band_cut, self._band)
-        return torch.log10(fraction.clamp_min(1e-300))
+        return log_out_of_band(observations, self.pixel_index, self.box_shape, self.band_cut, self._band)
 
     def gate(self, observations: torch.Tensor) -> torch.Tensor:
         """``(N, n_experts)`` expert weights (sum 1 up to the noisiest node, 0 past the last)."""

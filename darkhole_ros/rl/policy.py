@@ -96,13 +96,13 @@ def actor_action(model: SAC, obs: np.ndarray) -> np.ndarray:
 
 
 def _flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    """Dotted-name view of a nested mapping."""
+    """Dotted-name view of a nested mapping (``section_to_dict`` output: lists, not tuples)."""
     flat: dict[str, Any] = {}
     for key, value in tree.items():
         if isinstance(value, dict):
             flat.update(_flatten(value, f"{prefix}{key}."))
         else:
-            flat[f"{prefix}{key}"] = list(value) if isinstance(value, tuple) else value
+            flat[f"{prefix}{key}"] = value
     return flat
 
 
@@ -195,9 +195,9 @@ class PolicyController:
         trained = {"bench": config_to_dict(self.bench_config), "wfsc": section_to_dict(self.wfsc_config)}
         running = {"bench": config_to_dict(bench_config), "wfsc": section_to_dict(wfsc_config)}
         ignored = {"bench.noise.snr"}
-        lines = []
+        expected_values, lines = _flatten(trained), []
         for name, value in sorted(_flatten(running).items()):
-            expected = _flatten(trained).get(name)
+            expected = expected_values.get(name)
             if name not in ignored and expected != value:
                 lines.append(f"{name}: {expected!r} (policy) != {value!r}")
         return lines
