@@ -11,6 +11,18 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PARAMS = [str(ROOT / "config" / "bench.yaml"), str(ROOT / "config" / "wfsc.yaml")]
+# Every integration test has its own DDS domain, ``DOMAIN_BASE + offset``; a second suite on
+# the same machine moves its base (``DARKHOLE_TEST_DOMAIN_BASE=120 make test``) to stay apart.
+DOMAIN_BASE = int(os.environ.get("DARKHOLE_TEST_DOMAIN_BASE", "40"))
+if not 0 <= DOMAIN_BASE <= 232 - 50:
+    raise ValueError(f"DARKHOLE_TEST_DOMAIN_BASE: must be in [0, 182], got {DOMAIN_BASE}")
+
+
+def domain(offset: int) -> int:
+    """The DDS domain id of the integration test numbered ``offset`` (0..49)."""
+    if not 0 <= offset < 50:
+        raise ValueError(f"domain offset must be in [0, 50), got {offset}")
+    return DOMAIN_BASE + offset
 
 
 def params_args(*overrides: str) -> list[str]:

@@ -4,7 +4,7 @@ an image of the wrong encoding."""
 
 import numpy as np
 import pytest
-from conftest import params_args
+from conftest import domain, params_args
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState
 from sensor_msgs.msg import Image, JointState
@@ -44,7 +44,7 @@ def command(client, publisher, values):
     return message
 
 
-@pytest.mark.parametrize("ros", [41], indirect=True)
+@pytest.mark.parametrize("ros", [domain(1)], indirect=True)
 def test_bad_commands_are_rejected_and_strokes_clamped(ros):
     group, client = ros
     bench = client.start("bench_sim", params_args())
@@ -95,7 +95,7 @@ def test_bad_commands_are_rejected_and_strokes_clamped(ros):
     assert bench.alive and controller.alive
 
 
-@pytest.mark.parametrize("ros", [42], indirect=True)
+@pytest.mark.parametrize("ros", [domain(2)], indirect=True)
 def test_lifecycle_without_autostart_waits_for_activation(ros):
     group, client = ros
     bench = group.start("bench_sim", params_args("autostart:=false"))

@@ -7,7 +7,7 @@ from collections import Counter
 import numpy as np
 import pytest
 import torch
-from conftest import params_args
+from conftest import domain, params_args
 from rosbags.rosbag2 import Reader
 
 from darkhole_ros.nodes.contract import record_values
@@ -42,7 +42,7 @@ def policy_file(tmp_path):
     return tmp_path / "policy.zip"
 
 
-@pytest.mark.parametrize("ros", [61], indirect=True)
+@pytest.mark.parametrize("ros", [domain(21)], indirect=True)
 def test_switching_the_active_controller_between_episodes(ros, policy_file):
     _, client = ros
     client.start("bench_sim", params_args())
@@ -59,7 +59,7 @@ def test_switching_the_active_controller_between_episodes(ros, policy_file):
     assert not np.allclose(rl, efc, rtol=1e-3)  # the policy, not EFC, drove episode 2
 
 
-@pytest.mark.parametrize("ros", [62], indirect=True)
+@pytest.mark.parametrize("ros", [domain(22)], indirect=True)
 def test_killing_the_active_controller_mid_episode(ros, tmp_path):
     group, client = ros
     steps = 5

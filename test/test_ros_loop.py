@@ -12,7 +12,7 @@ from collections import Counter, defaultdict
 import numpy as np
 import pytest
 import torch
-from conftest import ROOT, domain_processes
+from conftest import ROOT, domain, domain_processes
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
@@ -22,7 +22,7 @@ from darkhole_ros.rl.episode import run_policy_episode
 from darkhole_ros.wfsc import load_wfsc_config, run_episode
 
 STEPS, SEEDS = 3, [4, 5]  # run_loop runs consecutive seeds from --seed-start
-RUN_DOMAIN = 51
+RUN_DOMAIN = domain(11)
 
 
 def run_loop(out, domain_id, *extra, **kwargs):
@@ -114,24 +114,24 @@ def test_run_loop_left_no_process(efc_run):
 
 
 def test_run_loop_stops_everything_when_a_node_dies(tmp_path):
-    process = run_loop(tmp_path / "out", 52, "--controller", "rl", "--policy", str(tmp_path / "missing.zip"),
-                       "--timeout", "60")
+    process = run_loop(tmp_path / "out", domain(12), "--controller", "rl",
+                       "--policy", str(tmp_path / "missing.zip"), "--timeout", "60")
     output, _ = process.communicate(timeout=120)
     assert process.returncode == 1
     assert "rl_policy exited with status 1" in output and "no such file" in output
-    assert domain_processes(52) == []
+    assert domain_processes(domain(12)) == []
 
 
 def test_killed_run_loop_takes_its_nodes_with_it(tmp_path):
-    process = run_loop(tmp_path / "out", 53, "--episodes", "50", "--timeout", "60")
+    process = run_loop(tmp_path / "out", domain(13), "--episodes", "50", "--timeout", "60")
     for line in process.stdout:  # the first episode proves that every node is up
         if line.startswith("seed 0:"):
             break
-    assert len(domain_processes(53)) == 4, line
+    assert len(domain_processes(domain(13))) == 4, line
     os.kill(process.pid, signal.SIGKILL)
     process.wait()
     deadline_polls = 0
-    while domain_processes(53) and deadline_polls < 200:
+    while domain_processes(domain(13)) and deadline_polls < 200:
         deadline_polls += 1
         subprocess.run(["sleep", "0.05"], check=True)
-    assert domain_processes(53) == []
+    assert domain_processes(domain(13)) == []
