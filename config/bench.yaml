@@ -17,7 +17,7 @@
         active_threshold: 0.03    # in-pupil influence volume / largest one
         max_stroke: 1.0e-7        # [m] OPD limit per actuator, clamped by the DM driver
       coronagraph:
-        model: ideal              # ideal (paper's regime) | physical (sampled FQPM)
+        model: fqpm               # fqpm (paper: FQPM on the aberrated light) | ideal | physical
         fqpm_sampling: 8.0        # [samples per lambda/D] intermediate focal plane
         fqpm_field_radius: 40.0   # [lambda/D] half-width of that plane (full pupil band)
       detector:

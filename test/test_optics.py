@@ -1,4 +1,4 @@
-"""Physical facts of the simulated bench (issue 2)."""
+"""Physical facts of the simulated bench (issues 2 and 9)."""
 
 import math
 
@@ -21,7 +21,8 @@ def flat(bench: Bench) -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def ideal() -> Bench:
+def bench() -> Bench:
+    """The default bench (``fqpm`` coronagraph)."""
     return make_bench()
 
 
@@ -35,19 +36,20 @@ def test_yaml_holds_the_paper_defaults():
     assert CONFIG.wavelength == 500e-9 and CONFIG.aberration.rms == 0.1
 
 
-def test_geometry_counts(ideal):
-    assert ideal.n_actuators == 62
-    assert ideal.dark_hole.sum() == 576
-    assert ideal.pupil.shape == (80, 80) and ideal.dark_hole.shape == (48, 48)
+def test_geometry_counts(bench):
+    assert bench.n_actuators == 62
+    assert bench.dark_hole.sum() == 576
+    assert bench.pupil.shape == (80, 80) and bench.dark_hole.shape == (48, 48)
     # pupil centred between pixels: symmetric under both flips
-    assert np.array_equal(ideal.pupil, ideal.pupil[::-1])
-    assert np.array_equal(ideal.pupil, ideal.pupil[:, ::-1])
+    assert np.array_equal(bench.pupil, bench.pupil[::-1])
+    assert np.array_equal(bench.pupil, bench.pupil[:, ::-1])
 
 
+@pytest.mark.parametrize("model", ["fqpm", "ideal"])
 @pytest.mark.parametrize("precision", ["single", "double"])
-def test_ideal_coronagraph_is_dark_without_aberration(precision):
-    bench = make_bench(precision=precision)
-    assert bench.contrast(bench.image(flat(bench))) < 1e-14
+def test_subtracting_coronagraphs_are_exactly_dark_without_aberration(model, precision):
+    bench = make_bench(precision=precision, **{"coronagraph.model": model})
+    assert np.all(bench.field(flat(bench)) == 0)
 
 
 def test_physical_floor_is_set_by_the_pixelated_pupil(physical):
@@ -58,7 +60,7 @@ def test_physical_floor_is_set_by_the_pixelated_pupil(physical):
     assert undersized.contrast(undersized.image(flat(undersized))) < floor / 2
 
 
-@pytest.mark.parametrize("model", ["ideal", "physical"])
+@pytest.mark.parametrize("model", ["fqpm", "ideal", "physical"])
 def test_piston_changes_no_image(model):
     bench = make_bench(**{"coronagraph.model": model, "precision": "double"})
     bench.reset(seed=3)
@@ -97,6 +99,47 @@ def test_ideal_coronagraph_removes_exactly_the_pupil_mode_energy():
     assert out == pytest.approx(np.sum(np.abs(field) ** 2) - removed, rel=1e-10)
 
 
+def test_fqpm_is_the_physical_mask_minus_the_pupil_mode_through_it():
+    """``fqpm(E) == physical(E) - <E, P>/<P, P> physical(P)`` (issue 9), to float precision."""
+    for precision, tolerance in (("double", 1e-12), ("single", 1e-5)):
+        fqpm = make_bench(precision=precision)
+        physical = make_bench(precision=precision, **{"coronagraph.model": "physical"})
+        fqpm.reset(seed=6)
+        field = fqpm.pupil_field(flat(fqpm))
+        amplitude = np.sum(field * fqpm.pupil) / np.sum(fqpm.pupil**2)
+        expected = physical.propagate(field) - amplitude * physical.propagate(fqpm.pupil.astype(field.dtype))
+        np.testing.assert_allclose(fqpm.propagate(field), expected,
+                                   atol=tolerance * np.abs(expected).max())
+
+
+def tilted_wavefront(bench: Bench, x_over_d: float, y_over_d: float) -> np.ndarray:
+    """Pupil field of a point source at ``(x, y)`` lambda/D off axis."""
+    n = bench.pupil.shape[0]
+    axis = (np.arange(n) - (n - 1) / 2) / bench.config.pupil.diameter_px
+    phase = 2 * np.pi * (x_over_d * axis[None, :] + y_over_d * axis[:, None])
+    return bench.pupil * np.exp(1j * phase)
+
+
+@pytest.mark.parametrize("separation, largest_ratio", [(0.5, 0.9), (1.5, 0.5)])
+def test_fqpm_attenuates_a_source_on_a_transition_line_more_than_on_the_diagonal(separation, largest_ratio):
+    """An FQPM's quadrant edges null a source that sits on them; a mode projection does not
+    know about them (Rouan et al. 2000). Measured line / diagonal transmission: 0.81 at
+    0.5 lambda/D, 0.36 at 1.5 lambda/D."""
+    diagonal = separation / math.sqrt(2)
+
+    def transmitted(model: str, x: float, y: float) -> float:
+        bench = make_bench(precision="double", **{"coronagraph.model": model})
+        return float(np.sum(np.abs(bench.propagate(tilted_wavefront(bench, x, y))) ** 2))
+
+    on_line, on_diagonal = transmitted("fqpm", separation, 0.0), transmitted("fqpm", diagonal, diagonal)
+    assert on_line < largest_ratio * on_diagonal
+    ideal_line = transmitted("ideal", separation, 0.0)
+    ideal_diagonal = transmitted("ideal", diagonal, diagonal)
+    assert ideal_line == pytest.approx(ideal_diagonal, rel=0.02)
+    # the mask acts on the off-axis light that the mode projection lets through
+    assert on_line < largest_ratio * ideal_line
+
+
 def test_physical_fqpm_creates_no_energy(physical):
     physical.reset(seed=2)
     field = physical.pupil_field(flat(physical))
@@ -104,17 +147,17 @@ def test_physical_fqpm_creates_no_energy(physical):
     assert np.sum(np.abs(lyot) ** 2) < np.sum(np.abs(field) ** 2)
 
 
-def test_aberration_rms_mean_and_reproducibility(ideal):
-    inside = ideal.pupil > 0
-    ideal.reset(seed=7)
-    first = ideal.entrance_phase.copy()
+def test_aberration_rms_mean_and_reproducibility(bench):
+    inside = bench.pupil > 0
+    bench.reset(seed=7)
+    first = bench.entrance_phase.copy()
     assert np.sqrt(np.mean(first[inside] ** 2)) == pytest.approx(0.1, rel=1e-12)
     assert abs(first[inside].mean()) < 1e-15
     assert np.all(first[~inside] == 0)
-    ideal.reset(seed=7)
-    assert np.array_equal(ideal.entrance_phase, first)
-    ideal.reset(seed=8)
-    assert not np.allclose(ideal.entrance_phase, first)
+    bench.reset(seed=7)
+    assert np.array_equal(bench.entrance_phase, first)
+    bench.reset(seed=8)
+    assert not np.allclose(bench.entrance_phase, first)
 
 
 @pytest.mark.parametrize("basis", ["all", "active"])
@@ -151,8 +194,9 @@ def test_aberration_psd_has_the_paper_knee():
     assert best == pytest.approx(4.3, rel=0.05)
 
 
-def test_actuator_poke_is_linear_and_matches_the_jacobian():
-    bench = make_bench(precision="double")
+@pytest.mark.parametrize("model", ["fqpm", "ideal", "physical"])
+def test_actuator_poke_is_linear_and_matches_the_jacobian(model):
+    bench = make_bench(precision="double", **{"coronagraph.model": model})
     bench.reset(seed=4)
     jacobian = bench.field_jacobian(flat(bench))
     base = bench.field(flat(bench))
@@ -165,22 +209,24 @@ def test_actuator_poke_is_linear_and_matches_the_jacobian():
     assert np.abs(plus[bench.dark_hole]).max() > 0
 
 
-def test_batched_fields_equal_single_fields(ideal):
-    ideal.reset(seed=5)
+def test_batched_fields_equal_single_fields(bench):
+    bench.reset(seed=5)
     rng = np.random.default_rng(1)
-    commands = rng.normal(scale=5e-9, size=(70, ideal.n_actuators))
-    batched = ideal.fields(commands)
+    commands = rng.normal(scale=5e-9, size=(70, bench.n_actuators))
+    batched = bench.fields(commands)
     for i in (0, 33, 69):
-        np.testing.assert_allclose(batched[i], ideal.field(commands[i]), rtol=1e-5, atol=1e-9)
+        single = bench.field(commands[i])
+        # float32 products summed in another order: 1e-6 of the field's scale
+        np.testing.assert_allclose(batched[i], single, rtol=1e-5, atol=1e-6 * np.abs(single).max())
 
 
-def test_batched_over_aberrations(ideal):
+def test_batched_over_aberrations(bench):
     phases = []
     for seed in (10, 11, 12):
-        ideal.reset(seed=seed)
-        phases.append(ideal.entrance_phase.copy())
-    fields = ideal.fields(np.zeros((3, ideal.n_actuators)), np.array(phases))
-    np.testing.assert_allclose(fields[2], ideal.field(flat(ideal)), rtol=1e-5, atol=1e-9)
+        bench.reset(seed=seed)
+        phases.append(bench.entrance_phase.copy())
+    fields = bench.fields(np.zeros((3, bench.n_actuators)), np.array(phases))
+    np.testing.assert_allclose(fields[2], bench.field(flat(bench)), rtol=1e-5, atol=1e-9)
     assert not np.allclose(fields[0], fields[2])
 
 
@@ -206,10 +252,10 @@ def test_exposure_follows_the_contrast():
     assert bench.photons_per_contrast == pytest.approx(10 * initial)
 
 
-def test_noiseless_image_is_deterministic(ideal):
-    ideal.reset(seed=9)
-    assert np.array_equal(ideal.image(flat(ideal)), ideal.image(flat(ideal)))
-    assert math.isinf(ideal.photons_per_contrast)
+def test_noiseless_image_is_deterministic(bench):
+    bench.reset(seed=9)
+    assert np.array_equal(bench.image(flat(bench)), bench.image(flat(bench)))
+    assert math.isinf(bench.photons_per_contrast)
 
 
 @pytest.mark.parametrize("command, message", [
@@ -217,30 +263,32 @@ def test_noiseless_image_is_deterministic(ideal):
     (np.full(62, np.nan), "command: contains NaN"),
     (np.zeros((2, 62)), "command: expected shape (62,)"),
 ])
-def test_bad_commands_are_rejected(ideal, command, message):
+def test_bad_commands_are_rejected(bench, command, message):
     pattern = message.replace("(", r"\(").replace(")", r"\)")
-    for call in (ideal.field, ideal.image, ideal.field_jacobian, ideal.direct_field):
+    for call in (bench.field, bench.image, bench.field_jacobian, bench.direct_field):
         with pytest.raises(ValueError, match=pattern):
             call(command)
 
 
-def test_bad_batches_are_rejected(ideal):
+def test_bad_batches_are_rejected(bench):
     with pytest.raises(ValueError, match="command"):
-        ideal.fields(np.zeros((3, 61)))
+        bench.fields(np.zeros((3, 61)))
     with pytest.raises(ValueError, match="entrance_phases: batch of 2"):
-        ideal.fields(np.zeros((3, 62)), np.zeros((2, 80, 80)))
+        bench.fields(np.zeros((3, 62)), np.zeros((2, 80, 80)))
     with pytest.raises(ValueError, match="pupil_field"):
-        ideal.propagate(np.zeros((3, 64, 64), complex))
+        bench.propagate(np.zeros((3, 64, 64), complex))
 
 
-def test_bad_entrance_phase_is_rejected(ideal):
+def test_bad_entrance_phase_is_rejected(bench):
     with pytest.raises(ValueError, match="entrance_phase"):
-        ideal.entrance_phase = np.zeros((40, 40))
+        bench.entrance_phase = np.zeros((40, 40))
 
 
 @pytest.mark.parametrize("changes, field", [
     ({"wavelength": -5e-7}, "bench.wavelength"),
     ({"coronagraph": {"model": "lyot"}}, "bench.coronagraph.model"),
+    ({"coronagraph": {"fqpm_field_radius": 41.0}}, "bench.coronagraph.fqpm_field_radius"),
+    ({"coronagraph": {"fqpm_sampling": math.nan}}, "bench.coronagraph.fqpm_sampling"),
     ({"dm": {"actuators": 8}}, "bench.dm.actuators"),
     ({"detector": {"size_px": 48.5}}, "bench.detector.size_px"),
     ({"noise": {"snr": -1.0}}, "bench.noise.snr"),

@@ -55,17 +55,25 @@ def test_ros_loop_matches_the_in_process_loop(efc_run):
 
 def test_ros_loop_with_the_shipped_policy_matches_the_in_process_policy(tmp_path):
     # --controller rl without --policy: the rl_policy node's default, the shipped ensemble
-    # (its noise gate reads the 32FC1 science image that crossed ROS)
-    process = run_loop(tmp_path, 54, "--controller", "rl", "--episodes", "1", "--seed-start", "3",
-                       "--steps", "2", "--timeout", "60")
+    # (its noise gate reads the 32FC1 science image that crossed ROS), on the coronagraph
+    # model it was trained on
+    controller = PolicyController.load()
+    model = controller.bench_config.coronagraph.model
+    (tmp_path / "config").mkdir()
+    bench_yaml = (ROOT / "config" / "bench.yaml").read_text().replace("model: fqpm ", f"model: {model} ")
+    (tmp_path / "config" / "bench.yaml").write_text(bench_yaml)
+    params = [tmp_path / "config" / "bench.yaml", ROOT / "config" / "wfsc.yaml"]
+    assert load_config(params[0]) == controller.bench_config
+    process = run_loop(tmp_path / "out", domain(14), "--controller", "rl", "--episodes", "1",
+                       "--seed-start", "3", "--steps", "2", "--timeout", "60", "--params", *map(str, params))
     output, _ = process.communicate(timeout=120)
     assert process.returncode == 0, output
-    contrast = json.loads((tmp_path / "results.json").read_text())["contrast"][0]
+    contrast = json.loads((tmp_path / "out" / "results.json").read_text())["contrast"][0]
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # as in the node processes: float32 sums in the same order
     try:
-        reference = run_policy_episode(Bench(load_config("config/bench.yaml")), PolicyController.load(), 3, 2,
-                                       load_wfsc_config("config/wfsc.yaml")).contrast
+        reference = run_policy_episode(Bench(load_config(params[0])), controller, 3, 2,
+                                       load_wfsc_config(params[1])).contrast
     finally:
         torch.set_num_threads(threads)
     np.testing.assert_allclose(contrast, reference, rtol=1e-6)

@@ -144,7 +144,8 @@ def test_heavier_regularisation_gives_smaller_commands(bench, model, regularisat
     schedule = (-4.0, -3.0, -2.0, -1.5, -1.0)
     efc = EFC(model, EfcConfig(regularisation=regularisation, schedule=schedule))
     norms = [np.linalg.norm(efc.correction(estimate, flat, step)) for step in range(len(schedule))]
-    assert np.all(np.diff(norms) < 0), norms
+    # truncation keeps the same modes while no singular value lies between two thresholds
+    assert np.all(np.diff(norms) <= 0) and norms[-1] < 0.95 * norms[0], norms
 
 
 def test_schedule_last_entry_repeats(bench, model):

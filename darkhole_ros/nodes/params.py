@@ -34,7 +34,7 @@ DESCRIPTIONS: dict[str, tuple[str, tuple[float, float] | None]] = {
     "bench.dm.active_threshold": ("in-pupil influence volume / largest, for an active actuator",
                                   (0.0, 1.0)),
     "bench.dm.max_stroke": ("OPD limit per actuator [m]; bench_sim clamps to it", (0.0, 1e-5)),
-    "bench.coronagraph.model": ("coronagraph: ideal | physical", None),
+    "bench.coronagraph.model": ("coronagraph: fqpm | ideal | physical", None),
     "bench.coronagraph.fqpm_sampling": ("FQPM focal-plane samples per lambda/D", (1.0, 256.0)),
     "bench.coronagraph.fqpm_field_radius": ("FQPM focal-plane half-width [lambda/D]", (0.0, 1e4)),
     "bench.detector.size_px": ("camera width and height [px]", (2, 8192)),

@@ -99,7 +99,7 @@ class DMConfig:
                  "must be a positive finite OPD in metres", self.max_stroke)
 
 
-CORONAGRAPH_MODELS = ("ideal", "physical")
+CORONAGRAPH_MODELS = ("fqpm", "ideal", "physical")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,24 +109,29 @@ class CoronagraphConfig:
     Attributes
     ----------
     model : str
-        ``ideal`` removes the unaberrated pupil mode exactly (the paper's regime);
-        ``physical`` propagates through a sampled FQPM and a Lyot stop.
+        ``fqpm`` (default, the paper's simulator): the sampled FQPM and Lyot stop applied
+        to the field minus its projection on the unaberrated pupil mode, so a flat
+        wavefront gives exactly no light while the mask still acts on the aberrated light;
+        ``ideal`` removes that projection and applies no mask at all;
+        ``physical`` propagates the whole field through the sampled FQPM (its own
+        diffraction residual sets a floor).
     fqpm_sampling : float
-        Samples per lambda/D of the intermediate focal plane (``physical`` only).
+        Samples per lambda/D of the intermediate focal plane (``fqpm``, ``physical``).
     fqpm_field_radius : float
-        Half-width of the intermediate focal plane in lambda/D (``physical`` only).
-        Half the pupil diameter in pixels is the full band of the sampled pupil.
+        Half-width of the intermediate focal plane in lambda/D (``fqpm``, ``physical``);
+        at most half the pupil diameter in pixels, the full band of the sampled pupil
+        (beyond it the sampled pupil's spectrum repeats).
     """
 
-    model: str = "ideal"
+    model: str = "fqpm"
     fqpm_sampling: float = 8.0
     fqpm_field_radius: float = 40.0
 
     def validate(self, prefix: str) -> None:
         require(self.model in CORONAGRAPH_MODELS, f"{prefix}.model",
                  f"must be one of {CORONAGRAPH_MODELS}", self.model)
-        require(self.fqpm_sampling >= 1.0, f"{prefix}.fqpm_sampling", "must be >= 1",
-                 self.fqpm_sampling)
+        require(self.fqpm_sampling >= 1.0 and math.isfinite(self.fqpm_sampling),
+                 f"{prefix}.fqpm_sampling", "must be finite and >= 1", self.fqpm_sampling)
         require(self.fqpm_field_radius > 0.0, f"{prefix}.fqpm_field_radius", "must be > 0",
                  self.fqpm_field_radius)
 
@@ -246,6 +251,10 @@ class BenchConfig:
             value = getattr(self, field.name)
             if dataclasses.is_dataclass(value):
                 value.validate(f"{prefix}.{field.name}")
+        band = self.pupil.diameter_px / 2
+        require(self.coronagraph.fqpm_field_radius <= band, f"{prefix}.coronagraph.fqpm_field_radius",
+                 f"must be <= {band:g} lambda/D, the band of a {self.pupil.diameter_px}-px pupil",
+                 self.coronagraph.fqpm_field_radius)
 
     def replace(self, **changes: Any) -> BenchConfig:
         """Validated copy with dotted fields changed.

@@ -1,6 +1,6 @@
 """Coronagraph models: linear maps from the pupil field to the Lyot-stop field.
 
-Both are linear in the pupil field, which is what makes the Jacobian exact and cheap:
+All three are linear in the pupil field, which is what makes the Jacobian exact and cheap:
 the derivative of the detector field is the coronagraph applied to the derivative of
 the pupil field.
 """
@@ -12,7 +12,7 @@ import numpy as np
 from .config import CoronagraphConfig
 from .geometry import centred_axis
 
-__all__ = ["IdealCoronagraph", "PhysicalFQPM", "make_coronagraph"]
+__all__ = ["IdealCoronagraph", "PhysicalFQPM", "SubtractedFQPM", "make_coronagraph"]
 
 
 class IdealCoronagraph:
@@ -70,9 +70,37 @@ class PhysicalFQPM:
         return self.lyot_stop * (self.transfer @ field @ self.transfer.T)
 
 
+class SubtractedFQPM:
+    """The FQPM acting on the aberrated light only: model ``fqpm``, the paper's simulator.
+
+    ``E_L = L K (E - <E, P> / <P, P> P) K^T``: the unaberrated pupil mode is removed
+    exactly, as by a perfect coronagraph (Cavarroc et al. 2006), and what is left crosses
+    the sampled four-quadrant mask of :class:`PhysicalFQPM` and the Lyot stop; this equals
+    ``physical(E) - a physical(P)`` with ``a = <E, P> / <P, P>``. Asterix, the paper's
+    simulator, subtracts ``physical(P)`` itself (``a = 1``, its "perfect coronagraph"
+    option of the FQPM), which is not invariant to a global phase. A flat wavefront gives
+    exactly zero, a global phase changes no intensity, and the mask still attenuates the
+    light near its transition lines, where the dark hole lies.
+    """
+
+    def __init__(self, config: CoronagraphConfig, pupil: np.ndarray, lyot_stop: np.ndarray,
+                 pupil_diameter_px: float, dtype: np.dtype) -> None:
+        self.subtraction = IdealCoronagraph(pupil, np.ones_like(pupil), dtype)
+        self.fqpm = PhysicalFQPM(config, pupil.shape[0], pupil_diameter_px, lyot_stop, dtype)
+
+    def lyot_field(self, field: np.ndarray) -> np.ndarray:
+        """Lyot-plane field of pupil fields ``(..., n, n)``."""
+        return self.fqpm.lyot_field(self.subtraction.lyot_field(field))
+
+
+Coronagraph = IdealCoronagraph | PhysicalFQPM | SubtractedFQPM
+
+
 def make_coronagraph(config: CoronagraphConfig, pupil: np.ndarray, lyot_stop: np.ndarray,
-                     pupil_diameter_px: float, dtype: np.dtype) -> IdealCoronagraph | PhysicalFQPM:
+                     pupil_diameter_px: float, dtype: np.dtype) -> Coronagraph:
     """Build the coronagraph model named by ``config.model``."""
+    if config.model == "fqpm":
+        return SubtractedFQPM(config, pupil, lyot_stop, pupil_diameter_px, dtype)
     if config.model == "ideal":
         return IdealCoronagraph(pupil, lyot_stop, dtype)
     if config.model == "physical":
