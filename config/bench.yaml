@@ -18,7 +18,7 @@
         max_stroke: 1.0e-7        # [m] OPD limit per actuator, clamped by the DM driver
       coronagraph:
         model: fqpm               # fqpm (paper: FQPM on the aberrated light) | ideal | physical
-        fqpm_sampling: 8.0        # [samples per lambda/D] intermediate focal plane
+        fqpm_sampling: 32.0       # [samples per lambda/D] intermediate focal plane (converged, README)
         fqpm_field_radius: 40.0   # [lambda/D] half-width of that plane (full pupil band)
       detector:
         size_px: 48               # [px] 16 lambda/D field of view

@@ -2,7 +2,7 @@
 """Time the simulated bench: one image, and batches of 64 and 1024 commands.
 
 Prints figures for 1 and 2 BLAS threads side by side; asserts nothing. Run with
-``make benchmark`` or ``.venv/bin/python scripts/benchmark_optics.py [--model physical]``.
+``make benchmark`` or ``.venv/bin/python scripts/benchmark_optics.py [--models fqpm ideal]``.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import numpy as np
 from threadpoolctl import threadpool_info, threadpool_limits
 
 from darkhole_ros.optics import Bench, load_config
+from darkhole_ros.optics.config import CORONAGRAPH_MODELS
 from darkhole_ros.timing import wall_times
 
 
@@ -23,31 +24,41 @@ def best_time(call, repeats: int) -> float:
     return float(wall_times(call, repeats).min())
 
 
+def time_model(config, model: str, threads: int) -> dict[str, float]:
+    """Best seconds per image of one image, batch 64 and batch 1024 for ``model``."""
+    bench = Bench(config.replace(**{"coronagraph.model": model}))
+    bench.reset(seed=0)
+    rng = np.random.default_rng(0)
+    command = rng.normal(scale=5e-9, size=bench.n_actuators)
+    with threadpool_limits(threads):
+        times = {"one image": best_time(lambda: bench.image(command), 300)}
+        for batch, repeats in ((64, 20), (1024, 5)):
+            commands = rng.normal(scale=5e-9, size=(batch, bench.n_actuators))
+            times[f"batch {batch}"] = best_time(lambda c=commands: bench.images(c), repeats) / batch
+    return times
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--config", default="config/bench.yaml")
-    parser.add_argument("--model", choices=("ideal", "physical"), default="ideal")
+    parser.add_argument("--models", nargs="+", choices=CORONAGRAPH_MODELS, default=list(CORONAGRAPH_MODELS))
     parser.add_argument("--precision", choices=("single", "double"), default=None)
     args = parser.parse_args()
-    changes = {"coronagraph.model": args.model}
+    config = load_config(args.config)
     if args.precision:
-        changes["precision"] = args.precision
-    bench = Bench(load_config(args.config).replace(**changes))
-    bench.reset(seed=0)
-    rng = np.random.default_rng(0)
+        config = config.replace(precision=args.precision)
     blas = ", ".join(f"{i['internal_api']} {i.get('version', '')}" for i in threadpool_info())
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores; BLAS: {blas}")
-    print(f"model: {args.model}, precision: {bench.config.precision}")
-    print(f"{'threads':>7} {'case':>14} {'per image [us]':>15} {'images/s':>10}")
+    print(f"precision: {config.precision}; ratio: per-image time / the first model's, same run")
+    print(f"{'model':>9} {'threads':>7} {'case':>11} {'per image [us]':>15} {'images/s':>10} {'ratio':>6}")
     for threads in (1, 2):
-        with threadpool_limits(threads):
-            command = rng.normal(scale=5e-9, size=bench.n_actuators)
-            single = best_time(lambda c=command: bench.image(c), 300)
-            print(f"{threads:>7} {'one image':>14} {single * 1e6:>15.1f} {1 / single:>10.0f}")
-            for batch in (64, 1024):
-                commands = rng.normal(scale=5e-9, size=(batch, bench.n_actuators))
-                elapsed = best_time(lambda c=commands: bench.images(c), 20 if batch == 64 else 5) / batch
-                print(f"{threads:>7} {f'batch {batch}':>14} {elapsed * 1e6:>15.1f} {1 / elapsed:>10.0f}")
+        baseline = None
+        for model in args.models:
+            times = time_model(config, model, threads)
+            baseline = baseline or times
+            for case, elapsed in times.items():
+                print(f"{model:>9} {threads:>7} {case:>11} {elapsed * 1e6:>15.1f} {1 / elapsed:>10.0f} "
+                      f"{elapsed / baseline[case]:>6.2f}")
 
 
 if __name__ == "__main__":

@@ -31,7 +31,9 @@ from typing import Protocol
 
 import numpy as np
 
-from darkhole_ros.optics import Bench, load_config
+from darkhole_ros.experiments.summary import contrast_table
+from darkhole_ros.optics import Bench, config_to_dict, load_config
+from darkhole_ros.optics.config import CORONAGRAPH_MODELS
 from darkhole_ros.wfsc import EpisodeRecord, WfscConfig, load_wfsc_config, run_episode
 
 
@@ -80,12 +82,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--bench-config", default="config/bench.yaml")
     parser.add_argument("--wfsc-config", default="config/wfsc.yaml")
     parser.add_argument("--probe-model", choices=("flat", "relinearised"), default=None)
+    parser.add_argument("--coronagraph", choices=CORONAGRAPH_MODELS, help="bench.coronagraph.model (config)")
+    parser.add_argument("--basis", choices=("all", "active"), help="bench.aberration.basis (config)")
     parser.add_argument("--out", type=Path, help="result JSON")
     parser.add_argument("--plot", type=Path, help="comparison figure (PNG)")
     parser.add_argument("--state-plot", type=Path, help="state figure of --state-episode")
     parser.add_argument("--state-episode", type=int, default=0, help="episode index for --state-plot")
     parser.add_argument("--save-fits", type=Path, metavar="DIR", help="write final frames as FITS")
-    parser.add_argument("--compare", type=Path, nargs="+", help="only plot these result JSONs")
+    parser.add_argument("--compare", type=Path, nargs="+", help="only plot (and tabulate) these result JSONs")
+    parser.add_argument("--table", type=Path, help="with --compare: markdown table of the results")
     parser.add_argument("--label", help="legend label (default: controller and SNR)")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
@@ -110,7 +115,9 @@ def progress(iterable, total: int, enabled: bool, description: str):
 
 
 def run(args: argparse.Namespace) -> dict:
-    bench_config = load_config(args.bench_config).replace(**{"noise.snr": args.snr})
+    changes = {"noise.snr": args.snr, "coronagraph.model": args.coronagraph, "aberration.basis": args.basis}
+    changes = {name: value for name, value in changes.items() if value is not None}
+    bench_config = load_config(args.bench_config).replace(**changes)
     config = load_wfsc_config(args.wfsc_config)
     if args.probe_model:
         config = config.replace(**{"pwp.probe_model": args.probe_model})
@@ -132,7 +139,7 @@ def run(args: argparse.Namespace) -> dict:
     return {"controller": args.controller, "label": label, "snr": None if math.isinf(args.snr) else args.snr,
             "probe_model": config.pwp.probe_model, "seeds": seeds, "steps": list(range(steps + 1)),
             "contrast": contrasts, "measured_contrast": measured, **summarise(np.array(contrasts)),
-            "wfsc_config": _plain(config)}
+            "wfsc_config": _plain(config), "bench_config": config_to_dict(bench_config)}
 
 
 def _plain(config: WfscConfig) -> dict:
@@ -233,9 +240,13 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     if args.compare:
         results = [json.loads(path.read_text()) for path in args.compare]
-        if args.plot is None:
-            raise SystemExit("--compare needs --plot")
-        plot_comparison(results, args.plot)
+        if args.plot is None and args.table is None:
+            raise SystemExit("--compare needs --plot or --table")
+        if args.plot is not None:
+            plot_comparison(results, args.plot)
+        if args.table is not None:
+            args.table.parent.mkdir(parents=True, exist_ok=True)
+            args.table.write_text(contrast_table(results) + "\n")
         return 0
     result = run(args)
     if args.out is not None:

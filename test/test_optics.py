@@ -307,3 +307,16 @@ def test_bad_configuration_names_the_field(changes, field):
 def test_missing_config_file_is_a_clear_error(tmp_path):
     with pytest.raises(ValueError, match="not found"):
         load_config(tmp_path / "nope.yaml")
+
+
+def test_default_fqpm_sampling_is_converged_and_coarse_sampling_is_not():
+    """Issue 9: the default focal-plane sampling changes the dark-hole image by < 1 %."""
+    from darkhole_ros.experiments.coronagraph_sampling import sampling_study
+
+    default = CONFIG.coronagraph
+    rows = sampling_study(CONFIG, [4.0, default.fqpm_sampling], [default.fqpm_field_radius], seeds=[0],
+                          reference=(2 * default.fqpm_sampling, default.fqpm_field_radius))
+    coarse, chosen = rows
+    for state in ("aberrated", "corrected"):
+        assert chosen.image_change[state] < 0.01
+        assert coarse.image_change[state] > 3 * chosen.image_change[state]

@@ -124,7 +124,7 @@ class CoronagraphConfig:
     """
 
     model: str = "fqpm"
-    fqpm_sampling: float = 8.0
+    fqpm_sampling: float = 32.0
     fqpm_field_radius: float = 40.0
 
     def validate(self, prefix: str) -> None:
