@@ -32,7 +32,7 @@
         rms: 0.1                  # [rad] over the pupil, piston removed
         psd_knee: 4.3             # rho_c in FFT bins of the actuator grid
         # all: the paper's 8x8 influence-function basis (the 2 inactive actuators' in-pupil
-        # tails leave a loop floor of 7.9e-11); active: only the 62 controlled ones (no floor)
+        # tails leave a loop floor of 1.4e-11 with fqpm); active: only the 62 controlled ones (no floor)
         basis: all
       noise:
         snr: .inf                 # mean dark-hole Poisson SNR; .inf = noiseless

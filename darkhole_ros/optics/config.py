@@ -190,8 +190,9 @@ class AberrationConfig:
         Influence functions the screen is synthesised on: ``all`` (the paper's "8x8 actuator
         influence-function basis", active or not) or ``active`` (only the controlled ones).
         With ``all``, the in-pupil tails of the inactive actuators are a phase the DM cannot
-        fully cancel: the ideal coronagraph's loop floor is then a median 7.9e-11; with
-        ``active`` every aberration is in the DM's span and the floor is numerical.
+        fully cancel: the loop's floor is then a median 1.4e-11 with the ``fqpm``
+        coronagraph (7.9e-11 with ``ideal``); with ``active`` every aberration is in the
+        DM's span and there is no such floor.
     """
 
     rms: float = 0.1
