@@ -45,9 +45,9 @@ wfsc-results: $(STAMP)
 	$(EVALUATE) --controller efc --label "PWP+EFC (relinearised probe model)" --probe-model relinearised \
 		--out $(WFSC)/efc_relinearised_snrinf.json
 	$(EVALUATE) --controller perfect --label "perfect-estimation EFC" --out $(WFSC)/perfect_snrinf.json
-	$(EVALUATE) --controller efc --label "PWP+EFC" --snr 100 --out $(WFSC)/efc_snr100.json
-	$(EVALUATE) --controller efc --label "PWP+EFC" --snr 30 --out $(WFSC)/efc_snr30.json
-	$(EVALUATE) --controller efc --label "PWP+EFC" --snr 10 --out $(WFSC)/efc_snr10.json
+	$(EVALUATE) --controller efc --label "PWP+EFC, SNR 100" --snr 100 --out $(WFSC)/efc_snr100.json
+	$(EVALUATE) --controller efc --label "PWP+EFC, SNR 30" --snr 30 --out $(WFSC)/efc_snr30.json
+	$(EVALUATE) --controller efc --label "PWP+EFC, SNR 10" --snr 10 --out $(WFSC)/efc_snr10.json
 	$(EVALUATE) --controller efc --label "PWP+EFC, basis: active" --basis active --out $(WFSC)/efc_active.json
 	$(EVALUATE) --controller efc --label "PWP+EFC (relinearised), basis: active" --basis active \
 		--probe-model relinearised --out $(WFSC)/efc_relinearised_active.json

@@ -160,6 +160,8 @@ def plot_comparison(results: list[dict], path: Path) -> None:
         axes.errorbar(steps, median, yerr=[median - q25, q75 - median], fmt="o", capsize=3,
                       label=result.get("label", result["controller"]))
     axes.set_yscale("log")
+    episodes = sorted({len(result["contrast"]) for result in results})
+    axes.set_title(f"median, bars 25-75 %; {'/'.join(map(str, episodes))} episodes", fontsize=9)
     axes.set_xlabel("correction step")
     axes.set_ylabel("mean dark-hole contrast")
     axes.set_xticks(results[0]["steps"])
