@@ -11,6 +11,7 @@ checking every field's type against its annotation, so that a bad value raises a
 from __future__ import annotations
 
 import dataclasses
+import re
 import typing
 from collections.abc import Mapping
 from pathlib import Path
@@ -21,6 +22,22 @@ import yaml
 __all__ = ["require", "build_section", "section_to_dict", "replace_fields", "read_parameter_file"]
 
 Section = TypeVar("Section")
+
+
+class _ParameterLoader(yaml.SafeLoader):
+    """YAML as ROS 2 reads a parameter file: ``1.0e6`` and ``1e-7`` are numbers.
+
+    PyYAML follows YAML 1.1, where an exponent needs a sign and a mantissa a dot, so
+    ``1.0e6`` would be the string ``'1.0e6'``; rcl's parameter parser (strtod) reads it as
+    the double 1e6, and so do we.
+    """
+
+
+_ParameterLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*\.[0-9_]*|\.[0-9_]+|[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)?$"
+               r"|^[-+]?\.(?:inf|Inf|INF)$|^\.(?:nan|NaN|NAN)$"),
+    list("-+0123456789."))
 
 
 def require(condition: bool, field: str, message: str, value: Any) -> None:
@@ -115,11 +132,17 @@ def read_parameter_file(path: str | Path, section: str) -> dict[str, Any]:
     """
     path = Path(path)
     try:
-        document = yaml.safe_load(path.read_text())
+        document = yaml.load(path.read_text(encoding="utf-8"), Loader=_ParameterLoader)
     except FileNotFoundError:
         raise ValueError(f"configuration file not found: {path}") from None
+    except IsADirectoryError:
+        raise ValueError(f"{path}: is a directory, expected a YAML parameter file") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not a text file, expected a YAML parameter file") from None
+    except OSError as error:
+        raise ValueError(f"{path}: cannot be read ({error.strerror})") from None
     except yaml.YAMLError as error:
-        raise ValueError(f"{path}: not valid YAML ({error})") from None
+        raise ValueError(f"{path}: not valid YAML ({str(error).splitlines()[0]})") from None
     try:
         parameters = document["/**"]["ros__parameters"]
     except (TypeError, KeyError):

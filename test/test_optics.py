@@ -1,6 +1,7 @@
 """Physical facts of the simulated bench (issues 2 and 9)."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,7 +10,8 @@ from darkhole_ros.optics import Bench, BenchConfig, config_from_dict, config_to_
 from darkhole_ros.optics.aberration import psd_coefficients, psd_model
 from darkhole_ros.optics.coronagraph import IdealCoronagraph
 
-CONFIG = load_config("config/bench.yaml")
+ROOT_CONFIG = Path(__file__).resolve().parents[1] / "config" / "bench.yaml"
+CONFIG = load_config(ROOT_CONFIG)
 
 
 def make_bench(**changes) -> Bench:
@@ -320,3 +322,35 @@ def test_default_fqpm_sampling_is_converged_and_coarse_sampling_is_not():
     for state in ("aberrated", "corrected"):
         assert chosen.image_change[state] < 0.01
         assert coarse.image_change[state] > 3 * chosen.image_change[state]
+
+
+def test_parameter_files_read_numbers_as_ros_does(tmp_path):
+    """``1.0e6`` is a string to PyYAML (YAML 1.1) but a double to rcl: it must be a number."""
+    text = (ROOT_CONFIG.read_text().replace("rms: 0.1 ", "rms: 1.0e-1 ")
+            .replace("wavelength: 5.0e-7 ", "wavelength: 5e-7 "))
+    path = tmp_path / "bench.yaml"
+    path.write_text(text)
+    assert load_config(path) == CONFIG
+
+
+@pytest.mark.parametrize("kind, message", [("directory", "is a directory"), ("binary", "not a text file"),
+                                           ("empty", "expected a ROS 2 parameter file")])
+def test_unreadable_configuration_files_are_one_line_errors(tmp_path, kind, message):
+    path = tmp_path / "bench.yaml"
+    if kind == "directory":
+        path.mkdir()
+    elif kind == "binary":
+        path.write_bytes(bytes(range(256)))
+    else:
+        path.write_text("")
+    with pytest.raises(ValueError, match=message):
+        load_config(path)
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"dark_hole.outer_radius": 0.1}, "bench.dark_hole: contains no detector pixel"),
+    ({"dark_hole.outer_radius": 9.0}, r"bench.dark_hole.outer_radius: must be <= 8 lambda/D"),
+])
+def test_a_dark_hole_must_hold_pixels_and_fit_the_detector(changes, message):
+    with pytest.raises(ValueError, match=message):
+        make_bench(**changes)

@@ -64,6 +64,9 @@ class Bench:
         self._phase_cols = self.dm.gx.T.astype(self._real)
         self._pupil_real = self.pupil.astype(self._real)
         self.dark_hole = dark_hole_mask(config.dark_hole, detector.size_px, detector.sampling)
+        if not self.dark_hole.any():
+            raise ValueError(f"bench.dark_hole: contains no detector pixel (pixel centres lie at "
+                             f"odd multiples of {0.5 / detector.sampling:g} lambda/D)")
         self._set_entrance_phase(np.zeros((n, n)))
         self._noise = PhotonNoise(config.noise.snr)
         self._noise_rng = np.random.default_rng()

@@ -252,6 +252,10 @@ class BenchConfig:
             value = getattr(self, field.name)
             if dataclasses.is_dataclass(value):
                 value.validate(f"{prefix}.{field.name}")
+        half_field = self.detector.size_px / (2 * self.detector.sampling)
+        require(self.dark_hole.outer_radius <= half_field, f"{prefix}.dark_hole.outer_radius",
+                 f"must be <= {half_field:g} lambda/D, half the detector's field of view",
+                 self.dark_hole.outer_radius)
         band = self.pupil.diameter_px / 2
         require(self.coronagraph.fqpm_field_radius <= band, f"{prefix}.coronagraph.fqpm_field_radius",
                  f"must be <= {band:g} lambda/D, the band of a {self.pupil.diameter_px}-px pupil",
