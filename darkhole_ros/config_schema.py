@@ -11,7 +11,9 @@ checking every field's type against its annotation, so that a bad value raises a
 from __future__ import annotations
 
 import dataclasses
+import os
 import re
+import sys
 import typing
 from collections.abc import Mapping
 from pathlib import Path
@@ -19,7 +21,8 @@ from typing import Any, TypeVar
 
 import yaml
 
-__all__ = ["require", "build_section", "section_to_dict", "replace_fields", "read_parameter_file"]
+__all__ = ["require", "build_section", "section_to_dict", "replace_fields", "read_parameter_file",
+           "shipped_config"]
 
 Section = TypeVar("Section")
 
@@ -124,13 +127,35 @@ def replace_fields(config: Section, changes: Mapping[str, Any], prefix: str) -> 
     return new
 
 
-def read_parameter_file(path: str | Path, section: str) -> dict[str, Any]:
-    """Read one section of a ROS 2 parameter file.
+def shipped_config(name: str) -> Path:
+    """The configuration file ``name`` (e.g. ``bench.yaml``) shipped with the package.
+
+    Found in the source tree (a checkout or an editable install), else in the install
+    prefix's ``share/darkhole_ros/config`` (``pip install .``, colcon), so commands run
+    from any directory.
+
+    Raises
+    ------
+    ValueError
+        If no installed copy exists.
+    """
+    prefixes = [Path(__file__).resolve().parents[1], Path(sys.prefix) / "share" / "darkhole_ros"]
+    ament_prefixes = os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep)
+    prefixes += [Path(prefix) / "share" / "darkhole_ros" for prefix in ament_prefixes if prefix]
+    for prefix in prefixes:
+        if (prefix / "config" / name).is_file():
+            return prefix / "config" / name
+    raise ValueError(f"{name}: no shipped configuration file found (looked in {prefixes[0]}/config and "
+                     f"{prefixes[1]}/config)")
+
+
+def read_parameter_file(path: str | Path | None, section: str) -> dict[str, Any]:
+    """Read one section of a ROS 2 parameter file (``None``: the shipped ``<section>.yaml``).
 
     The file has the shape ``{"/**": {"ros__parameters": {section: {...}}}}``; the
     wildcard node name means every node started with ``--params-file`` sees it.
     """
-    path = Path(path)
+    path = shipped_config(f"{section}.yaml") if path is None else Path(path)
     try:
         document = yaml.load(path.read_text(encoding="utf-8"), Loader=_ParameterLoader)
     except FileNotFoundError:

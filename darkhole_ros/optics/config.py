@@ -288,13 +288,13 @@ def config_to_dict(config: BenchConfig) -> dict[str, Any]:
     return section_to_dict(config)
 
 
-def load_config(path: str | Path = "config/bench.yaml") -> BenchConfig:
+def load_config(path: str | Path | None = None) -> BenchConfig:
     """Read and validate the bench configuration from a YAML parameter file.
 
     Parameters
     ----------
-    path : str or Path
-        A ROS 2 parameter file holding a ``bench`` section (``config/bench.yaml``).
+    path : str or Path, optional
+        A ROS 2 parameter file with a ``bench`` section; the shipped ``config/bench.yaml`` when omitted.
 
     Returns
     -------

@@ -92,13 +92,13 @@ def rl_config_from_dict(data: Mapping[str, Any]) -> RLConfig:
     return config
 
 
-def load_rl_config(path: str | Path = "config/rl.yaml") -> RLConfig:
+def load_rl_config(path: str | Path | None = None) -> RLConfig:
     """Read and validate the RL configuration from a ROS 2 parameter file.
 
     Parameters
     ----------
-    path : str or Path
-        A parameter file with an ``rl`` section (``config/rl.yaml``).
+    path : str or Path, optional
+        A ROS 2 parameter file with a ``rl`` section; the shipped ``config/rl.yaml`` when omitted.
 
     Returns
     -------

@@ -15,6 +15,8 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
+from darkhole_ros.config_schema import shipped_config
+
 from .ensemble import EnsembleFeatures
 from .env import ENV_ID, DarkHoleEnv
 from .policy import LinearFeatures, actor_action, zero_init_actor_mean
@@ -26,15 +28,16 @@ _EXTRAS = ("behaviour_cloning", "training")
 _FEATURE_EXTRACTORS = {"LinearFeatures": LinearFeatures, "EnsembleFeatures": EnsembleFeatures}
 
 
-def load_sac_config(path: str | Path, env_id: str = ENV_ID) -> dict[str, Any]:
-    """The ``env_id`` entry of a zoo-style hyperparameter file, extras included.
+def load_sac_config(path: str | Path | None = None, env_id: str = ENV_ID) -> dict[str, Any]:
+    """The ``env_id`` entry of a zoo-style hyperparameter file (the shipped ``sac.yaml``
+    when ``path`` is omitted), extras included.
 
     Raises
     ------
     ValueError
         If the file or the entry is missing or a section is malformed.
     """
-    path = Path(path)
+    path = shipped_config("sac.yaml") if path is None else Path(path)
     if not path.is_file():
         raise ValueError(f"sac config: no such file {path}")
     document = yaml.safe_load(path.read_text())

@@ -135,13 +135,13 @@ def wfsc_config_from_dict(data: Mapping[str, Any]) -> WfscConfig:
     return config
 
 
-def load_wfsc_config(path: str | Path = "config/wfsc.yaml") -> WfscConfig:
+def load_wfsc_config(path: str | Path | None = None) -> WfscConfig:
     """Read and validate the PWP + EFC configuration from a ROS 2 parameter file.
 
     Parameters
     ----------
-    path : str or Path
-        A parameter file with a ``wfsc`` section (``config/wfsc.yaml``).
+    path : str or Path, optional
+        A ROS 2 parameter file with a ``wfsc`` section; the shipped ``config/wfsc.yaml`` when omitted.
 
     Returns
     -------
