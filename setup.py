@@ -33,5 +33,8 @@ setup(
     entry_points={"console_scripts": [
         f"{node} = {PACKAGE}.nodes.{node}:main"
         for node in ("bench_sim", "pwp_estimator", "efc_controller", "rl_policy", "episode_recorder")
+    ] + [
+        # the experiment commands (scripts/*.py call the same functions)
+        f"darkhole-evaluate = {PACKAGE}.experiments.cli:evaluate_main",
     ]},
 )

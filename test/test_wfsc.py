@@ -237,23 +237,3 @@ def test_singular_probe_sets_are_rejected(model, config):
 def test_run_episode_rejects_unknown_estimator(bench, config):
     with pytest.raises(ValueError, match="estimator"):
         run_episode(bench, "oracle", seed=0, steps=1, config=config)
-
-
-def test_evaluate_matches_step_zero_across_controllers(tmp_path):
-    import json
-    import subprocess
-    import sys
-
-    outputs = []
-    for controller in ("efc", "perfect"):
-        out = tmp_path / f"{controller}.json"
-        subprocess.run([sys.executable, str(ROOT / "scripts" / "evaluate.py"), "--controller", controller,
-                        "--episodes", "3", "--seed-start", "4", "--steps", "1", "--snr", "inf",
-                        "--out", str(out), "--no-progress"], check=True, cwd=ROOT, capture_output=True)
-        outputs.append(json.loads(out.read_text()))
-    efc, perfect = outputs
-    assert efc["seeds"] == perfect["seeds"] == [4, 5, 6]
-    assert efc["steps"] == [0, 1]
-    assert [c[0] for c in efc["contrast"]] == [c[0] for c in perfect["contrast"]]
-    assert [c[1] for c in efc["contrast"]] != [c[1] for c in perfect["contrast"]]
-    assert set(efc) >= {"controller", "seeds", "steps", "contrast", "median", "q25", "q75"}

@@ -12,7 +12,7 @@ from darkhole_ros.wfsc import EpisodeRecord, WfscConfig, run_episode
 
 from .policy import PolicyController
 
-__all__ = ["PolicyEpisodes", "run_policy_episode"]
+__all__ = ["run_policy_episode"]
 
 
 def run_policy_episode(bench: Bench, controller: PolicyController, seed: int, steps: int,
@@ -27,21 +27,3 @@ def run_policy_episode(bench: Bench, controller: PolicyController, seed: int, st
     controller.reset()
     return run_episode(bench, "pwp", seed, steps, config, final_estimate=final_estimate,
                        policy=controller.increment, controller="rl")
-
-
-class PolicyEpisodes:
-    """``scripts/evaluate.py`` controller: ``run(seed, steps, final_estimate)`` episodes of a policy.
-
-    Parameters
-    ----------
-    bench : Bench
-    config : WfscConfig
-        PWP+EFC configuration of the observations (should be the policy's training one).
-    controller : PolicyController
-    """
-
-    def __init__(self, bench: Bench, config: WfscConfig, controller: PolicyController) -> None:
-        self.bench, self.config, self.controller = bench, config, controller
-
-    def run(self, seed: int, steps: int, final_estimate: bool) -> EpisodeRecord:
-        return run_policy_episode(self.bench, self.controller, seed, steps, self.config, final_estimate)

@@ -1,0 +1,98 @@
+"""The experiment commands (issue 12): matched seeds, results that survive, user errors as one
+line with status 2 and nothing written, tables and figures."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from darkhole_ros.experiments.cli import evaluate_main
+from darkhole_ros.experiments.evaluation import evaluate
+from darkhole_ros.optics import Bench, BenchConfig
+from darkhole_ros.wfsc import WfscConfig, run_episode
+
+
+def test_evaluate_matches_step_zero_across_controllers_and_the_loop(tmp_path):
+    outputs = []
+    for controller in ("efc", "perfect"):
+        out = tmp_path / f"{controller}.json"
+        assert evaluate_main(["--controller", controller, "--episodes", "3", "--seed-start", "4",
+                              "--steps", "1", "--out", str(out), "--no-progress"]) == 0
+        outputs.append(json.loads(out.read_text()))
+    efc, perfect = outputs
+    assert efc["seeds"] == perfect["seeds"] == [4, 5, 6]
+    assert efc["steps"] == [0, 1]
+    assert [c[0] for c in efc["contrast"]] == [c[0] for c in perfect["contrast"]]
+    assert [c[1] for c in efc["contrast"]] != [c[1] for c in perfect["contrast"]]
+    reference = run_episode(Bench(BenchConfig()), "pwp", 5, 1, WfscConfig()).contrast
+    np.testing.assert_array_equal(efc["contrast"][1], reference)
+    assert efc["bench_config"]["coronagraph"]["model"] == "fqpm"
+
+
+def test_an_interrupt_keeps_the_finished_episodes():
+    finished = []
+
+    def interrupt_on_third(index, record, bench):
+        finished.append(record.seed)
+        if index == 2:
+            raise KeyboardInterrupt
+
+    result = evaluate(BenchConfig(), WfscConfig(), "efc", range(10, 20), 1, on_episode=interrupt_on_third,
+                      progress=False)
+    # the interrupt came after the third episode had finished: it is kept, nothing after it
+    assert result["aborted"] and result["seeds"] == [10, 11, 12] == finished
+    assert len(result["contrast"]) == 3 and len(result["median"]) == 2
+
+
+@pytest.mark.parametrize("arguments, message", [
+    (["--steps", "-1"], "--steps: must be >= 1"),
+    (["--seed-start", "-1"], "--seed-start: must be >= 0"),
+    (["--episodes", "0"], "--episodes: must be >= 1"),
+    (["--controller", "rl", "--policy", "README.md"], "--policy: README.md is not an SB3 policy zip"),
+    (["--out", "README.md/x.json"], "--out: README.md is not a directory"),
+    (["--plot", "results.txt"], "--plot: results.txt must end with one of .png"),
+    (["--save-fits", "README.md"], "--save-fits: README.md exists and is not a directory"),
+    (["--compare", "README.md", "--plot", "x.png"], "README.md: not a result JSON"),
+    (["--compare", "missing.json", "--plot", "x.png"], "missing.json: no such file"),
+    (["--bench-config", "config"], "config: is a directory"),
+])
+def test_user_errors_are_one_line_with_status_2_and_write_nothing(tmp_path, arguments, message):
+    root = os.getcwd()
+    os.chdir(tmp_path)
+    (tmp_path / "README.md").write_text("# not a result\n")
+    (tmp_path / "config").mkdir()
+    try:
+        process = subprocess.run([sys.executable, "-m", "darkhole_ros.experiments.cli", *arguments,
+                                  "--no-progress"], capture_output=True, text=True, timeout=120)
+    finally:
+        os.chdir(root)
+    assert process.returncode == 2, process.stderr
+    lines = process.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], process.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["README.md", "config"]
+
+
+def test_a_misspelt_configuration_key_is_refused_before_any_episode(tmp_path, capsys):
+    path = tmp_path / "bench.yaml"
+    path.write_text("/**:\n  ros__parameters:\n    bench:\n      noise:\n        SNR: 10.0\n")
+    with pytest.raises(SystemExit) as exit_info:
+        evaluate_main(["--bench-config", str(path), "--out", str(tmp_path / "r.json"), "--no-progress"])
+    assert exit_info.value.code == 2
+    assert "bench.noise.SNR: unknown configuration field" in capsys.readouterr().err
+    assert not (tmp_path / "r.json").exists()
+
+
+def test_compare_writes_a_table_naming_the_coronagraph_and_a_figure(tmp_path):
+    out = tmp_path / "efc.json"
+    assert evaluate_main(["--episodes", "2", "--steps", "1", "--coronagraph", "ideal", "--out", str(out),
+                          "--state-plot", str(tmp_path / "state.png"), "--no-progress"]) == 0
+    assert evaluate_main(["--compare", str(out), "--plot", str(tmp_path / "c.png"),
+                          "--table", str(tmp_path / "t.md")]) == 0
+    rows = (tmp_path / "t.md").read_text().splitlines()
+    assert rows[0].startswith("| controller | coronagraph | SNR | stat | step 0 | 1 |")
+    assert rows[2].split(" | ")[1:4] == ["ideal", "inf", "median"]
+    for figure in ("c.png", "state.png"):
+        assert (tmp_path / figure).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
