@@ -129,6 +129,11 @@ def test_configuration_differences_name_what_the_policy_was_not_trained_on():
     controller = PolicyController.load()
     bench, wfsc = controller.bench_config, controller.wfsc_config
     assert controller.configuration_differences(bench.replace(**{"noise.snr": 10.0}), wfsc) == []
+    # the default bench (fqpm) differs in its coronagraph; the ideal model has no mask plane
+    default = BenchConfig()
+    assert [line.split(":")[0] for line in controller.configuration_differences(default, wfsc)] == [
+        "bench.coronagraph.fqpm_sampling", "bench.coronagraph.model"]
+    assert controller.configuration_differences(default.replace(**{"coronagraph.model": "ideal"}), wfsc) == []
     lines = controller.configuration_differences(bench.replace(**{"coronagraph.model": "physical"}),
                                                  wfsc.replace(**{"pwp.probe_actuators": (27, 36)}))
     assert len(lines) == 2

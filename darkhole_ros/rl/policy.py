@@ -183,7 +183,8 @@ class PolicyController:
         A learned policy is only as good as the match of its inputs to its training: measured
         here, the shipped policy (trained on the ``ideal`` coronagraph) leaves the first step
         20x brighter than PWP+EFC on the ``physical`` FQPM model. ``noise.snr`` is not
-        compared (the policy is meant to run at any noise level).
+        compared (the policy is meant to run at any noise level), nor the mask-plane
+        sampling when both run the ``ideal`` coronagraph, which has no mask plane.
 
         Returns
         -------
@@ -195,6 +196,9 @@ class PolicyController:
         trained = {"bench": config_to_dict(self.bench_config), "wfsc": section_to_dict(self.wfsc_config)}
         running = {"bench": config_to_dict(bench_config), "wfsc": section_to_dict(wfsc_config)}
         ignored = {"bench.noise.snr"}
+        if bench_config.coronagraph.model == self.bench_config.coronagraph.model == "ideal":
+            # the ideal model has no mask plane: its sampling changes nothing
+            ignored |= {"bench.coronagraph.fqpm_sampling", "bench.coronagraph.fqpm_field_radius"}
         expected_values, lines = _flatten(trained), []
         for name, value in sorted(_flatten(running).items()):
             expected = expected_values.get(name)
