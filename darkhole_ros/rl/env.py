@@ -6,10 +6,10 @@ One episode: ``reset`` draws a new static aberration (flat DM, ``u_0 = 0``) and 
 calls are those of :func:`darkhole_ros.wfsc.run_episode`, in the same order, so an action of
 0 in the ``residual`` formulation reproduces PWP+EFC bit for bit (photon noise included):
 
-- measure ``u_t``: ``bench.image(u_t)``, then the four probe images, PWP estimate, EFC
-  proposal ``efc.correction(estimate_t, u_t, t)``;
-- step: ``u_{t+1} = u_t + increment(action_t)``; ``bench.adapt_exposure(u_{t+1})``;
-  measure ``u_{t+1}``.
+- measure ``u_t`` (:func:`darkhole_ros.wfsc.loop.measure_step`): science image, the four
+  probe images, PWP estimate, EFC proposal ``efc.correction(estimate_t, u_t, t)``;
+- step (:func:`darkhole_ros.wfsc.loop.apply_increment`): ``u_{t+1} = u_t +
+  increment(action_t)``, ``bench.adapt_exposure(u_{t+1})``; measure ``u_{t+1}``.
 
 Reward (paper, Eq. of ``R_t``): ``R_t = -log10(C_t) * log10(C_{t-1} / C_t)`` with ``C_t`` the
 noiseless true dark-hole mean contrast at ``u_t``, which only a simulator knows; using it
@@ -32,6 +32,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 from darkhole_ros.optics import Bench, BenchConfig
 from darkhole_ros.wfsc import FieldEstimate, WfscConfig, controllers_for
+from darkhole_ros.wfsc.loop import apply_increment, measure_step
 
 from .config import RLConfig
 from .observation import increment_from_action, observation, observation_size
@@ -125,8 +126,7 @@ class DarkHoleEnv(gym.Env):
 
     def apply_increment(self, increment: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """The transition of :meth:`step` for a DM increment [m] given directly."""
-        self.command = self.command + increment
-        self.bench.adapt_exposure(self.command)
+        self.command = apply_increment(self.bench, self.command, increment)
         self._step += 1
         previous, self.contrast = self.contrast, self.bench.noiseless_contrast(self.command)
         obs = self._measure()
@@ -136,13 +136,12 @@ class DarkHoleEnv(gym.Env):
 
     def _measure(self) -> np.ndarray:
         """Science image, probes, estimate and EFC proposal of the current DM state."""
-        science = self.bench.image(self.command)
-        probes = np.stack([self.bench.image(self.command + p) for p in self.pwp.probe_commands])
-        previous, self._estimate = self._estimate, self.pwp.estimate(probes, self.command)
-        self.efc_proposal = self.efc.correction(self._estimate, self.command, self._step)
-        self.science_contrast = self.bench.contrast(science)
-        return observation(science, self._estimate, previous, self.efc_proposal, self.bench.dark_hole,
-                           self.rl_config)
+        measured = measure_step(self.bench, self.pwp, self.efc, self.command, self._step)
+        previous, self._estimate = self._estimate, measured.estimate
+        self.efc_proposal = measured.efc_increment
+        self.science_contrast = self.bench.contrast(measured.science)
+        return observation(measured.science, self._estimate, previous, self.efc_proposal,
+                           self.bench.dark_hole, self.rl_config)
 
     def _info(self) -> dict[str, Any]:
         return {"contrast": self.contrast, "measured_contrast": self.science_contrast, "step": self._step}

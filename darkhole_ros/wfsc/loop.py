@@ -32,7 +32,8 @@ from .config import WfscConfig
 from .control import EFC
 from .estimation import FieldEstimate, PairwiseProbing, PerfectEstimator
 
-__all__ = ["EpisodeRecord", "run_episode", "synthetic_model", "controllers_for", "ESTIMATORS"]
+__all__ = ["EpisodeRecord", "StepMeasurement", "measure_step", "apply_increment", "run_episode",
+           "synthetic_model", "controllers_for", "ESTIMATORS"]
 
 ESTIMATORS = ("pwp", "perfect")
 
@@ -101,6 +102,30 @@ def _measure(bench: Bench, estimator: str, pwp: PairwiseProbing, command: np.nda
     return pwp.estimate(probe_images, command)
 
 
+@dataclasses.dataclass(frozen=True)
+class StepMeasurement:
+    """What one step measures at ``u_t``: science frame, field estimate, EFC's increment."""
+
+    science: np.ndarray
+    estimate: FieldEstimate
+    efc_increment: np.ndarray
+
+
+def measure_step(bench: Bench, pwp: PairwiseProbing, efc: EFC, command: np.ndarray, step: int,
+                 estimator: str = "pwp") -> StepMeasurement:
+    """Calls 1-4 of the step sequence (module docstring) at DM state ``command``."""
+    science = bench.image(command)
+    estimate = _measure(bench, estimator, pwp, command)
+    return StepMeasurement(science, estimate, efc.correction(estimate, command, step))
+
+
+def apply_increment(bench: Bench, command: np.ndarray, increment: np.ndarray) -> np.ndarray:
+    """Call 5: ``u_{t+1} = u_t + delta_t`` and the exposure that follows the contrast."""
+    command = command + increment
+    bench.adapt_exposure(command)
+    return command
+
+
 def run_episode(bench: Bench, estimator: str = "pwp", seed: int = 0, steps: int | None = None,
                 config: WfscConfig | None = None, *, final_estimate: bool = False,
                 pwp: PairwiseProbing | None = None, efc: EFC | None = None,
@@ -147,14 +172,13 @@ def run_episode(bench: Bench, estimator: str = "pwp", seed: int = 0, steps: int 
     command = np.zeros(bench.n_actuators)
     commands, increments, estimates, images = [command], [], [], []
     for step in range(steps):
-        images.append(bench.image(command))
-        estimate = _measure(bench, estimator, pwp, command)
-        increment = efc.correction(estimate, command, step)
+        measured = measure_step(bench, pwp, efc, command, step, estimator)
+        increment = measured.efc_increment
         if policy is not None:
-            increment = policy(images[-1], estimate, increment)
-        command = command + increment
-        bench.adapt_exposure(command)
-        estimates.append(estimate)
+            increment = policy(measured.science, measured.estimate, increment)
+        command = apply_increment(bench, command, increment)
+        images.append(measured.science)
+        estimates.append(measured.estimate)
         increments.append(increment)
         commands.append(command)
     images.append(bench.image(command))
