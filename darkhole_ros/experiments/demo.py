@@ -1,0 +1,36 @@
+"""The figure of ``make demo``: the ROS episode's state, replayed in process."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from darkhole_ros.optics import Bench, load_config
+from darkhole_ros.wfsc import load_wfsc_config, run_episode
+
+from .figures import plot_state
+from .outputs import read_results
+
+__all__ = ["demo_figure"]
+
+
+def demo_figure(run_dir: Path) -> str:
+    """Draw ``run_dir/state.png`` for the first episode of a ``run_loop.py`` result.
+
+    The episode is replayed in process with the run's parameter files (the ROS loop
+    equals the in-process loop, tested to 1e-6): entrance and residual phase, DM surface,
+    science frames before and after, final estimate. Returns a one-line summary that
+    gives the largest relative difference to the contrasts that crossed ROS.
+    """
+    result = read_results([run_dir / "results.json"], ("seeds", "steps", "contrast"))[0]
+    bench_file, wfsc_file = run_dir / "bench.yaml", run_dir / "wfsc.yaml"
+    bench = Bench(load_config(bench_file if bench_file.is_file() else None))
+    config = load_wfsc_config(wfsc_file if wfsc_file.is_file() else None)
+    seed, steps = result["seeds"][0], len(result["steps"]) - 1
+    record = run_episode(bench, "pwp", seed, steps, config, final_estimate=True)
+    difference = float(np.max(np.abs(record.contrast / np.array(result["contrast"][0]) - 1)))
+    path = run_dir / "state.png"
+    plot_state(bench, record, path)
+    return (f"seed {seed}: dark-hole contrast {record.contrast[0]:.2e} -> {record.contrast[-1]:.2e} in "
+            f"{steps} steps (in process; largest difference to the ROS run {difference:.1e}); figure {path}")
