@@ -121,3 +121,13 @@ def test_the_readme_evaluate_commands_run_as_written_with_small_counts(tmp_path)
                 arguments[arguments.index("--episodes") + 1] = "2"
             arguments += ["--episodes", "2", "--steps", "1", "--no-progress"]
         assert evaluate_main(arguments) == 0, arguments
+
+
+def test_the_demo_figure_replays_the_run_it_draws(tmp_path):
+    from darkhole_ros.experiments.demo import demo_figure
+
+    assert evaluate_main(["--episodes", "1", "--seed-start", "3", "--steps", "2", "--out",
+                          str(tmp_path / "results.json"), "--no-progress"]) == 0
+    line = demo_figure(tmp_path)
+    assert line.startswith("seed 3:") and "largest difference to the ROS run 0.0e+00" in line
+    assert (tmp_path / "state.png").read_bytes()[:4] == b"\x89PNG"
