@@ -36,5 +36,6 @@ setup(
     ] + [
         # the experiment commands (scripts/*.py call the same functions)
         f"darkhole-evaluate = {PACKAGE}.experiments.cli:evaluate_main",
+        f"darkhole-train = {PACKAGE}.rl.pipeline:train_main",
     ]},
 )

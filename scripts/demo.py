@@ -6,7 +6,7 @@
 
 from pathlib import Path
 
-from darkhole_ros.experiments.cli import OneLineParser
+from darkhole_ros.commandline import OneLineParser
 from darkhole_ros.experiments.demo import demo_figure
 
 if __name__ == "__main__":

@@ -1,7 +1,6 @@
 """PolicyController: zero-initialised residual policy = PWP+EFC, same maps as the env,
 save/load, a short training run end to end, and the shipped policy."""
 
-import importlib.util
 import math
 from pathlib import Path
 
@@ -13,6 +12,7 @@ import yaml
 from darkhole_ros.optics import Bench, BenchConfig
 from darkhole_ros.rl import DarkHoleEnv, PolicyController, RLConfig
 from darkhole_ros.rl.episode import run_policy_episode
+from darkhole_ros.rl.pipeline import train_main
 from darkhole_ros.rl.policy import attach_metadata
 from darkhole_ros.rl.training import deterministic_actor, evaluate_contrast, load_sac_config, make_sac
 from darkhole_ros.wfsc import WfscConfig, run_episode
@@ -75,10 +75,7 @@ def test_save_load_round_trip_and_bad_files(tmp_path):
 
 
 def test_short_training_run_saves_resumes_reloads_and_evaluates(tmp_path):
-    spec = importlib.util.spec_from_file_location("train_script", ROOT / "scripts" / "train.py")
-    train = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(train)
-    main = train.main
+    main = train_main
     config = load_sac_config("config/sac.yaml")
     config.update(SMALL, n_timesteps=150)
     config["behaviour_cloning"].update(episodes=4, epochs=2)
@@ -152,3 +149,29 @@ def test_shipped_policy_is_not_much_worse_than_pwp_efc_on_a_coronagraph_it_was_n
     efc = [run_episode(Bench(config), "pwp", seed=seed, steps=1, config=controller.wfsc_config).contrast[1]
            for seed in seeds]
     assert np.median(policy) < 2.0 * np.median(efc)
+
+
+@pytest.mark.parametrize("arguments, message", [
+    (["--eval-freq", "0"], "--eval-freq: must be >= 1"),
+    (["--eval-seeds", "0"], "--eval-seeds: must be >= 1"),
+    (["--collect", "x.npz", "--collect-episodes", "0"], "--collect-episodes: must be >= 1"),
+    (["--bc-data", "missing.npz"], "--bc-data: no such file"),
+    (["--export", "policy.pt"], "--export: policy.pt must end with .zip"),
+])
+def test_training_arguments_are_checked_before_any_work(tmp_path, capsys, arguments, message):
+    with pytest.raises(SystemExit) as exit_info:
+        train_main(["--run-dir", str(tmp_path / "run"), *arguments])
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_run_that_never_checkpointed_does_not_impose_its_settings(tmp_path, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "run.yaml").write_text(yaml.safe_dump({"sac": {"n_timesteps": 1}, "seed": 7}))
+    bad = tmp_path / "rl.yaml"
+    bad.write_text("/**:\n  ros__parameters:\n    rl:\n      kappa: -1.0\n")
+    # the stale run.yaml is not reused: this command's (invalid) rl file is read and refused
+    assert train_main(["--run-dir", str(run), "--rl-config", str(bad), "--no-progress"]) == 2
+    assert "never checkpointed" in capsys.readouterr().out

@@ -13,6 +13,7 @@ import sys
 import zipfile
 from pathlib import Path
 
+from darkhole_ros.commandline import OneLineParser
 from darkhole_ros.optics import load_config
 from darkhole_ros.optics.config import CORONAGRAPH_MODELS
 from darkhole_ros.wfsc import load_wfsc_config
@@ -22,16 +23,9 @@ from .figures import FIGURE_SUFFIXES, plot_comparison, plot_state
 from .outputs import check_output_dir, check_output_file, read_results, save_fits, write_json
 from .summary import contrast_table, step_table
 
-__all__ = ["OneLineParser", "evaluate_main"]
+__all__ = ["evaluate_main"]
 
 INTERRUPTED = 130
-
-
-class OneLineParser(argparse.ArgumentParser):
-    """An argument parser whose errors are one line (``prog: error: ...``, status 2), no usage dump."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
 def _evaluate_parser() -> argparse.ArgumentParser:
