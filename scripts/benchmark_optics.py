@@ -40,7 +40,7 @@ def time_model(config, model: str, threads: int) -> dict[str, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--config", default="config/bench.yaml")
+    parser.add_argument("--config", help="default: the shipped config/bench.yaml")
     parser.add_argument("--models", nargs="+", choices=CORONAGRAPH_MODELS, default=list(CORONAGRAPH_MODELS))
     parser.add_argument("--precision", choices=("single", "double"), default=None)
     args = parser.parse_args()

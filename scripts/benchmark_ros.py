@@ -22,16 +22,17 @@ import numpy as np
 import rclpy
 from threadpoolctl import threadpool_info
 
+from darkhole_ros.config_schema import shipped_config
 from darkhole_ros.nodes.experiment import LoopClient, ProcessGroup, ros_environment
 from darkhole_ros.optics import Bench, load_config
 from darkhole_ros.wfsc import load_wfsc_config, run_episode
 
-PARAMS = ["--params-file", "config/bench.yaml", "--params-file", "config/wfsc.yaml"]
+PARAMS = [arg for name in ("bench.yaml", "wfsc.yaml") for arg in ("--params-file", str(shipped_config(name)))]
 
 
 def in_process_step(steps: int, repeats: int = 5) -> float:
     """Best-of-``repeats`` seconds per in-process step (the same 5 images + estimate + command)."""
-    bench, config = Bench(load_config("config/bench.yaml")), load_wfsc_config("config/wfsc.yaml")
+    bench, config = Bench(load_config()), load_wfsc_config()
     run_episode(bench, "pwp", 0, 1, config)  # builds and caches the model and the EFC matrix
     best = np.inf
     for _ in range(repeats):

@@ -55,7 +55,7 @@ def measure(bench_config, config) -> str:
 
 
 def main() -> None:
-    bench_config, config = load_config("config/bench.yaml"), load_wfsc_config("config/wfsc.yaml")
+    bench_config, config = load_config(), load_wfsc_config()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"precision {bench_config.precision}")
     for threads in (1, 2):

@@ -115,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("members", type=Path, nargs="+", help="SAC zips (the first one's configs are used)")
     parser.add_argument("--bc-data", type=Path, nargs="+", required=True, help="label files (.npz)")
-    parser.add_argument("--sac-config", default="config/sac.yaml")
+    parser.add_argument("--sac-config", help="default: the shipped config/sac.yaml")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
