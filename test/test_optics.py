@@ -6,7 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from darkhole_ros.optics import Bench, BenchConfig, config_from_dict, config_to_dict, load_config
+from darkhole_ros.config_schema import section_to_dict
+from darkhole_ros.optics import Bench, BenchConfig, config_from_dict, load_config
 from darkhole_ros.optics.aberration import psd_coefficients, psd_model
 from darkhole_ros.optics.coronagraph import IdealCoronagraph
 
@@ -296,7 +297,7 @@ def test_bad_entrance_phase_is_rejected(bench):
     ({"noise": {"snr": -1.0}}, "bench.noise.snr"),
 ])
 def test_bad_configuration_names_the_field(changes, field):
-    data = config_to_dict(BenchConfig())
+    data = section_to_dict(BenchConfig())
     for key, value in changes.items():
         if isinstance(value, dict):
             data[key].update(value)

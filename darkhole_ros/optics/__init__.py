@@ -6,6 +6,6 @@
 """
 
 from .bench import Bench
-from .config import BenchConfig, config_from_dict, config_to_dict, load_config
+from .config import BenchConfig, config_from_dict, load_config
 
-__all__ = ["Bench", "BenchConfig", "config_from_dict", "config_to_dict", "load_config"]
+__all__ = ["Bench", "BenchConfig", "config_from_dict", "load_config"]

@@ -19,7 +19,6 @@ from darkhole_ros.config_schema import (
     read_parameter_file,
     replace_fields,
     require,
-    section_to_dict,
 )
 
 __all__ = [
@@ -33,7 +32,6 @@ __all__ = [
     "BenchConfig",
     "load_config",
     "config_from_dict",
-    "config_to_dict",
 ]
 
 
@@ -281,11 +279,6 @@ def config_from_dict(data: Mapping[str, Any]) -> BenchConfig:
     config = build_section(BenchConfig, data, "bench")
     config.validate()
     return config
-
-
-def config_to_dict(config: BenchConfig) -> dict[str, Any]:
-    """Nested plain-Python mapping of a configuration (tuples become lists)."""
-    return section_to_dict(config)
 
 
 def load_config(path: str | Path | None = None) -> BenchConfig:

@@ -8,7 +8,6 @@ action to a DM increment with the environment's own map.
 
 from __future__ import annotations
 
-import dataclasses
 import importlib.resources
 from pathlib import Path
 from typing import Any
@@ -20,7 +19,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
 from darkhole_ros.config_schema import section_to_dict
-from darkhole_ros.optics import BenchConfig, config_from_dict, config_to_dict
+from darkhole_ros.optics import BenchConfig, config_from_dict
 from darkhole_ros.optics.geometry import dark_hole_mask
 from darkhole_ros.wfsc import FieldEstimate, WfscConfig, wfsc_config_from_dict
 
@@ -109,9 +108,9 @@ def _flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 def attach_metadata(model: SAC, bench_config: BenchConfig, wfsc_config: WfscConfig,
                     rl_config: RLConfig, **extra: Any) -> None:
     """Store the configurations in the model so that its zip file is self-describing."""
-    setattr(model, _METADATA, {"bench": config_to_dict(bench_config),
+    setattr(model, _METADATA, {"bench": section_to_dict(bench_config),
                                "wfsc": section_to_dict(wfsc_config),
-                               "rl": dataclasses.asdict(rl_config), **extra})
+                               "rl": section_to_dict(rl_config), **extra})
 
 
 def default_policy_path() -> importlib.resources.abc.Traversable:
@@ -193,8 +192,8 @@ class PolicyController:
             empty when everything matches.
         """
         # parsed, so that settings newer than the policy file compare as their defaults
-        trained = {"bench": config_to_dict(self.bench_config), "wfsc": section_to_dict(self.wfsc_config)}
-        running = {"bench": config_to_dict(bench_config), "wfsc": section_to_dict(wfsc_config)}
+        trained = {"bench": section_to_dict(self.bench_config), "wfsc": section_to_dict(self.wfsc_config)}
+        running = {"bench": section_to_dict(bench_config), "wfsc": section_to_dict(wfsc_config)}
         ignored = {"bench.noise.snr"}
         if bench_config.coronagraph.model == self.bench_config.coronagraph.model == "ideal":
             # the ideal model has no mask plane: its sampling changes nothing
