@@ -73,3 +73,42 @@ def ros(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator:
         group.stop()
         client.destroy_node()
         rclpy.shutdown()
+
+
+def change_state(client, node: str, transition: int) -> bool:
+    """Ask ``node`` for a lifecycle transition through its ``change_state`` service."""
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+
+    service = client.create_client(ChangeState, f"{node}/change_state")
+    client.wait_for(service.service_is_ready, 30, f"{node}/change_state")
+    future = service.call_async(ChangeState.Request(transition=Transition(id=transition)))
+    client.wait_for(future.done, 30, f"transition {transition} of {node}")
+    client.destroy_client(service)
+    return future.result().success
+
+
+def lifecycle_state(client, node: str) -> str:
+    """Label of the lifecycle state of ``node`` (``get_state`` service)."""
+    from lifecycle_msgs.srv import GetState
+
+    service = client.create_client(GetState, f"{node}/get_state")
+    client.wait_for(service.service_is_ready, 30, f"{node}/get_state")
+    future = service.call_async(GetState.Request())
+    client.wait_for(future.done, 30, f"state of {node}")
+    client.destroy_client(service)
+    return future.result().current_state.label
+
+
+def set_parameter(client, node: str, name: str, value):
+    """``rcl_interfaces/srv/SetParameters`` on ``node``: its ``SetParametersResult``."""
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+
+    service = client.create_client(SetParameters, f"{node}/set_parameters")
+    client.wait_for(service.service_is_ready, 30, f"{node}/set_parameters")
+    request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
+    future = service.call_async(request)
+    client.wait_for(future.done, 30, f"{node}: {name} := {value!r}")
+    client.destroy_client(service)
+    return future.result().results[0]

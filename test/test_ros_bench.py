@@ -1,15 +1,17 @@
 """bench_sim over ROS: one stamped exposure per DM state, bad commands rejected with the
-DM unchanged, clamping with a saturation report, lifecycle start-up, and a consumer fed
-an image of the wrong encoding."""
+DM unchanged, clamping with a saturation report, lifecycle start-up and release, stamps
+owned by the bench, no DM state before the first reset, and a consumer fed an image of
+the wrong encoding."""
 
 import numpy as np
 import pytest
-from conftest import domain, params_args
+from builtin_interfaces.msg import Time
+from conftest import change_state, domain, lifecycle_state, params_args
 from lifecycle_msgs.msg import Transition
-from lifecycle_msgs.srv import ChangeState
 from sensor_msgs.msg import Image, JointState
+from std_msgs.msg import UInt32
 
-from darkhole_ros.nodes.contract import TOPICS, joint_state, reader_qos, stamp_key
+from darkhole_ros.nodes.contract import TOPICS, joint_state, reader_qos, record_values, stamp_key
 from darkhole_ros.optics import load_config
 
 MAX_STROKE = load_config("config/bench.yaml").dm.max_stroke
@@ -37,11 +39,26 @@ def exposed(received, message):
     return any(stamp_key(r.header.stamp) == stamp_key(message.header.stamp) for r in received)
 
 
-def command(client, publisher, values):
-    """Publish a stamped correction and return it."""
-    message = joint_state(client.get_clock().now().to_msg(), [], values)
+def command(client, publisher, values, stamp=None):
+    """Publish a correction stamped ``stamp`` (default: now) and return it."""
+    message = joint_state(stamp or client.get_clock().now().to_msg(), [], values)
     publisher.publish(message)
     return message
+
+
+def reset(client, surfaces, seed=0):
+    """Reset the bench with ``seed`` and wait for the surface of the new state."""
+    publisher = client.create_publisher(UInt32, "bench/reset", TOPICS["bench/reset"][1])
+    client.wait_for(lambda: publisher.get_subscription_count() > 0, 30, "bench/reset subscriber")
+    count = len(surfaces)
+    publisher.publish(UInt32(data=seed))
+    client.wait_for(lambda: len(surfaces) > count, 30, f"surface after the reset {seed}")
+    client.destroy_publisher(publisher)
+    return surfaces[-1]
+
+
+def nanoseconds(stamp):
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
 @pytest.mark.parametrize("ros", [domain(1)], indirect=True)
@@ -52,9 +69,9 @@ def test_bad_commands_are_rejected_and_strokes_clamped(ros):
     images, surfaces = listen(client, "camera/image", Image), listen(client, "dm/surface", JointState)
     saturation = listen(client, "dm/saturation", JointState)
     correction = client.create_publisher(JointState, "dm/correction", TOPICS["dm/correction"][1])
-    client.wait_for(lambda: correction.get_subscription_count() > 0 and surfaces
-                    and images.matched and saturation.matched, 30,
-                    "bench surface")
+    client.wait_for(lambda: correction.get_subscription_count() > 0 and surfaces.matched
+                    and images.matched and saturation.matched, 30, "bench topics")
+    reset(client, surfaces)
     good = np.full(62, 1e-9)
     for _ in range(10):  # until the bench has matched our image subscription too
         first = command(client, correction, good)
@@ -101,19 +118,84 @@ def test_lifecycle_without_autostart_waits_for_activation(ros):
     bench = group.start("bench_sim", params_args("autostart:=false"))
     surfaces = listen(client, "dm/surface", JointState)
     correction = client.create_publisher(JointState, "dm/correction", TOPICS["dm/correction"][1])
-    change = client.create_client(ChangeState, "bench_sim/change_state")
-    client.wait_for(change.service_is_ready, 30, "lifecycle service")
+    assert lifecycle_state(client, "bench_sim") == "unconfigured"
     assert not surfaces  # unconfigured: no DM state published
     for transition in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
-        future = change.call_async(ChangeState.Request(transition=Transition(id=transition)))
-        client.wait_for(future.done, 30, f"transition {transition}")
-        assert future.result().success
-    client.wait_for(lambda: surfaces, 30, "surface after activation")
-    np.testing.assert_array_equal(surfaces[-1].position, np.zeros(62))
-    deactivate = ChangeState.Request(transition=Transition(id=Transition.TRANSITION_DEACTIVATE))
-    future = change.call_async(deactivate)
-    client.wait_for(future.done, 30, "deactivation")
+        assert change_state(client, "bench_sim", transition)
+    np.testing.assert_array_equal(reset(client, surfaces).position, np.zeros(62))
+    assert change_state(client, "bench_sim", Transition.TRANSITION_DEACTIVATE)
     client.wait_for(lambda: correction.get_subscription_count() > 0, 30, "bench subscription")
     correction.publish(joint_state(client.get_clock().now().to_msg(), [], np.full(62, 1e-9)))
     client.wait_for(lambda: "command ignored, bench_sim is not active" in bench.output(), 30, "inactive log")
     assert len(surfaces) == 1
+
+
+def released(client):
+    """Whether no node drives the DM or the camera: no command or reset subscriber, no
+    surface or image publisher in the graph."""
+    inputs, outputs = ("dm/correction", "dm/probe", "bench/reset"), ("dm/surface", "camera/image")
+    return all(client.count_subscribers(topic) == 0 for topic in inputs) \
+        and all(client.count_publishers(topic) == 0 for topic in outputs)
+
+
+@pytest.mark.parametrize("ros", [domain(30)], indirect=True)
+def test_cleanup_and_shutdown_from_active_release_the_dm_and_camera(ros):
+    group, client = ros
+    bench = group.start("bench_sim", params_args("autostart:=false"))
+    surfaces = listen(client, "dm/surface", JointState)
+    for transition in ("CONFIGURE", "ACTIVATE", "DEACTIVATE", "CLEANUP"):
+        assert change_state(client, "bench_sim", getattr(Transition, f"TRANSITION_{transition}"))
+        if transition == "ACTIVATE":
+            reset(client, surfaces, seed=1)
+    client.wait_for(lambda: released(client), 30, "the DM and camera released by cleanup")
+    assert lifecycle_state(client, "bench_sim") == "unconfigured"
+    # Configure again (a new model), activate, a new episode, then shut down from active.
+    for transition in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
+        assert change_state(client, "bench_sim", transition)
+    reset(client, surfaces, seed=2)
+    assert change_state(client, "bench_sim", Transition.TRANSITION_ACTIVE_SHUTDOWN)
+    assert lifecycle_state(client, "bench_sim") == "finalized"
+    client.wait_for(lambda: released(client), 30, "the DM and camera released by shutdown")
+    assert "finalized: DM and camera released" in bench.output() and bench.alive
+
+
+@pytest.mark.parametrize("ros", [domain(34)], indirect=True)
+def test_a_command_stamp_never_moves_the_bench_stamps(ros):
+    _, client = ros
+    bench = client.start("bench_sim", params_args())
+    surfaces = listen(client, "dm/surface", JointState)
+    correction = client.create_publisher(JointState, "dm/correction", TOPICS["dm/correction"][1])
+    client.wait_for(lambda: correction.get_subscription_count() > 0 and surfaces.matched, 30, "bench topics")
+    first = reset(client, surfaces, seed=1)
+    count = len(surfaces)
+    command(client, correction, np.zeros(62), stamp=Time(sec=2**31 - 1))  # far ahead of the bench clock
+    client.wait_for(lambda: len(surfaces) > count, 30, "surface of the far-future command")
+    ahead = surfaces[-1]
+    assert nanoseconds(first.header.stamp) < nanoseconds(ahead.header.stamp) \
+        <= client.get_clock().now().nanoseconds
+    # A command on the bench's clock still names its state (the probe handshake) ...
+    named = command(client, correction, np.full(62, 1e-9))
+    client.wait_for(lambda: exposed(surfaces, named), 30, "surface stamped like the command")
+    # ... and a reset starts at the bench's clock, not behind the future stamp.
+    before = client.get_clock().now().nanoseconds
+    after_reset = reset(client, surfaces, seed=2)
+    assert before <= nanoseconds(after_reset.header.stamp) <= client.get_clock().now().nanoseconds
+    assert "is ahead of the bench clock" in bench.output()
+
+
+@pytest.mark.parametrize("ros", [domain(36)], indirect=True)
+def test_activation_publishes_no_dm_state_before_the_first_reset(ros):
+    _, client = ros
+    surfaces = listen(client, "dm/surface", JointState)
+    correction = client.create_publisher(JointState, "dm/correction", TOPICS["dm/correction"][1])
+    bench = client.start("bench_sim", params_args())  # autostart: configured and active
+    assert lifecycle_state(client, "bench_sim") == "active"
+    client.wait_for(lambda: correction.get_subscription_count() > 0, 30, "bench command subscription")
+    command(client, correction, np.full(62, 1e-9))
+    client.wait_for(lambda: "command ignored, no DM state yet" in bench.output(), 30, "log line")
+    state = reset(client, surfaces, seed=5)
+    client.wait_for(lambda: client.episodes, 30, "bench/episode of the reset")
+    # The latched topics deliver in publication order: an earlier state would come first.
+    assert [record_values(e)["seed"] for e in client.episodes] == [5]
+    assert [stamp_key(s.header.stamp) for s in surfaces] == [stamp_key(client.episodes[0].header.stamp)]
+    np.testing.assert_array_equal(state.position, np.zeros(62))

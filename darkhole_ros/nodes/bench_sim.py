@@ -16,7 +16,7 @@ from std_msgs.msg import UInt32
 from darkhole_ros.optics import Bench
 
 from .contract import TOPICS, actuator_names, array_to_image, joint_state, reader_qos
-from .params import bench_config, declare_value
+from .params import bench_config, declare_section, declare_value, guard_parameters, section_names
 from .runtime import later_stamp, run_node
 
 __all__ = ["DMChannels", "BenchSim", "main"]
@@ -77,31 +77,47 @@ class DMChannels:
 
 
 class BenchSim(LifecycleNode):
-    """Lifecycle node wrapping :class:`darkhole_ros.optics.Bench` (see module docstring)."""
+    """Lifecycle node wrapping :class:`darkhole_ros.optics.Bench` (see module docstring).
+
+    ``configure`` builds the optical model from ``bench.*``; ``activate`` drives the DM and
+    the camera but publishes nothing: the first DM state comes with the first
+    ``bench/reset``. ``cleanup``, ``shutdown`` and an error release the model, the
+    subscriptions and the publishers. ``bench.dm.max_stroke`` is applied to the next
+    command; the other ``bench.*`` parameters are applied at the next configure, and
+    refused while configured.
+    """
 
     def __init__(self) -> None:
         super().__init__("bench_sim")
-        autostart = declare_value(self, "autostart", True, "configure and activate at start-up")
-        declare_value(self, "seed", 0, "aberration seed of the reset at activation", (0, 2**31 - 1))
+        autostart = declare_value(self, "autostart", True, "configure and activate at start-up",
+                                  read_only=True)
+        declare_section(self, "bench", live=section_names("bench"))
         self._bench: Bench | None = None
+        self._dm: DMChannels | None = None
         self._stamp = Time()
+        self._has_state = False
+        self._finalized = False
         self._pubs: dict = {}
         self._subs: list = []
+        self._rejection = ""
+        guard_parameters(self, on_change=self._on_parameters, refuse=self._refused_change)
         if autostart and self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
-            raise ValueError("bench_sim: configuration rejected (see the log line above)")
+            raise ValueError(f"bench_sim: autostart configure failed: {self._rejection}")
         if autostart:
             self.trigger_activate()
 
     # ------------------------------------------------------------ lifecycle
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         try:
-            config = bench_config(self) if self._bench is None else self._bench.config
+            config = bench_config(self)
         except ValueError as error:
+            self._rejection = str(error)
             self.get_logger().error(f"configuration rejected: {error}")
             return TransitionCallbackReturn.FAILURE
         self._bench = Bench(config)
         self._names = actuator_names(self._bench.n_actuators)
         self._dm = DMChannels(self._names, config.dm.max_stroke)
+        self._has_state = False
         for topic in ("dm/surface", "dm/saturation", "camera/image", "bench/episode"):
             message_type, qos = TOPICS[topic]
             self._pubs[topic] = self.create_lifecycle_publisher(message_type, topic, qos)
@@ -110,40 +126,73 @@ class BenchSim(LifecycleNode):
             self._subs.append(self.create_subscription(
                 JointState, topic, lambda message, c=channel: self._on_command(c, message), TOPICS[topic][1]))
         self._subs.append(self.create_subscription(UInt32, "bench/reset", self._on_reset,
-                                                            reader_qos("bench/reset")))
+                                                   reader_qos("bench/reset")))
         self.get_logger().info(f"configured: {self._bench.n_actuators} actuators, stroke limit "
                                f"{config.dm.max_stroke:.3g} m, snr {config.noise.snr}")
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        result = super().on_activate(state)
-        self._reset(int(self.get_parameter("seed").value))
-        return result
+        self.get_logger().info("active: the first DM state comes with the first bench/reset")
+        return super().on_activate(state)
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        self._finalized = True
+        self.get_logger().info("finalized: DM and camera released, the process only waits to be stopped")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        self.get_logger().error("error during a transition: DM and camera released, back to unconfigured")
+        return TransitionCallbackReturn.SUCCESS
+
+    def _release(self) -> None:
+        """Destroy what ``configure`` made: no command, reset or exposure is handled any more."""
         for subscription in self._subs:
             self.destroy_subscription(subscription)
         for publisher in self._pubs.values():
             self.destroy_lifecycle_publisher(publisher)
         self._subs, self._pubs = [], {}
-        return TransitionCallbackReturn.SUCCESS
+        self._bench = self._dm = None
 
     @property
     def active(self) -> bool:
         """Whether the DM is driven and the camera exposes (lifecycle state ``active``)."""
         return "dm/surface" in self._pubs and self._pubs["dm/surface"].is_activated
 
+    # ------------------------------------------------------------ parameters
+    def _refused_change(self, names: set[str]) -> str | None:
+        if self._finalized:
+            return "bench_sim is finalized"
+        fixed = sorted(names - {"bench.dm.max_stroke"})
+        if self._bench is not None and fixed:
+            return (f"{fixed[0]}: applied at configure, bench_sim is configured (clean it up first; "
+                    "only bench.dm.max_stroke is applied at run time)")
+        return None
+
+    def _on_parameters(self, names: set[str]) -> None:
+        if "bench.dm.max_stroke" in names and self._dm is not None:
+            self._dm.max_stroke = bench_config(self).dm.max_stroke
+            self.get_logger().info(f"stroke limit {self._dm.max_stroke:.3g} m from the next command")
+
     # ------------------------------------------------------------ callbacks
     def _on_command(self, channel: str, message: JointState) -> None:
         if not self.active:
             self.get_logger().warning(f"dm/{channel}: command ignored, bench_sim is not active")
+            return
+        if not self._has_state:
+            self.get_logger().warning(f"dm/{channel}: command ignored, no DM state yet (send bench/reset)")
             return
         try:
             self._dm.command(channel, message)
         except ValueError as error:
             self.get_logger().error(f"dm/{channel}: command rejected, DM unchanged: {error}")
             return
-        self._expose(message.header.stamp, adapt=channel == "correction")
+        self._expose(channel, message.header.stamp)
 
     def _on_reset(self, message: UInt32) -> None:
         if not self.active:
@@ -155,14 +204,19 @@ class BenchSim(LifecycleNode):
     def _reset(self, seed: int) -> None:
         self._dm.clear()
         self._bench.reset(seed=seed)
+        self._has_state = True
         self._stamp = later_stamp(Time(), self._stamp, self.get_clock().now().to_msg())
         self._pubs["bench/episode"].publish(joint_state(self._stamp, ["seed"], [seed]))
         self.get_logger().info(f"reset: seed {seed}")
         self._publish_state()
 
-    def _expose(self, requested: Time, adapt: bool) -> None:
-        self._stamp = later_stamp(requested, self._stamp, self.get_clock().now().to_msg())
-        if adapt:
+    def _expose(self, channel: str, requested: Time) -> None:
+        now = self.get_clock().now().to_msg()
+        if (requested.sec, requested.nanosec) > (now.sec, now.nanosec):
+            self.get_logger().warning(f"dm/{channel}: command stamp {requested.sec}.{requested.nanosec:09d} "
+                                      "is ahead of the bench clock: the DM state takes the bench's stamp")
+        self._stamp = later_stamp(requested, self._stamp, now)
+        if channel == "correction":
             self._bench.adapt_exposure(self._dm.applied()[0])
         self._publish_state()
 

@@ -13,10 +13,13 @@ from darkhole_ros.wfsc import EFC, FieldEstimate, synthetic_model
 
 from .contract import TOPICS, actuator_names, joint_state
 from .controller import ControllerNode
-from .params import bench_config, wfsc_config
+from .params import bench_config, declare_section, guard_parameters, section_names, wfsc_config
 from .runtime import run_node
 
 __all__ = ["EfcController", "main"]
+
+# Applied at run time (the others are read-only: the model is built at start-up).
+LIVE = [name for name in section_names("wfsc") if name.startswith("wfsc.efc.")]
 
 
 class EfcController(ControllerNode):
@@ -24,10 +27,18 @@ class EfcController(ControllerNode):
 
     def __init__(self) -> None:
         super().__init__("efc_controller", active=True)
-        model = synthetic_model(bench_config(self))
-        self._efc = EFC(model, wfsc_config(self).efc)
-        self._names = actuator_names(model.n_actuators)
+        declare_section(self, "bench")
+        declare_section(self, "wfsc", live=LIVE)
+        self._model = synthetic_model(bench_config(self))
+        self._efc = EFC(self._model, wfsc_config(self).efc)
+        self._names = actuator_names(self._model.n_actuators)
         self._proposal = self.create_publisher(JointState, "efc/proposal", TOPICS["efc/proposal"][1])
+        guard_parameters(self, on_change=self._on_parameters)
+
+    def _on_parameters(self, names: set[str]) -> None:
+        """``wfsc.efc.*`` changed: a new EFC (same model) from the next estimate."""
+        self._efc = EFC(self._model, wfsc_config(self).efc)
+        self.get_logger().info(f"EFC settings from the next estimate: {self._efc.config}")
 
     def increment(self, step: int, command: np.ndarray, estimate: FieldEstimate, parts: dict[str, Any],
                   stamp: Time) -> np.ndarray:

@@ -38,9 +38,10 @@ class EpisodeRecorder(Node):
     def __init__(self) -> None:
         super().__init__("episode_recorder")
         output = declare_value(self, "output", "episode_bag", "folder that receives bag/, episodes.yaml "
-                               "and the parameter files; bag/ must not exist yet")
-        topics = declare_value(self, "topics", list(TOPICS), "contract topics to record")
-        files = declare_value(self, "config_files", [""], "parameter files copied beside the bag")
+                               "and the parameter files; bag/ must not exist yet", read_only=True)
+        topics = declare_value(self, "topics", list(TOPICS), "contract topics to record", read_only=True)
+        files = declare_value(self, "config_files", [""], "parameter files copied beside the bag",
+                              read_only=True)
         self._output = Path(output)
         self._output.mkdir(parents=True, exist_ok=True)
         for name in filter(None, files):

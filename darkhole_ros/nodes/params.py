@@ -1,107 +1,251 @@
-"""Declare the core configurations (``bench.*``, ``wfsc.*``) as ROS 2 parameters.
+"""The core configurations (``bench.*``, ``wfsc.*``) as ROS 2 parameters, checked by the core.
 
 The nodes read the same parameter files as the in-process core (``--params-file
-config/bench.yaml``): each field of the core's dataclass becomes one nested parameter
-with a descriptor, and the values read back go through the core's own validation
-(``config_from_dict``), so there is one definition of every number.
+config/bench.yaml``): each field of the core's dataclass becomes one nested parameter.
+The core alone decides what is valid, so there is one definition of every rule: the
+parameters are declared with dynamic typing and no ranges, and every reading goes
+through ``config_from_dict`` / ``wfsc_config_from_dict``, including the overrides of a
+section that the node did not declare (a misspelt key fails as in ``load_config``). A
+change at run time (``ros2 param set``) is checked by :func:`guard_parameters`, which
+builds the candidate configuration the same way and refuses with the core's message.
 """
 
 from __future__ import annotations
 
-import math
-from collections.abc import Mapping
+from collections.abc import Callable, Collection, Mapping
+from pathlib import Path
 from typing import Any
 
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+import yaml
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 from darkhole_ros.config_schema import section_to_dict
 from darkhole_ros.optics import BenchConfig, config_from_dict
 from darkhole_ros.wfsc import WfscConfig, wfsc_config_from_dict
 
-__all__ = ["declare_section", "bench_config", "wfsc_config", "declare_value"]
+__all__ = ["declare_section", "section_names", "bench_config", "wfsc_config", "declare_value",
+           "guard_parameters", "check_overrides", "check_parameter_files"]
 
-_INF = math.inf
-# dotted name -> (description, numeric range or None); the dataclass docstrings say more.
-DESCRIPTIONS: dict[str, tuple[str, tuple[float, float] | None]] = {
-    "bench.wavelength": ("monochromatic wavelength [m]", (1e-8, 1e-4)),
-    "bench.precision": ("propagation precision: single | double", None),
-    "bench.pupil.diameter_px": ("pupil diameter [px]", (8, 8192)),
-    "bench.pupil.lyot_stop_ratio": ("Lyot-stop / pupil diameter", (0.0, 1.0)),
-    "bench.dm.actuators_across": ("DM actuators per side of the square grid", (2, 256)),
-    "bench.dm.coupling": ("Gaussian influence function at one pitch", (0.0, 1.0)),
-    "bench.dm.grid_offset_px": ("(x, y) actuator-grid registration offset [px]", None),
-    "bench.dm.active_threshold": ("in-pupil influence volume / largest, for an active actuator",
-                                  (0.0, 1.0)),
-    "bench.dm.max_stroke": ("OPD limit per actuator [m]; bench_sim clamps to it", (0.0, 1e-5)),
-    "bench.coronagraph.model": ("coronagraph: ideal | physical", None),
-    "bench.coronagraph.fqpm_sampling": ("FQPM focal-plane samples per lambda/D", (1.0, 256.0)),
-    "bench.coronagraph.fqpm_field_radius": ("FQPM focal-plane half-width [lambda/D]", (0.0, 1e4)),
-    "bench.detector.size_px": ("camera width and height [px]", (2, 8192)),
-    "bench.detector.sampling": ("camera sampling [px per lambda/D]", (0.0, 1e3)),
-    "bench.dark_hole.shape": ("dark-hole shape: square | circle", None),
-    "bench.dark_hole.outer_radius": ("dark-hole outer radius [lambda/D]", (0.0, 1e4)),
-    "bench.dark_hole.inner_radius": ("dark-hole inner radius [lambda/D]", (0.0, 1e4)),
-    "bench.dark_hole.side": ("dark-hole side: both | left | right", None),
-    "bench.aberration.rms": ("static aberration RMS over the pupil [rad]", (0.0, 100.0)),
-    "bench.aberration.psd_knee": ("aberration PSD knee [FFT bins of the actuator grid]", (0.0, 1e4)),
-    "bench.aberration.basis": ("aberration basis: all (paper, 8x8 IFs) | active (62 controlled IFs)", None),
-    "bench.noise.snr": ("mean dark-hole photon SNR; .inf = noiseless", (0.0, _INF)),
-    "wfsc.steps": ("correction steps per episode", (1, 100000)),
-    "wfsc.pwp.probe_actuators": ("active-actuator index of each of the two probes", None),
-    "wfsc.pwp.probe_amplitude": ("OPD of each signed probe [m]", (0.0, 1e-6)),
-    "wfsc.pwp.probe_model": ("probe model: flat | relinearised", None),
-    "wfsc.pwp.max_condition": ("largest trusted per-pixel probe-matrix condition number", (1.0, _INF)),
-    "wfsc.efc.regularisation": ("EFC regularisation: tikhonov | truncation", None),
-    "wfsc.efc.schedule": ("log10(alpha^2 / s_max^2) per step, the last repeating", None),
-    "wfsc.efc.gain": ("EFC loop gain", (0.0, 2.0)),
-    "wfsc.efc.relinearise": ("rebuild the Jacobian at the current DM state every step", None),
+# section -> (core dataclass, the core's validating constructor from a nested mapping)
+SECTIONS: dict[str, tuple[type, Callable[[Mapping[str, Any]], Any]]] = {
+    "bench": (BenchConfig, config_from_dict),
+    "wfsc": (WfscConfig, wfsc_config_from_dict),
+}
+
+# dotted name -> description (the dataclass docstrings say more, the core checks the values).
+DESCRIPTIONS: dict[str, str] = {
+    "bench.wavelength": "monochromatic wavelength [m]",
+    "bench.precision": "propagation precision: single | double",
+    "bench.pupil.diameter_px": "pupil diameter [px]",
+    "bench.pupil.lyot_stop_ratio": "Lyot-stop / pupil diameter",
+    "bench.dm.actuators_across": "DM actuators per side of the square grid",
+    "bench.dm.coupling": "Gaussian influence function at one pitch",
+    "bench.dm.grid_offset_px": "(x, y) actuator-grid registration offset [px]",
+    "bench.dm.active_threshold": "in-pupil influence volume / largest, for an active actuator",
+    "bench.dm.max_stroke": "OPD limit per actuator [m]; bench_sim clamps to it",
+    "bench.coronagraph.model": "coronagraph: ideal | physical",
+    "bench.coronagraph.fqpm_sampling": "FQPM focal-plane samples per lambda/D",
+    "bench.coronagraph.fqpm_field_radius": "FQPM focal-plane half-width [lambda/D]",
+    "bench.detector.size_px": "camera width and height [px]",
+    "bench.detector.sampling": "camera sampling [px per lambda/D]",
+    "bench.dark_hole.shape": "dark-hole shape: square | circle",
+    "bench.dark_hole.outer_radius": "dark-hole outer radius [lambda/D]",
+    "bench.dark_hole.inner_radius": "dark-hole inner radius [lambda/D]",
+    "bench.dark_hole.side": "dark-hole side: both | left | right",
+    "bench.aberration.rms": "static aberration RMS over the pupil [rad]",
+    "bench.aberration.psd_knee": "aberration PSD knee [FFT bins of the actuator grid]",
+    "bench.aberration.basis": "aberration basis: all (paper, 8x8 IFs) | active (62 controlled IFs)",
+    "bench.noise.snr": "mean dark-hole photon SNR; .inf = noiseless",
+    "wfsc.steps": "correction steps per episode",
+    "wfsc.pwp.probe_actuators": "active-actuator index of each of the two probes",
+    "wfsc.pwp.probe_amplitude": "OPD of each signed probe [m]",
+    "wfsc.pwp.probe_model": "probe model: flat | relinearised",
+    "wfsc.pwp.max_condition": "largest trusted per-pixel probe-matrix condition number",
+    "wfsc.efc.regularisation": "EFC regularisation: tikhonov | truncation",
+    "wfsc.efc.schedule": "log10(alpha^2 / s_max^2) per step, the last repeating",
+    "wfsc.efc.gain": "EFC loop gain",
+    "wfsc.efc.relinearise": "rebuild the Jacobian at the current DM state every step",
 }
 
 
-def _descriptor(description: str, value: Any, bounds: tuple[float, float] | None) -> ParameterDescriptor:
-    descriptor = ParameterDescriptor(description=description)
-    if bounds is None or isinstance(value, bool):
-        return descriptor
-    if isinstance(value, int):
-        descriptor.integer_range = [IntegerRange(from_value=int(bounds[0]), to_value=int(bounds[1]), step=1)]
-    elif isinstance(value, float):
-        descriptor.floating_point_range = [FloatingPointRange(from_value=float(bounds[0]),
-                                                              to_value=float(bounds[1]), step=0.0)]
-    return descriptor
-
-
-def declare_value(node: Node, name: str, default: Any, description: str,
-                  bounds: tuple[float, float] | None = None) -> Any:
-    """Declare one parameter with a descriptor and return its (possibly overridden) value."""
-    value = node.declare_parameter(name, default, _descriptor(description, default, bounds)).value
+def _plain(value: Any) -> Any:
+    """A parameter value as YAML would give it (arrays as lists)."""
     return list(value) if isinstance(value, (tuple, list)) or hasattr(value, "tolist") else value
 
 
-def declare_section(node: Node, prefix: str, defaults: Mapping[str, Any]) -> dict[str, Any]:
-    """Declare ``prefix.<field>...`` for every leaf of ``defaults``; return the nested values."""
-    values: dict[str, Any] = {}
-    for key, default in defaults.items():
-        name = f"{prefix}.{key}"
-        if isinstance(default, Mapping):
-            values[key] = declare_section(node, name, default)
-        else:
-            description, bounds = DESCRIPTIONS.get(name, (name, None))
-            values[key] = declare_value(node, name, default, description, bounds)
-    return values
+def declare_value(node: Node, name: str, default: Any, description: str, read_only: bool = False) -> Any:
+    """Declare one node parameter (typed like ``default``) and return its (possibly overridden) value."""
+    descriptor = ParameterDescriptor(description=description, read_only=read_only)
+    return _plain(node.declare_parameter(name, default, descriptor).value)
 
 
-def bench_config(node: Node) -> BenchConfig:
-    """Declare ``bench.*`` and build the validated bench configuration from it.
+def _defaults(section: str) -> dict[str, Any]:
+    """``{dotted name: core default}`` of every field of ``section``."""
+    def leaves(mapping: Mapping[str, Any], prefix: str) -> dict[str, Any]:
+        flat: dict[str, Any] = {}
+        for key, value in mapping.items():
+            name = f"{prefix}.{key}"
+            flat.update(leaves(value, name) if isinstance(value, Mapping) else {name: value})
+        return flat
+
+    return leaves(section_to_dict(SECTIONS[section][0]()), section)
+
+
+def section_names(section: str) -> list[str]:
+    """Dotted parameter names of every field of ``section`` (``bench.dm.max_stroke``, ...)."""
+    return list(_defaults(section))
+
+
+def declare_section(node: Node, section: str, live: Collection[str] = ()) -> None:
+    """Declare ``section.<field>...`` with the core's defaults; read-only unless named in ``live``.
+
+    Dynamically typed: the core's validation, not the descriptor, checks types and ranges.
+    """
+    for name, default in _defaults(section).items():
+        descriptor = ParameterDescriptor(description=DESCRIPTIONS.get(name, name), dynamic_typing=True,
+                                         read_only=name not in live)
+        node.declare_parameter(name, default, descriptor)
+
+
+def _section_values(node: Node, section: str, changes: Mapping[str, Any]) -> dict[str, Any]:
+    """Nested ``{field: value}`` of ``section``: declared values, then undeclared overrides
+    (rclpy offers no public accessor to them), then ``changes``, all by dotted name."""
+    prefix = f"{section}."
+    flat = {f"{prefix}{name}": _plain(p.value) for name, p in node.get_parameters_by_prefix(section).items()}
+    flat.update({name: _plain(p.value) for name, p in node._parameter_overrides.items()
+                 if name.startswith(prefix) and not node.has_parameter(name)})
+    flat.update(changes)
+    nested: dict[str, Any] = {}
+    for name, value in flat.items():
+        *parents, leaf = name.split(".")[1:]
+        level = nested
+        for key in parents:
+            level = level.setdefault(key, {})
+            if not isinstance(level, dict):
+                raise ValueError(f"{name}: unknown configuration field")
+        level[leaf] = value
+    return nested
+
+
+def section_config(node: Node, section: str, changes: Mapping[str, Any] | None = None) -> Any:
+    """The core configuration of ``section`` from the node's parameters, with ``changes``.
 
     Raises
     ------
     ValueError
-        On a value the core rejects (message names the parameter).
+        On a value the core rejects or an unknown field (the message names the parameter).
     """
-    return config_from_dict(declare_section(node, "bench", section_to_dict(BenchConfig())))
+    return SECTIONS[section][1](_section_values(node, section, changes or {}))
+
+
+def bench_config(node: Node) -> BenchConfig:
+    """The validated bench configuration of the node's ``bench.*`` parameters (see :func:`section_config`)."""
+    return section_config(node, "bench")
 
 
 def wfsc_config(node: Node) -> WfscConfig:
-    """Declare ``wfsc.*`` and build the validated PWP + EFC configuration from it."""
-    return wfsc_config_from_dict(declare_section(node, "wfsc", section_to_dict(WfscConfig())))
+    """The validated PWP + EFC configuration of the node's ``wfsc.*`` parameters."""
+    return section_config(node, "wfsc")
+
+
+def _section_error(node: Node, section: str, changes: Mapping[str, Any]) -> str | None:
+    """Why the core rejects ``section`` with ``changes``, or None.
+
+    When the current values are themselves invalid (after a failed configure), a change
+    is only refused for an error that names one of its own parameters, so that the
+    fields can be fixed one at a time; the next configure checks the whole section.
+    """
+    try:
+        section_config(node, section, changes)
+        return None
+    except ValueError as error:
+        reason = str(error)
+    if any(reason.startswith(f"{name}:") for name in changes):
+        return reason
+    try:
+        section_config(node, section)
+    except ValueError:
+        return None
+    return reason
+
+
+def guard_parameters(node: Node, on_change: Callable[[set[str]], None] | None = None,
+                     refuse: Callable[[set[str]], str | None] | None = None) -> None:
+    """Check every change of a section parameter with the core before it is stored.
+
+    Parameters
+    ----------
+    node : Node
+        Node that has declared its sections (register after :func:`declare_section`).
+    on_change : callable, optional
+        ``on_change(names)`` after the section parameters ``names`` were stored: apply them.
+    refuse : callable, optional
+        ``refuse(names)``: a reason to refuse changing ``names`` in the node's current
+        state (e.g. optics that need a new model), or None.
+    """
+    sections = [s for s in SECTIONS if node.get_parameters_by_prefix(s)]
+
+    def check(parameters: list[Parameter]) -> SetParametersResult:
+        changes = {p.name: _plain(p.value) for p in parameters if p.name.split(".")[0] in sections}
+        deleted = [p.name for p in parameters if p.name in changes and p.type_ == Parameter.Type.NOT_SET]
+        reason = f"{deleted[0]}: cannot be deleted" if deleted else None
+        for section in sections:
+            if reason is None and any(name.startswith(f"{section}.") for name in changes):
+                reason = _section_error(node, section, {n: v for n, v in changes.items()
+                                                        if n.startswith(f"{section}.")})
+        if changes and reason is None and refuse is not None:
+            reason = refuse(set(changes))
+        return SetParametersResult(successful=reason is None, reason=reason or "")
+
+    def applied(parameters: list[Parameter]) -> None:
+        names = {p.name for p in parameters if p.name.split(".")[0] in sections}
+        if names and on_change is not None:
+            on_change(names)
+
+    node.add_on_set_parameters_callback(check)
+    node.add_post_set_parameters_callback(applied)
+
+
+def check_overrides(node: Node) -> None:
+    """Refuse parameter overrides that name no parameter of ``node`` (a misspelt key).
+
+    Overrides under a section the node does not read (``bench.*`` given to the recorder
+    through a ``/**`` file) belong to other nodes and are left alone.
+
+    Raises
+    ------
+    ValueError
+        Naming the first unknown override.
+    """
+    for name in sorted(node._parameter_overrides):
+        head = name.split(".")[0]
+        if not node.has_parameter(name) and ("." not in name or node.get_parameters_by_prefix(head)):
+            if head in SECTIONS:
+                raise ValueError(f"{name}: unknown configuration field")
+            raise ValueError(f"{name}: not a parameter of {node.get_name()}")
+
+
+def check_parameter_files(args: list[str]) -> None:
+    """Refuse a ``--params-file`` that cannot be read, is not YAML, or is empty.
+
+    rcl takes an empty file as "no parameters", and the node would silently run on its
+    defaults; run without the file for that.
+
+    Raises
+    ------
+    ValueError
+        Naming the file.
+    """
+    for flag, path in zip(args, args[1:], strict=False):
+        if flag != "--params-file":
+            continue
+        try:
+            document = yaml.safe_load(Path(path).read_text())
+        except OSError as error:
+            raise ValueError(f"{path}: parameter file not readable ({error.strerror})") from None
+        except yaml.YAMLError as error:
+            raise ValueError(f"{path}: not valid YAML ({' '.join(str(error).split())})") from None
+        if not document:
+            raise ValueError(f"{path}: empty parameter file (give no file to run on the defaults)")

@@ -24,12 +24,14 @@ from .contract import (
     reader_qos,
     stamp_key,
 )
-from .params import bench_config, wfsc_config
+from .params import bench_config, declare_section, guard_parameters, wfsc_config
 from .runtime import publish_when_matched, run_node
 
 __all__ = ["PwpEstimator", "main"]
 
 CAMERA_ENCODINGS = ("32FC1", "64FC1")
+# Applied at run time (the others are read-only: the model and the probes are built at start-up).
+LIVE = ("wfsc.steps",)
 OUTPUTS = ("dm/probe", "wfsc/science", "wfsc/estimate", "wfsc/valid", "wfsc/conditioning", "wfsc/step")
 
 
@@ -38,6 +40,8 @@ class PwpEstimator(Node):
 
     def __init__(self) -> None:
         super().__init__("pwp_estimator")
+        declare_section(self, "bench")
+        declare_section(self, "wfsc", live=LIVE)
         bench = bench_config(self)
         self._config = wfsc_config(self)
         self._model = synthetic_model(bench)
@@ -54,6 +58,11 @@ class PwpEstimator(Node):
         self.create_subscription(JointState, "bench/episode", self._on_episode, reader_qos("bench/episode"))
         self.create_subscription(JointState, "dm/surface", self._on_surface, reader_qos("dm/surface"))
         self.create_subscription(Image, "camera/image", self._on_image, reader_qos("camera/image"))
+        guard_parameters(self, on_change=self._on_parameters)
+
+    def _on_parameters(self, names: set[str]) -> None:
+        self._config = wfsc_config(self)
+        self.get_logger().info(f"wfsc.steps {self._config.steps} from the next science state")
 
     def _on_episode(self, message: JointState) -> None:
         self._episodes.add(stamp_key(message.header.stamp))

@@ -19,7 +19,7 @@ from darkhole_ros.rl import PolicyController
 from darkhole_ros.wfsc import FieldEstimate
 
 from .controller import ControllerNode
-from .params import bench_config, declare_value, wfsc_config
+from .params import bench_config, declare_section, declare_value, wfsc_config
 from .runtime import run_node
 
 __all__ = ["RlPolicy", "main"]
@@ -31,7 +31,10 @@ class RlPolicy(ControllerNode):
     def __init__(self) -> None:
         super().__init__("rl_policy", active=False, extra_images={"wfsc/science": ("32FC1", "64FC1")},
                          extra_records=("efc/proposal",))
-        path = declare_value(self, "policy", "", "SB3 SAC zip from scripts/train.py; empty: shipped one")
+        path = declare_value(self, "policy", "", "SB3 SAC zip from scripts/train.py; empty: shipped one",
+                             read_only=True)
+        declare_section(self, "bench")
+        declare_section(self, "wfsc")
         self._controller = PolicyController.load(path or None)
         self._last_step: int | None = None
         self.get_logger().info(f"policy loaded: {path or 'shipped default'}")

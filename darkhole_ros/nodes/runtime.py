@@ -12,13 +12,17 @@ import rclpy
 from builtin_interfaces.msg import Time
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.node import Node
 from rclpy.publisher import Publisher
 from rclpy.signals import SignalHandlerOptions
 from std_srvs.srv import Trigger
 
+from .params import check_overrides, check_parameter_files
+
 __all__ = ["run_node", "later_stamp", "publish_when_matched", "add_ready_service"]
 
+_RCLError = rclpy_implementation.RCLError  # what rclpy.init raises on a params file rcl cannot parse
 _DRAIN_ROUNDS = 10  # spins of 20 ms after a stop signal for nodes with ``drain_on_shutdown``
 
 
@@ -32,7 +36,13 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """
     # DDS must not multicast off the machine unless the user asked for it.
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
+    args = sys.argv if args is None else args
+    try:
+        check_parameter_files(args)
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except (ValueError, _RCLError) as error:  # a parameter file rcl or this check cannot use
+        print(f"[ERROR] {error}", file=sys.stderr, flush=True)
+        return 1
     stop: list[int] = []
     for number in (signal.SIGINT, signal.SIGTERM):
         signal.signal(number, lambda received, frame: stop.append(received))
@@ -40,6 +50,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     status = 0
     try:
         node = factory()
+        check_overrides(node)
         add_ready_service(node)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
@@ -77,14 +88,16 @@ def add_ready_service(node: Node) -> None:
     node.create_service(Trigger, "~/ready", ready)
 
 
-def later_stamp(candidate: Time, previous: Time, now: Time) -> Time:
-    """``candidate`` when set and later than ``previous``, else the later of ``now`` and
-    ``previous`` + 1 ns: DM-state stamps are unique and increasing."""
+def later_stamp(requested: Time, previous: Time, now: Time) -> Time:
+    """Stamp of a new DM state, owned by the bench: ``requested`` (a command's stamp) when
+    it is later than ``previous`` and not ahead of ``now``, the bench's clock; else the
+    later of ``now`` and ``previous`` + 1 ns. DM-state stamps are unique, increasing and
+    never ahead of the bench's clock, so no command stamp can hold them up."""
     def ns(stamp: Time) -> int:
         return stamp.sec * 1_000_000_000 + stamp.nanosec
 
-    if ns(candidate) > ns(previous):
-        return candidate
+    if ns(previous) < ns(requested) <= ns(now):
+        return requested
     value = max(ns(now), ns(previous) + 1)
     return Time(sec=value // 1_000_000_000, nanosec=value % 1_000_000_000)
 
