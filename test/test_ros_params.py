@@ -1,0 +1,130 @@
+"""Parameters over ROS (``rcl_interfaces/srv/SetParameters``, parameter files): every change
+is applied or refused with the core's reason, read-only ones are refused, a failed
+configure can be retried once fixed, unknown keys and empty files stop a node."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import PARAMS, change_state, domain, params_args, set_parameter
+from lifecycle_msgs.msg import Transition
+from sensor_msgs.msg import JointState
+from std_msgs.msg import UInt32
+
+from darkhole_ros.nodes.contract import TOPICS, actuator_names, array_to_image, joint_state, reader_qos
+
+
+def refused(result, name):
+    """Whether a SetParameters result refuses the change with a reason naming ``name``."""
+    return not result.successful and name in result.reason
+
+
+@pytest.mark.parametrize("ros", [domain(32)], indirect=True)
+def test_bench_stroke_limit_is_live_and_invalid_values_are_refused(ros):
+    _, client = ros
+    bench = client.start("bench_sim", params_args())
+    surfaces = []
+    client.create_subscription(JointState, "dm/surface", surfaces.append, reader_qos("dm/surface"))
+    reset = client.create_publisher(UInt32, "bench/reset", TOPICS["bench/reset"][1])
+    correction = client.create_publisher(JointState, "dm/correction", TOPICS["dm/correction"][1])
+    client.wait_for(lambda: reset.get_subscription_count() > 0 and correction.get_subscription_count() > 0,
+                    30, "bench subscriptions")
+    reset.publish(UInt32(data=0))
+    client.wait_for(lambda: surfaces, 30, "surface of the reset")
+    assert set_parameter(client, "bench_sim", "bench.dm.max_stroke", 5.0e-8).successful
+    values = np.zeros(62)
+    values[4] = 8.0e-8
+    correction.publish(joint_state(client.get_clock().now().to_msg(), [], values))
+    client.wait_for(lambda: len(surfaces) > 1, 30, "surface of the command")
+    assert surfaces[-1].position[4] == 5.0e-8  # clamped to the new limit
+    for name, value in [("bench.precision", "quad"), ("bench.coronagraph.model", "banana"),
+                        ("bench.dm.grid_offset_px", [1.0, 0.0, 0.0]), ("bench.dm.max_stroke", -1.0e-8),
+                        ("bench.wavelength", float("nan"))]:
+        assert refused(set_parameter(client, "bench_sim", name, value), name), name
+    # Valid, but the optical model is built at configure: refused while configured.
+    assert refused(set_parameter(client, "bench_sim", "bench.precision", "double"), "configure")
+    assert refused(set_parameter(client, "bench_sim", "autostart", False), "read-only")
+    assert "stroke limit 5e-08 m from the next command" in bench.output()
+
+
+@pytest.mark.parametrize("ros", [domain(35)], indirect=True)
+def test_failed_configure_logs_the_field_and_can_be_retried(ros):
+    group, client = ros
+    bench = group.start("bench_sim", params_args("autostart:=false", "bench.wavelength:=-5.0e-7",
+                                                 "bench.dm.max_stroke:=.nan"))
+    assert not change_state(client, "bench_sim", Transition.TRANSITION_CONFIGURE)
+    assert "configuration rejected: bench.wavelength: must be a positive" in bench.output()
+    # Each field can be fixed on its own while the other is still wrong; bad values stay refused.
+    assert refused(set_parameter(client, "bench_sim", "bench.wavelength", -1.0), "bench.wavelength")
+    assert set_parameter(client, "bench_sim", "bench.wavelength", 5.0e-7).successful
+    assert not change_state(client, "bench_sim", Transition.TRANSITION_CONFIGURE)
+    assert "configuration rejected: bench.dm.max_stroke: must be a positive" in bench.output()
+    assert set_parameter(client, "bench_sim", "bench.dm.max_stroke", 1.0e-7).successful
+    assert change_state(client, "bench_sim", Transition.TRANSITION_CONFIGURE)
+    assert "configured: 62 actuators, stroke limit 1e-07 m" in bench.output()
+
+
+def efc_inputs(client, stamp, field):
+    """The four messages of one estimate stamp that efc_controller joins."""
+    valid = np.full(field.shape, 255)
+    record = joint_state(stamp, ["step", "contrast", *actuator_names(62)], [0, 1e-5, *np.zeros(62)])
+    return {"wfsc/estimate": array_to_image(np.stack([field.real, field.imag], axis=-1), stamp, "64FC2"),
+            "wfsc/valid": array_to_image(valid, stamp, "mono8"),
+            "wfsc/conditioning": array_to_image(np.ones(field.shape), stamp, "64FC1"), "wfsc/step": record}
+
+
+@pytest.mark.parametrize("ros", [domain(33)], indirect=True)
+def test_every_node_applies_or_refuses_its_parameters(ros, tmp_path):
+    group, client = ros  # no bench: the nodes are only asked through their parameter services
+    arguments = {"pwp_estimator": params_args(), "efc_controller": params_args("active:=false"),
+                 "rl_policy": params_args(), "episode_recorder": ["-p", f"output:={tmp_path / 'rec'}"]}
+    checks = {  # node: [(parameter, value, what the refusal names)]
+        "pwp_estimator": [("wfsc.steps", 0, "wfsc.steps"), ("wfsc.pwp.probe_amplitude", 1e-8, "read-only"),
+                          ("bench.precision", "double", "read-only")],
+        "efc_controller": [("wfsc.efc.gain", 5.0, "wfsc.efc.gain"), ("wfsc.efc.regularisation", "banana",
+                                                                     "wfsc.efc.regularisation"),
+                           ("bench.dm.max_stroke", 1e-8, "read-only")],
+        "rl_policy": [("policy", "other.zip", "read-only"), ("wfsc.efc.gain", 0.5, "read-only")],
+        "episode_recorder": [("output", "elsewhere", "read-only")],
+    }
+    for node, changes in checks.items():  # one node at a time (see LoopClient.start)
+        group.start(node, arguments[node])
+        for name, value, reason in changes:
+            assert refused(set_parameter(client, node, name, value), reason), (node, name)
+    assert set_parameter(client, "pwp_estimator", "wfsc.steps", 2).successful
+    # wfsc.efc.gain is applied: the same estimate gives half the EFC increment at gain 0.5.
+    proposals = []
+    client.create_subscription(JointState, "efc/proposal", proposals.append, reader_qos("efc/proposal"))
+    publishers = {topic: client.create_publisher(TOPICS[topic][0], topic, TOPICS[topic][1])
+                  for topic in ("wfsc/estimate", "wfsc/valid", "wfsc/conditioning", "wfsc/step")}
+    client.wait_for(lambda: all(p.get_subscription_count() > 0 for p in publishers.values()), 30,
+                    "efc_controller subscriptions")
+    field = np.random.default_rng(0).normal(size=(48, 48)) * 1e-3 * (1 + 1j)
+    for gain in (1.0, 0.5):
+        assert set_parameter(client, "efc_controller", "wfsc.efc.gain", gain).successful
+        count = len(proposals)
+        for topic, message in efc_inputs(client, client.get_clock().now().to_msg(), field).items():
+            publishers[topic].publish(message)
+        client.wait_for(lambda count=count: len(proposals) > count, 30, f"proposal at gain {gain}")
+    first, second = (np.array(p.position) for p in proposals[-2:])
+    assert np.abs(first).max() > 0
+    np.testing.assert_allclose(second, 0.5 * first, rtol=1e-12)
+    assert group.processes["efc_controller"].alive
+
+
+@pytest.mark.parametrize("ros", [domain(31)], indirect=True)
+def test_unknown_keys_and_empty_parameter_files_stop_the_nodes(ros, tmp_path):
+    group, client = ros
+    misspelt = tmp_path / "bench.yaml"
+    text = Path(PARAMS[0]).read_text()
+    assert "snr: .inf" in text
+    misspelt.write_text(text.replace("snr: .inf", "SNR: 10.0"))
+    empty = tmp_path / "empty.yaml"
+    empty.write_text("# nothing\n")
+    runs = [("bench_sim", [str(misspelt)], "bench.noise.SNR: unknown configuration field"),
+            ("pwp_estimator", [str(misspelt), PARAMS[1]], "bench.noise.SNR: unknown configuration field"),
+            ("bench_sim", [str(empty)], f"{empty}: empty parameter file")]
+    for node, files, line in runs:
+        process = group.start(node, [a for path in files for a in ("--params-file", path)])
+        assert process.popen.wait(timeout=60) == 1, process.output()
+        assert line in process.output()
