@@ -12,7 +12,8 @@ from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import UInt32
 
 from darkhole_ros.nodes.contract import TOPICS, joint_state, reader_qos, record_values, stamp_key
-from darkhole_ros.optics import load_config
+from darkhole_ros.optics import Bench, load_config
+from darkhole_ros.wfsc import load_wfsc_config, run_episode
 
 MAX_STROKE = load_config("config/bench.yaml").dm.max_stroke
 
@@ -181,6 +182,24 @@ def test_a_command_stamp_never_moves_the_bench_stamps(ros):
     after_reset = reset(client, surfaces, seed=2)
     assert before <= nanoseconds(after_reset.header.stamp) <= client.get_clock().now().nanoseconds
     assert "is ahead of the bench clock" in bench.output()
+
+
+@pytest.mark.parametrize("ros", [domain(37)], indirect=True)
+def test_the_loop_after_a_far_future_command_matches_the_in_process_loop(ros):
+    _, client = ros
+    client.start("bench_sim", params_args())
+    client.start("pwp_estimator", params_args("wfsc.steps:=2"))  # then idle: no probe, no estimate
+    client.start("efc_controller", params_args())
+    client.run_episode(seed=1, steps=2)
+    correction = client.create_publisher(JointState, "dm/correction", TOPICS["dm/correction"][1])
+    client.wait_for(lambda: correction.get_subscription_count() > 0, 30, "bench command subscription")
+    count = len(client.records)
+    command(client, correction, np.zeros(62), stamp=Time(sec=2**31 - 1))
+    client.wait_for(lambda: len(client.records) > count, 30, "record of the far-future state")
+    contrast = client.run_episode(seed=2, steps=2)
+    reference = run_episode(Bench(load_config("config/bench.yaml")), "pwp", 2, 2,
+                            load_wfsc_config("config/wfsc.yaml")).contrast
+    np.testing.assert_allclose(contrast, reference, rtol=1e-6)
 
 
 @pytest.mark.parametrize("ros", [domain(36)], indirect=True)

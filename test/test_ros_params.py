@@ -45,6 +45,9 @@ def test_bench_stroke_limit_is_live_and_invalid_values_are_refused(ros):
     assert refused(set_parameter(client, "bench_sim", "bench.precision", "double"), "configure")
     assert refused(set_parameter(client, "bench_sim", "autostart", False), "read-only")
     assert "stroke limit 5e-08 m from the next command" in bench.output()
+    for transition in ("DEACTIVATE", "CLEANUP", "CONFIGURE"):  # a new model keeps the new limit
+        assert change_state(client, "bench_sim", getattr(Transition, f"TRANSITION_{transition}"))
+    assert "configured: 62 actuators, stroke limit 5e-08 m" in bench.output()
 
 
 @pytest.mark.parametrize("ros", [domain(35)], indirect=True)
