@@ -25,8 +25,8 @@ from darkhole_ros.config_schema import section_to_dict
 from darkhole_ros.optics import BenchConfig, config_from_dict
 from darkhole_ros.wfsc import WfscConfig, wfsc_config_from_dict
 
-__all__ = ["declare_section", "section_names", "bench_config", "wfsc_config", "declare_value",
-           "guard_parameters", "check_overrides", "check_parameter_files"]
+__all__ = ["declare_section", "section_names", "section_config", "bench_config", "wfsc_config",
+           "declare_value", "guard_parameters", "check_overrides", "check_parameter_files"]
 
 # section -> (core dataclass, the core's validating constructor from a nested mapping)
 SECTIONS: dict[str, tuple[type, Callable[[Mapping[str, Any]], Any]]] = {
