@@ -88,7 +88,9 @@ def test_residual_action_is_efc_plus_kappa_rms_and_inverts(env):
     np.testing.assert_allclose(increment_from_action(np.full(62, 9.0), efc, env.rl_config), efc + scale)
     np.testing.assert_allclose(action_from_increment(efc + 0.25 * scale, efc, env.rl_config), 0.25)
     env.step(action)
-    np.testing.assert_allclose(env.command, efc + 0.5 * scale)
+    # the DM reaches the command within its stroke, as the DM driver clamps it
+    limit = env.bench.config.dm.max_stroke
+    np.testing.assert_allclose(env.command, np.clip(efc + 0.5 * scale, -limit, limit))
 
 
 def test_early_termination_fires_when_the_contrast_diverges():

@@ -63,7 +63,7 @@ def test_ros_loop_with_the_shipped_policy_matches_the_in_process_policy(tmp_path
     bench_yaml = (ROOT / "config" / "bench.yaml").read_text().replace("model: fqpm ", f"model: {model} ")
     (tmp_path / "config" / "bench.yaml").write_text(bench_yaml)
     params = [tmp_path / "config" / "bench.yaml", ROOT / "config" / "wfsc.yaml"]
-    assert load_config(params[0]) == controller.bench_config
+    assert controller.configuration_differences(load_config(params[0]), load_wfsc_config(params[1])) == []
     process = run_loop(tmp_path / "out", domain(14), "--controller", "rl", "--episodes", "1",
                        "--seed-start", "3", "--steps", "2", "--timeout", "60", "--params", *map(str, params))
     output, _ = process.communicate(timeout=120)

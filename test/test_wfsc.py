@@ -237,3 +237,14 @@ def test_singular_probe_sets_are_rejected(model, config):
 def test_run_episode_rejects_unknown_estimator(bench, config):
     with pytest.raises(ValueError, match="estimator"):
         run_episode(bench, "oracle", seed=0, steps=1, config=config)
+
+
+def test_the_loop_keeps_the_dm_within_its_stroke_as_the_driver_does(config):
+    # seed 2 on the default bench asks for 115 nm at step 1; the DM stops at 100 nm
+    bench = Bench(load_config())
+    limit = bench.config.dm.max_stroke
+    record = run_episode(bench, "pwp", seed=2, steps=1, config=config)
+    assert np.abs(record.increments).max() > limit
+    assert np.abs(record.commands).max() == pytest.approx(limit)
+    reached = np.clip(record.increments[0], -limit, limit)
+    assert record.contrast[1] == pytest.approx(bench.noiseless_contrast(reached))

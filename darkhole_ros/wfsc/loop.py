@@ -6,12 +6,13 @@ same calls in the same order reproduces these numbers bit for bit, photon noise
 included, because the noise generator advances once per ``bench.image`` call):
 
 1. ``science_t = bench.image(u_t)``
-2. ``probe_images = [bench.image(u_t + p) for p in pwp.probe_commands]`` (order
-   ``+p1, -p1, +p2, -p2``); skipped by the perfect estimator, which reads
+2. ``probe_images = [bench.image(within_stroke(u_t + p)) for p in pwp.probe_commands]`` (order
+   ``+p1, -p1, +p2, -p2``; ``within_stroke`` limits each actuator to ``+-dm.max_stroke``, as the DM
+   driver does); skipped by the perfect estimator, which reads
    ``bench.field(u_t)`` instead and draws no noise
 3. ``estimate_t = estimator.estimate(...)``
 4. ``delta_t = efc.correction(estimate_t, u_t, t)`` (or, with a ``policy``,
-   ``policy(science_t, estimate_t, efc.correction(...))``); ``u_{t+1} = u_t + delta_t``
+   ``policy(science_t, estimate_t, efc.correction(...))``); ``u_{t+1} = within_stroke(u_t + delta_t)``
 5. ``bench.adapt_exposure(u_{t+1})``
 
 After the last step one more ``science_N = bench.image(u_N)`` gives ``contrast[N]``.
@@ -32,8 +33,8 @@ from .config import WfscConfig
 from .control import EFC
 from .estimation import FieldEstimate, PairwiseProbing, PerfectEstimator
 
-__all__ = ["EpisodeRecord", "StepMeasurement", "measure_step", "apply_increment", "run_episode",
-           "synthetic_model", "controllers_for", "ESTIMATORS"]
+__all__ = ["EpisodeRecord", "StepMeasurement", "measure_step", "apply_increment", "within_stroke",
+           "run_episode", "synthetic_model", "controllers_for", "ESTIMATORS"]
 
 ESTIMATORS = ("pwp", "perfect")
 
@@ -95,10 +96,18 @@ def controllers_for(bench_config: BenchConfig, config: WfscConfig) -> tuple[Pair
     return PairwiseProbing(model, config.pwp), EFC(model, config.efc)
 
 
+def within_stroke(bench: Bench, command: np.ndarray) -> np.ndarray:
+    """The DM state a command reaches: each actuator clamped to ``+-dm.max_stroke``, as the
+    DM driver (``bench_sim``, a real DM's) does."""
+    limit = bench.config.dm.max_stroke
+    return np.clip(command, -limit, limit)
+
+
 def _measure(bench: Bench, estimator: str, pwp: PairwiseProbing, command: np.ndarray) -> FieldEstimate:
     if estimator == "perfect":
         return PerfectEstimator(bench).estimate(command)
-    probe_images = np.stack([bench.image(command + probe) for probe in pwp.probe_commands])
+    probe_images = np.stack([bench.image(within_stroke(bench, command + probe))
+                             for probe in pwp.probe_commands])
     return pwp.estimate(probe_images, command)
 
 
@@ -120,8 +129,9 @@ def measure_step(bench: Bench, pwp: PairwiseProbing, efc: EFC, command: np.ndarr
 
 
 def apply_increment(bench: Bench, command: np.ndarray, increment: np.ndarray) -> np.ndarray:
-    """Call 5: ``u_{t+1} = u_t + delta_t`` and the exposure that follows the contrast."""
-    command = command + increment
+    """Call 5: ``u_{t+1} = u_t + delta_t`` within the stroke limit, and the exposure that
+    follows the contrast. Returns the DM state reached (what the DM driver reports)."""
+    command = within_stroke(bench, command + increment)
     bench.adapt_exposure(command)
     return command
 
