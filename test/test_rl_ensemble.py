@@ -1,6 +1,5 @@
 """The step-gated ensemble actor and its noise-gated linear experts: fit, gate, save and load."""
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +9,7 @@ import yaml
 
 from darkhole_ros.optics import BenchConfig
 from darkhole_ros.rl import DarkHoleEnv, PolicyController, RLConfig
+from darkhole_ros.rl.assemble import build_ensemble_main
 from darkhole_ros.rl.bc import collect_dataset, relabel_first_steps
 from darkhole_ros.rl.ensemble import ensemble_sac, first_step_mask
 from darkhole_ros.rl.gated import (
@@ -171,10 +171,7 @@ def test_ensemble_gates_first_step_members_and_reloads(tmp_path):
     np.testing.assert_allclose(loaded.action(obs1), np.tanh(mlp_mean[1]), atol=1e-5)
 
 
-def test_build_ensemble_script_fits_the_gated_member_on_the_labels(tmp_path):
-    spec = importlib.util.spec_from_file_location("build_ensemble", ROOT / "scripts" / "build_ensemble.py")
-    build = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(build)
+def test_build_ensemble_fits_the_gated_member_on_the_labels(tmp_path, capsys):
     env = DarkHoleEnv(rl_config=RLConfig(episode_steps=2))
     data = collect_dataset(env, 12, seed=5)
     np.savez(tmp_path / "labels.npz", **data)
@@ -189,9 +186,10 @@ def test_build_ensemble_script_fits_the_gated_member_on_the_labels(tmp_path):
     (tmp_path / "sac.yaml").write_text(yaml.safe_dump(sac))
     common = [str(tmp_path / "mlp.zip"), "--sac-config", str(tmp_path / "sac.yaml"),
               "--out", str(tmp_path / "e.zip")]
-    with pytest.raises(ValueError, match="lacks"):
-        build.main(common + ["--bc-data", str(tmp_path / "old.npz")])
-    assert build.main(common + ["--bc-data", str(tmp_path / "labels.npz")]) == 0
+    with pytest.raises(SystemExit) as refused:
+        build_ensemble_main(common + ["--bc-data", str(tmp_path / "old.npz")])
+    assert refused.value.code == 2 and "lacks" in capsys.readouterr().err
+    assert build_ensemble_main(common + ["--bc-data", str(tmp_path / "labels.npz")]) == 0
     controller = PolicyController.load(tmp_path / "e.zip")
     gate = controller.metadata["training"]["gate"]
     assert len(gate["nodes"]) == 4 and np.all(np.diff(gate["nodes"]) > 0)
