@@ -36,3 +36,13 @@
         basis: all
       noise:
         snr: .inf                 # mean dark-hole Poisson SNR; .inf = noiseless
+      truth:                      # how the bench differs from the controllers' model (issue 13)
+        dm_shift_px: [0.0, 0.0]   # [px] (x, y) true actuator grid minus the model's
+        dm_rotation_deg: 0.0      # [deg] about the pupil centre
+        dm_magnification: 1.0     # true pitch / model pitch
+        dm_coupling: 0.0          # true influence at one pitch; 0 = the model's
+        gain_rms: 0.0             # rms of per-actuator relative gain errors, drawn per episode
+        # dead_actuators: [3, 17] # active-actuator indices that do not move (none when absent:
+        #                         # a ROS 2 parameter file cannot hold an empty list)
+        drift_rms: 0.0            # [rad] aberration added after each correction step
+        randomise: false          # per episode: shift, rotation, magnification, coupling x U(-1, 1)

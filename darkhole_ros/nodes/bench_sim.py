@@ -217,7 +217,7 @@ class BenchSim(LifecycleNode):
                                       "is ahead of the bench clock: the DM state takes the bench's stamp")
         self._stamp = later_stamp(requested, self._stamp, now)
         if channel == "correction":
-            self._bench.adapt_exposure(self._dm.applied()[0])
+            self._bench.step(self._dm.applied()[0])
         self._publish_state()
 
     def _publish_state(self) -> None:

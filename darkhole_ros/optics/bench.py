@@ -10,6 +10,7 @@ from .coronagraph import make_coronagraph
 from .dm import DeformableMirror
 from .geometry import centred_axis, circular_aperture, dark_hole_mask, mft_matrix
 from .noise import PhotonNoise
+from .truth import DRIFT_STREAM, draw_truth, true_influence_functions
 
 __all__ = ["Bench"]
 
@@ -70,6 +71,9 @@ class Bench:
         self._set_entrance_phase(np.zeros((n, n)))
         self._noise = PhotonNoise(config.noise.snr)
         self._noise_rng = np.random.default_rng()
+        self._drift_rng = np.random.default_rng()
+        self._true_phase: np.ndarray | None = None  # (n_act, n*n) true DM phase per metre
+        self._draw_truth(seed=None)
 
     # ------------------------------------------------------------------ state
     @property
@@ -109,7 +113,30 @@ class Bench:
         self._set_entrance_phase(phase_screen(coefficients, self.dm.surface_from_grid, self.pupil,
                                               aberration.rms))
         self._noise_rng = np.random.default_rng(rng.integers(2**63))
+        self._draw_truth(seed)
         self.calibrate_exposure(np.zeros(self.n_actuators) if command is None else command)
+
+    def _draw_truth(self, seed: int | None) -> None:
+        """This episode's true DM (when ``truth`` moves it) and drift stream."""
+        truth = self.config.truth
+        self._drift_rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(DRIFT_STREAM,)))
+        if not truth.moves_the_dm:
+            return
+        self.truth_draw = draw_truth(truth, self.config.dm.coupling, self.n_actuators, seed)
+        influence = true_influence_functions(self.dm, self.truth_draw, self.pupil.shape[0])
+        per_metre = self._radians_per_metre * influence.reshape(self.n_actuators, -1)
+        self._true_phase = per_metre.astype(self._real)
+
+    def step(self, command: np.ndarray) -> None:
+        """One correction step to ``command`` has been applied: the aberration drifts by
+        ``truth.drift_rms``, then the exposure follows the contrast (:meth:`adapt_exposure`)."""
+        drift = self.config.truth.drift_rms
+        if drift > 0.0:
+            coefficients = psd_coefficients(self._drift_rng, self.config.dm.actuators_across,
+                                            self.config.aberration.psd_knee)
+            self._set_entrance_phase(self._entrance_phase + phase_screen(
+                coefficients, self.dm.surface_from_grid, self.pupil, drift))
+        self.adapt_exposure(command)
 
     def calibrate_exposure(self, command: np.ndarray) -> None:
         """Set the photon budget so that the image at ``command`` has the requested SNR."""
@@ -146,8 +173,12 @@ class Bench:
         return self._pupil_field(commands, entrance_phase)
 
     def _pupil_field(self, commands: np.ndarray, entrance_phase: np.ndarray | None = None) -> np.ndarray:
-        grid = self.dm.grid(commands.astype(self._real))
-        phase = self._phase_rows @ grid @ self._phase_cols
+        if self._true_phase is None:
+            grid = self.dm.grid(commands.astype(self._real))
+            phase = self._phase_rows @ grid @ self._phase_cols
+        else:  # the true DM: influence functions off the model's grid
+            phase = commands.astype(self._real) @ self._true_phase
+            phase = phase.reshape(commands.shape[:-1] + self.pupil.shape)
         phase += self._entrance_phase_real if entrance_phase is None else entrance_phase.astype(self._real)
         field = np.empty(phase.shape, self._complex)
         np.cos(phase, out=field.real)
@@ -229,7 +260,11 @@ class Bench:
         phase = self._entrance_phase if entrance_phase is None else self._check_phase(
             entrance_phase, batched=False)
         pupil_field = self._pupil_field(command, phase)
-        pokes = (1j * self._radians_per_metre * self.dm.influence_functions()).astype(self._complex)
+        if self._true_phase is None:
+            pokes = (1j * self._radians_per_metre * self.dm.influence_functions()).astype(self._complex)
+        else:
+            shape = (self.n_actuators,) + self.pupil.shape
+            pokes = (1j * self._true_phase.reshape(shape)).astype(self._complex)
         return self._propagate(pokes * pupil_field)
 
     # ---------------------------------------------------------------- imaging

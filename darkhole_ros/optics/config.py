@@ -25,6 +25,7 @@ __all__ = [
     "PupilConfig",
     "DMConfig",
     "CoronagraphConfig",
+    "TruthConfig",
     "DetectorConfig",
     "DarkHoleConfig",
     "AberrationConfig",
@@ -215,6 +216,74 @@ class NoiseConfig:
         require(self.snr > 0.0, f"{prefix}.snr", "must be > 0 (use .inf for no noise)", self.snr)
 
 
+@dataclasses.dataclass(frozen=True)
+class TruthConfig:
+    """How the simulated bench differs from the model the controllers use (issue 13).
+
+    Applied by :class:`Bench` only; every controller's synthetic model
+    (:func:`darkhole_ros.wfsc.synthetic_model`) drops it. The defaults are a bench that
+    is its model. The same 62 actuators are commanded: a misregistration moves their
+    influence functions, it does not change which ones are active.
+
+    Attributes
+    ----------
+    dm_shift_px : (float, float)
+        ``(x, y)`` position of the true actuator grid minus the model's [px].
+    dm_rotation_deg : float
+        Rotation of the true grid about the pupil centre [deg].
+    dm_magnification : float
+        True actuator pitch / the model's (the influence functions scale with it).
+    dm_coupling : float
+        True influence at one pitch; 0 keeps the model's ``dm.coupling``.
+    gain_rms : float
+        RMS of the per-actuator relative gain errors, drawn per episode (true OPD =
+        ``(1 + e_k) u_k``).
+    dead_actuators : tuple of int
+        Active-actuator indices that do not move (gain 0).
+    drift_rms : float
+        RMS over the pupil of the aberration added after each correction step [rad]
+        (same PSD as the static aberration; a random walk).
+    randomise : bool
+        Domain randomisation: at each reset the shift, rotation, magnification error and
+        coupling error are each multiplied by a factor drawn uniformly in [-1, 1].
+
+    Every draw comes from the reset seed (its own streams, so the aberration and the
+    photon noise of a seed do not change): the same seed gives the same perturbed bench
+    to every controller.
+    """
+
+    dm_shift_px: tuple[float, float] = (0.0, 0.0)
+    dm_rotation_deg: float = 0.0
+    dm_magnification: float = 1.0
+    dm_coupling: float = 0.0
+    gain_rms: float = 0.0
+    dead_actuators: tuple[int, ...] = ()
+    drift_rms: float = 0.0
+    randomise: bool = False
+
+    @property
+    def moves_the_dm(self) -> bool:
+        """Whether the true influence functions differ from the model's."""
+        return (self.dm_shift_px != (0.0, 0.0) or self.dm_rotation_deg != 0.0 or self.dm_magnification != 1.0
+                or self.dm_coupling != 0.0 or self.gain_rms > 0.0 or bool(self.dead_actuators))
+
+    def validate(self, prefix: str) -> None:
+        require(all(math.isfinite(v) for v in self.dm_shift_px), f"{prefix}.dm_shift_px",
+                 "must be two finite numbers [px]", self.dm_shift_px)
+        require(abs(self.dm_rotation_deg) <= 45.0, f"{prefix}.dm_rotation_deg", "must be in [-45, 45]",
+                 self.dm_rotation_deg)
+        require(0.5 <= self.dm_magnification <= 2.0, f"{prefix}.dm_magnification", "must be in [0.5, 2]",
+                 self.dm_magnification)
+        require(0.0 <= self.dm_coupling < 1.0, f"{prefix}.dm_coupling",
+                 "must be in (0, 1), or 0 for the model's", self.dm_coupling)
+        require(0.0 <= self.gain_rms < 1.0, f"{prefix}.gain_rms", "must be in [0, 1)", self.gain_rms)
+        require(all(i >= 0 for i in self.dead_actuators) and len(set(self.dead_actuators))
+                == len(self.dead_actuators), f"{prefix}.dead_actuators", "must be distinct indices >= 0",
+                 self.dead_actuators)
+        require(0.0 <= self.drift_rms < math.inf, f"{prefix}.drift_rms", "must be finite and >= 0 [rad]",
+                 self.drift_rms)
+
+
 PRECISIONS = ("single", "double")
 
 
@@ -229,6 +298,8 @@ class BenchConfig:
     precision : str
         Floating-point precision of the propagation: ``single`` (complex64, fast) or
         ``double`` (complex128).
+    truth : TruthConfig
+        How the bench differs from the controllers' model (nothing by default).
     """
 
     wavelength: float = 500e-9
@@ -240,6 +311,7 @@ class BenchConfig:
     dark_hole: DarkHoleConfig = dataclasses.field(default_factory=DarkHoleConfig)
     aberration: AberrationConfig = dataclasses.field(default_factory=AberrationConfig)
     noise: NoiseConfig = dataclasses.field(default_factory=NoiseConfig)
+    truth: TruthConfig = dataclasses.field(default_factory=TruthConfig)
 
     def validate(self, prefix: str = "bench") -> None:
         require(self.wavelength > 0.0 and math.isfinite(self.wavelength), f"{prefix}.wavelength",
@@ -258,6 +330,10 @@ class BenchConfig:
         require(self.coronagraph.fqpm_field_radius <= band, f"{prefix}.coronagraph.fqpm_field_radius",
                  f"must be <= {band:g} lambda/D, the band of a {self.pupil.diameter_px}-px pupil",
                  self.coronagraph.fqpm_field_radius)
+
+    def nominal(self) -> BenchConfig:
+        """The controllers' model of this bench: the same configuration without its truth."""
+        return dataclasses.replace(self, truth=TruthConfig())
 
     def replace(self, **changes: Any) -> BenchConfig:
         """Validated copy with dotted fields changed.

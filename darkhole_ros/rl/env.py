@@ -9,7 +9,7 @@ calls are those of :func:`darkhole_ros.wfsc.run_episode`, in the same order, so 
 - measure ``u_t`` (:func:`darkhole_ros.wfsc.loop.measure_step`): science image, the four
   probe images, PWP estimate, EFC proposal ``efc.correction(estimate_t, u_t, t)``;
 - step (:func:`darkhole_ros.wfsc.loop.apply_increment`): ``u_{t+1} = u_t +
-  increment(action_t)``, ``bench.adapt_exposure(u_{t+1})``; measure ``u_{t+1}``.
+  increment(action_t)``, ``bench.step(u_{t+1})`` (drift, exposure); measure ``u_{t+1}``.
 
 Reward (paper, Eq. of ``R_t``): ``R_t = -log10(C_t) * log10(C_{t-1} / C_t)`` with ``C_t`` the
 noiseless true dark-hole mean contrast at ``u_t``, which only a simulator knows; using it

@@ -13,7 +13,8 @@ included, because the noise generator advances once per ``bench.image`` call):
 3. ``estimate_t = estimator.estimate(...)``
 4. ``delta_t = efc.correction(estimate_t, u_t, t)`` (or, with a ``policy``,
    ``policy(science_t, estimate_t, efc.correction(...))``); ``u_{t+1} = within_stroke(u_t + delta_t)``
-5. ``bench.adapt_exposure(u_{t+1})``
+5. ``bench.step(u_{t+1})``: the aberration drifts (``truth.drift_rms``), the exposure
+   follows the contrast
 
 After the last step one more ``science_N = bench.image(u_N)`` gives ``contrast[N]``.
 The episode starts with ``bench.reset(seed)`` and ``u_0 = 0`` (flat DM).
@@ -85,8 +86,9 @@ class EpisodeRecord:
 
 @functools.lru_cache(maxsize=4)
 def synthetic_model(bench_config: BenchConfig) -> Bench:
-    """The synthetic model of a bench configuration: same optics, zero aberration."""
-    return Bench(bench_config)
+    """The synthetic model of a bench configuration: same optics, zero aberration, and
+    none of the bench's ``truth`` (the controllers know only the model)."""
+    return Bench(bench_config.nominal())
 
 
 @functools.lru_cache(maxsize=8)
@@ -129,10 +131,10 @@ def measure_step(bench: Bench, pwp: PairwiseProbing, efc: EFC, command: np.ndarr
 
 
 def apply_increment(bench: Bench, command: np.ndarray, increment: np.ndarray) -> np.ndarray:
-    """Call 5: ``u_{t+1} = u_t + delta_t`` within the stroke limit, and the exposure that
-    follows the contrast. Returns the DM state reached (what the DM driver reports)."""
+    """Call 5: ``u_{t+1} = u_t + delta_t`` within the stroke limit, then ``bench.step``
+    (drift, exposure). Returns the DM state reached (what the DM driver reports)."""
     command = within_stroke(bench, command + increment)
-    bench.adapt_exposure(command)
+    bench.step(command)
     return command
 
 

@@ -1,0 +1,129 @@
+"""The bench that is not its model (issue 13): the true DM, its draws, the drift, and the
+controllers' model that knows none of it."""
+
+import numpy as np
+import pytest
+
+from darkhole_ros.optics import Bench, BenchConfig
+from darkhole_ros.wfsc import WfscConfig, run_episode, synthetic_model
+
+
+def truth_bench(precision: str = "double", **truth) -> Bench:
+    config = BenchConfig().replace(precision=precision, **{f"truth.{k}": v for k, v in truth.items()})
+    return Bench(config)
+
+
+def centroids(bench: Bench) -> np.ndarray:
+    """(n_act, 2) (x, y) first moments of the true influence functions [px, centred]."""
+    n = bench.pupil.shape[0]
+    influence = bench._true_phase.reshape(bench.n_actuators, n, n)
+    axis = np.arange(n) - (n - 1) / 2
+    weight = influence.sum(axis=(1, 2))
+    x, y = (influence.sum(axis=1) @ axis) / weight, (influence.sum(axis=2) @ axis) / weight
+    return np.stack([x, y], axis=1)
+
+
+def test_the_dense_true_dm_equals_the_model_when_nothing_is_perturbed():
+    nominal = Bench(BenchConfig().replace(precision="double"))
+    same = truth_bench(dm_coupling=nominal.config.dm.coupling)  # a truth equal to the model
+    for bench in (nominal, same):
+        bench.reset(seed=3)
+    command = np.random.default_rng(0).normal(scale=5e-9, size=nominal.n_actuators)
+    np.testing.assert_allclose(same.field(command), nominal.field(command), atol=1e-12)
+
+
+def test_misregistration_moves_every_influence_function_as_configured():
+    reference = centroids(truth_bench(dm_coupling=0.15))
+    inner = np.all(np.abs(reference) < 22, axis=1)  # influence held whole by the 80-px grid
+    assert inner.sum() >= 16
+    reference = reference[inner]
+    shifted = centroids(truth_bench(dm_shift_px=(1.0, -0.5)))[inner]
+    np.testing.assert_allclose(shifted - reference, np.broadcast_to([1.0, -0.5], reference.shape), atol=0.01)
+    rotated = centroids(truth_bench(dm_rotation_deg=10.0))[inner]
+    angle = np.deg2rad(10.0)
+    expected = reference @ np.array([[np.cos(angle), np.sin(angle)], [-np.sin(angle), np.cos(angle)]])
+    np.testing.assert_allclose(rotated, expected, atol=0.01)
+    magnified = centroids(truth_bench(dm_magnification=1.1))[inner]
+    np.testing.assert_allclose(magnified, 1.1 * reference, atol=0.01)
+
+
+def test_gains_are_drawn_per_episode_from_the_seed_and_dead_actuators_do_not_move():
+    bench = truth_bench(gain_rms=0.2, dead_actuators=(5, 40))
+    bench.reset(seed=1)
+    first = bench.truth_draw.gains.copy()
+    assert first[5] == first[40] == 0.0
+    alive = np.delete(first, [5, 40])
+    assert 0.1 < alive.std() < 0.3 and abs(alive.mean() - 1.0) < 0.1
+    bench.reset(seed=1)
+    np.testing.assert_array_equal(bench.truth_draw.gains, first)
+    bench.reset(seed=2)
+    assert not np.array_equal(bench.truth_draw.gains, first)
+    poke = np.zeros(bench.n_actuators)
+    poke[40] = 2e-8
+    np.testing.assert_array_equal(bench.field(poke), bench.field(np.zeros(bench.n_actuators)))
+
+
+def test_the_truth_leaves_a_seeds_aberration_and_noise_untouched():
+    nominal = Bench(BenchConfig().replace(**{"noise.snr": 30.0}))
+    perturbed = Bench(BenchConfig().replace(**{"noise.snr": 30.0, "truth.gain_rms": 0.1,
+                                               "truth.randomise": True, "truth.dm_shift_px": (1.0, 0.0)}))
+    for bench in (nominal, perturbed):
+        bench.reset(seed=4)
+    np.testing.assert_array_equal(perturbed.entrance_phase, nominal.entrance_phase)
+    flat = np.zeros(nominal.n_actuators)
+    # a flat DM is flat whatever its registration: the same image, the same noise draw
+    np.testing.assert_array_equal(perturbed.image(flat), nominal.image(flat))
+
+
+def test_randomised_draws_differ_between_seeds_and_repeat_for_a_seed():
+    bench = truth_bench(dm_shift_px=(2.0, 0.0), dm_rotation_deg=5.0, randomise=True)
+    draws = []
+    for seed in (1, 2, 1):
+        bench.reset(seed=seed)
+        draws.append((bench.truth_draw.shift_px, bench.truth_draw.rotation_deg))
+    assert draws[0] == draws[2] and draws[0] != draws[1]
+    assert abs(draws[0][0][0]) <= 2.0 and abs(draws[0][1]) <= 5.0
+
+
+def test_drift_adds_the_configured_rms_after_each_correction_step():
+    bench = truth_bench(drift_rms=0.01)
+    bench.reset(seed=5)
+    before = bench.entrance_phase.copy()
+    bench.step(np.zeros(bench.n_actuators))
+    change = (bench.entrance_phase - before)[bench.pupil > 0]
+    assert np.sqrt(np.mean((change - change.mean()) ** 2)) == pytest.approx(0.01, rel=1e-6)
+    again = truth_bench(drift_rms=0.01)
+    again.reset(seed=5)
+    again.step(np.zeros(again.n_actuators))
+    np.testing.assert_array_equal(again.entrance_phase, bench.entrance_phase)
+
+
+def test_the_controllers_model_knows_nothing_of_the_truth():
+    config = BenchConfig().replace(**{"truth.dm_shift_px": (1.0, 0.0), "truth.gain_rms": 0.2})
+    model = synthetic_model(config)
+    assert model.config == BenchConfig() and model._true_phase is None
+
+
+def test_a_misregistered_dm_degrades_nominal_pwp_efc():
+    # issue 13's premise, on the default fqpm bench: a 10 % pitch shift of the true grid
+    seeds = range(3)
+    nominal = [run_episode(Bench(BenchConfig()), "pwp", s, 5, WfscConfig()).contrast[-1] for s in seeds]
+    shifted = BenchConfig().replace(**{"truth.dm_shift_px": (1.0, 0.0)})
+    perturbed = [run_episode(Bench(shifted), "pwp", s, 5, WfscConfig()).contrast[-1] for s in seeds]
+    assert np.median(perturbed) > 10 * np.median(nominal)
+
+
+@pytest.mark.parametrize("changes, field", [
+    ({"truth.dm_rotation_deg": 60.0}, "bench.truth.dm_rotation_deg"),
+    ({"truth.dm_coupling": 1.5}, "bench.truth.dm_coupling"),
+    ({"truth.dead_actuators": (3, 3)}, "bench.truth.dead_actuators"),
+    ({"truth.gain_rms": -0.1}, "bench.truth.gain_rms"),
+])
+def test_bad_truth_values_name_the_field(changes, field):
+    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+        BenchConfig().replace(**changes)
+
+
+def test_a_dead_actuator_beyond_the_dm_is_refused():
+    with pytest.raises(ValueError, match=r"bench\.truth\.dead_actuators: indices must be < 62"):
+        truth_bench(dead_actuators=(62,))
