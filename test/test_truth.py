@@ -127,3 +127,49 @@ def test_bad_truth_values_name_the_field(changes, field):
 def test_a_dead_actuator_beyond_the_dm_is_refused():
     with pytest.raises(ValueError, match=r"bench\.truth\.dead_actuators: indices must be < 62"):
         truth_bench(dead_actuators=(62,))
+
+
+def test_controllers_on_a_given_jacobian_equal_the_models_own():
+    from darkhole_ros.wfsc import EFC, PairwiseProbing
+    from darkhole_ros.wfsc.jacobian import dark_hole_jacobian
+
+    config = WfscConfig()
+    model = synthetic_model(BenchConfig())
+    jacobian = dark_hole_jacobian(model)
+    default = run_episode(Bench(BenchConfig()), "pwp", 3, 3, config,
+                          pwp=PairwiseProbing(model, config.pwp), efc=EFC(model, config.efc)).contrast
+    pwp, efc = PairwiseProbing(model, config.pwp, jacobian), EFC(model, config.efc, jacobian)
+    given = run_episode(Bench(BenchConfig()), "pwp", 3, 3, config, pwp=pwp, efc=efc).contrast
+    np.testing.assert_array_equal(given, default)
+
+
+def test_the_perfectly_calibrated_model_knows_the_true_dm():
+    from darkhole_ros.wfsc.jacobian import dark_hole_jacobian
+
+    bench = truth_bench(dm_shift_px=(1.0, 0.0), gain_rms=0.1)
+    bench.reset(seed=2)
+    model = bench.calibrated_model()
+    assert not np.any(model.entrance_phase) and np.any(bench.entrance_phase)
+    bench.entrance_phase = np.zeros(bench.pupil.shape)  # the model's operating point
+    poke = np.zeros(bench.n_actuators)
+    poke[20] = 1e-11
+    response = (bench.field(poke) - bench.field(-poke))[bench.dark_hole] / 2e-11
+    calibrated = dark_hole_jacobian(model)[:, 20]
+    nominal = dark_hole_jacobian(synthetic_model(bench.config))[:, 20]
+    np.testing.assert_allclose(calibrated, response, atol=1e-6 * np.abs(response).max())
+    assert np.linalg.norm(nominal - response) > 0.05 * np.linalg.norm(response)
+
+
+def test_the_measured_jacobian_is_the_models_around_a_dug_dark_hole():
+    # measured where a lab measures it: around a corrected state, where PWP is accurate
+    from darkhole_ros.wfsc import PairwiseProbing
+    from darkhole_ros.wfsc.calibration import calibration_exposures, measure_jacobian
+    from darkhole_ros.wfsc.jacobian import dark_hole_jacobian
+
+    bench, config = Bench(BenchConfig()), WfscConfig()
+    record = run_episode(bench, "pwp", 0, 5, config)
+    model = synthetic_model(bench.config)
+    measured = measure_jacobian(bench, PairwiseProbing(model, config.pwp), 2e-8, record.commands[-1])
+    exact = dark_hole_jacobian(bench.calibrated_model(), record.commands[-1])
+    assert np.linalg.norm(measured - exact) < 0.2 * np.linalg.norm(exact)
+    assert calibration_exposures(bench.n_actuators) == 496

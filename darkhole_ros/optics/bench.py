@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import copy
+import math
+
 import numpy as np
 
 from .aberration import phase_screen, psd_coefficients
@@ -126,6 +129,17 @@ class Bench:
         influence = true_influence_functions(self.dm, self.truth_draw, self.pupil.shape[0])
         per_metre = self._radians_per_metre * influence.reshape(self.n_actuators, -1)
         self._true_phase = per_metre.astype(self._real)
+
+    def calibrated_model(self) -> Bench:
+        """A model that knows this episode's true DM: what perfect calibration would give.
+
+        Same optics and true DM as the bench now, no aberration, no noise; the reference a
+        PWP+EFC loop reaches when its model is right (issue 13).
+        """
+        model = copy.copy(self)
+        model._set_entrance_phase(np.zeros(self.pupil.shape))
+        model._noise = PhotonNoise(math.inf)
+        return model
 
     def step(self, command: np.ndarray) -> None:
         """One correction step to ``command`` has been applied: the aberration drifts by

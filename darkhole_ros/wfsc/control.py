@@ -64,13 +64,17 @@ class EFC:
     model : Bench
         Synthetic model (same configuration as the bench; its aberration is not used).
     config : EfcConfig
+    jacobian : ndarray, optional
+        ``(n_dh, n_act)`` dark-hole Jacobian to control with instead of the model's, e.g.
+        one measured on the bench (:func:`darkhole_ros.wfsc.calibration.measure_jacobian`).
     """
 
-    def __init__(self, model: Bench, config: EfcConfig) -> None:
+    def __init__(self, model: Bench, config: EfcConfig, jacobian: np.ndarray | None = None) -> None:
         config.validate("wfsc.efc")
         self.model, self.config = model, config
         self._dark_hole = model.dark_hole
-        self._flat_svd = np.linalg.svd(_real_form(dark_hole_jacobian(model)), full_matrices=False)
+        jacobian = dark_hole_jacobian(model) if jacobian is None else jacobian
+        self._flat_svd = np.linalg.svd(_real_form(jacobian), full_matrices=False)
         self._matrices: dict[float, np.ndarray] = {}
 
     @property

@@ -110,6 +110,9 @@ class PairwiseProbing:
     model : Bench
         Synthetic model: a bench of the same configuration; its aberration is not used.
     config : PwpConfig
+    jacobian : ndarray, optional
+        ``(n_dh, n_act)`` dark-hole Jacobian whose probe-actuator columns give the flat
+        probe model instead of the model's (e.g. one measured on the bench).
 
     Attributes
     ----------
@@ -123,7 +126,7 @@ class PairwiseProbing:
         of the dark hole within ``max_condition``).
     """
 
-    def __init__(self, model: Bench, config: PwpConfig) -> None:
+    def __init__(self, model: Bench, config: PwpConfig, jacobian: np.ndarray | None = None) -> None:
         config.validate("wfsc.pwp")
         if max(config.probe_actuators) >= model.n_actuators:
             raise ValueError(f"wfsc.pwp.probe_actuators: indices must be < {model.n_actuators}, "
@@ -136,7 +139,7 @@ class PairwiseProbing:
         self.probe_commands = np.stack([sign * p for p in probes for sign in (1.0, -1.0)])
         self.probe_commands.setflags(write=False)
         # Paper's probe model iC[A phi_k]: the flat-DM Jacobian applied to the probe.
-        flat = model_field_jacobian(model)[:, self._dark_hole]
+        flat = model_field_jacobian(model)[:, self._dark_hole] if jacobian is None else jacobian.T
         self._flat_probe_fields = probes @ flat
         self._flat_inverse, self._flat_conditioning = _per_pixel_inverse(self._flat_probe_fields)
         valid_fraction = np.mean(self._flat_conditioning <= config.max_condition)

@@ -34,8 +34,8 @@ from .config import WfscConfig
 from .control import EFC
 from .estimation import FieldEstimate, PairwiseProbing, PerfectEstimator
 
-__all__ = ["EpisodeRecord", "StepMeasurement", "measure_step", "apply_increment", "within_stroke",
-           "run_episode", "synthetic_model", "controllers_for", "ESTIMATORS"]
+__all__ = ["EpisodeRecord", "StepMeasurement", "measure_step", "estimate_at", "apply_increment",
+           "within_stroke", "run_episode", "synthetic_model", "controllers_for", "ESTIMATORS"]
 
 ESTIMATORS = ("pwp", "perfect")
 
@@ -105,7 +105,9 @@ def within_stroke(bench: Bench, command: np.ndarray) -> np.ndarray:
     return np.clip(command, -limit, limit)
 
 
-def _measure(bench: Bench, estimator: str, pwp: PairwiseProbing, command: np.ndarray) -> FieldEstimate:
+def estimate_at(bench: Bench, estimator: str, pwp: PairwiseProbing, command: np.ndarray) -> FieldEstimate:
+    """Call 2-3 of the step sequence: probe images around ``command`` and their estimate
+    (or the true field, ``estimator="perfect"``)."""
     if estimator == "perfect":
         return PerfectEstimator(bench).estimate(command)
     probe_images = np.stack([bench.image(within_stroke(bench, command + probe))
@@ -126,7 +128,7 @@ def measure_step(bench: Bench, pwp: PairwiseProbing, efc: EFC, command: np.ndarr
                  estimator: str = "pwp") -> StepMeasurement:
     """Calls 1-4 of the step sequence (module docstring) at DM state ``command``."""
     science = bench.image(command)
-    estimate = _measure(bench, estimator, pwp, command)
+    estimate = estimate_at(bench, estimator, pwp, command)
     return StepMeasurement(science, estimate, efc.correction(estimate, command, step))
 
 
@@ -194,7 +196,7 @@ def run_episode(bench: Bench, estimator: str = "pwp", seed: int = 0, steps: int 
         increments.append(increment)
         commands.append(command)
     images.append(bench.image(command))
-    last = _measure(bench, estimator, pwp, command) if final_estimate else None
+    last = estimate_at(bench, estimator, pwp, command) if final_estimate else None
     commands = np.array(commands)
     return EpisodeRecord(
         seed=seed, estimator=estimator, controller=controller,
