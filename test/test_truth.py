@@ -173,3 +173,16 @@ def test_the_measured_jacobian_is_the_models_around_a_dug_dark_hole():
     exact = dark_hole_jacobian(bench.calibrated_model(), record.commands[-1])
     assert np.linalg.norm(measured - exact) < 0.2 * np.linalg.norm(exact)
     assert calibration_exposures(bench.n_actuators) == 496
+
+
+def test_the_robustness_study_compares_the_baselines_on_the_same_perturbed_benches():
+    from darkhole_ros.experiments.robustness import format_robustness_table, robustness_study
+
+    rows = robustness_study(BenchConfig(), WfscConfig(), "gain", [0.0, 0.1], seeds=[0, 1], steps=3,
+                            baselines=("nominal", "calibrated"))
+    final = {(row.level, row.baseline): row.median[-1] for row in rows}
+    assert final[(0.0, "nominal")] == final[(0.0, "calibrated")]  # no perturbation: the same loop
+    assert final[(0.1, "nominal")] > 10 * final[(0.1, "calibrated")]  # 10 % gain errors cost nominal PWP+EFC
+    assert "| 0.1 | calibrated | 0 |" in format_robustness_table(rows, 2)
+    with pytest.raises(ValueError, match="perturbation"):
+        robustness_study(BenchConfig(), WfscConfig(), "vibration", [0.1], seeds=[0])

@@ -1,0 +1,124 @@
+"""The bench is not the model (issue 13): PWP+EFC baselines against a perturbation level.
+
+Three PWP+EFC variants a lab would run on the same perturbed bench and seeds:
+
+- ``nominal``: estimator and controller on the nominal model (what the loop does today);
+- ``calibrated``: on :meth:`Bench.calibrated_model`, the episode's true DM known exactly
+  (the reference a perfectly calibrated model reaches);
+- ``measured``: on a Jacobian measured on the bench (:func:`measure_jacobian`) around the
+  state a nominal dig of the same aberration reached, then a fresh episode from a flat DM;
+  it costs :func:`calibration_exposures` exposures per episode on top of the loop's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from darkhole_ros.optics import Bench, BenchConfig
+from darkhole_ros.wfsc import EFC, PairwiseProbing, WfscConfig, run_episode, synthetic_model
+from darkhole_ros.wfsc.calibration import calibration_exposures, measure_jacobian
+
+from .figures import _pyplot, _save
+
+__all__ = ["PERTURBATIONS", "BASELINES", "RobustnessRow", "robustness_study", "format_robustness_table",
+           "plot_robustness"]
+
+# name -> (unit of the level, dotted truth fields set from a level)
+PERTURBATIONS: dict[str, tuple[str, Callable[[float, Bench], dict]]] = {
+    "dm_shift": ("pitch along x", lambda level, b: {"truth.dm_shift_px": (level * b.dm.pitch_px, 0.0)}),
+    "dm_rotation": ("deg", lambda level, b: {"truth.dm_rotation_deg": level}),
+    "dm_magnification": ("relative pitch error", lambda level, b: {"truth.dm_magnification": 1.0 + level}),
+    "gain": ("rms relative gain error", lambda level, b: {"truth.gain_rms": level}),
+    "coupling": ("true coupling", lambda level, b: {"truth.dm_coupling": level}),
+}
+BASELINES = ("nominal", "calibrated", "measured")
+
+
+@dataclasses.dataclass(frozen=True)
+class RobustnessRow:
+    """Median (over seeds) true contrast per step of one baseline at one level."""
+
+    perturbation: str
+    level: float
+    baseline: str
+    median: list[float]
+    calibration_exposures: int
+
+
+def _episode(bench: Bench, baseline: str, seed: int, steps: int, config: WfscConfig) -> np.ndarray:
+    if baseline == "nominal":
+        return run_episode(bench, "pwp", seed, steps, config).contrast
+    if baseline == "calibrated":
+        bench.reset(seed=seed)
+        model = bench.calibrated_model()
+        return run_episode(bench, "pwp", seed, steps, config, pwp=PairwiseProbing(model, config.pwp),
+                           efc=EFC(model, config.efc)).contrast
+    dug = run_episode(bench, "pwp", seed, steps, config)
+    model = synthetic_model(bench.config)
+    jacobian = measure_jacobian(bench, PairwiseProbing(model, config.pwp), config.pwp.probe_amplitude,
+                                dug.commands[-1])
+    return run_episode(bench, "pwp", seed, steps, config, pwp=PairwiseProbing(model, config.pwp, jacobian),
+                       efc=EFC(model, config.efc, jacobian)).contrast
+
+
+def robustness_study(config: BenchConfig, wfsc: WfscConfig, perturbation: str, levels: Sequence[float],
+                     seeds: Sequence[int], steps: int = 5,
+                     baselines: Sequence[str] = BASELINES) -> list[RobustnessRow]:
+    """Each baseline's median contrast per step at each level of ``perturbation``.
+
+    Raises
+    ------
+    ValueError
+        On an unknown perturbation or baseline, or a level the bench configuration refuses.
+    """
+    if perturbation not in PERTURBATIONS:
+        raise ValueError(f"perturbation: must be one of {sorted(PERTURBATIONS)}, got {perturbation!r}")
+    unknown = [b for b in baselines if b not in BASELINES]
+    if unknown:
+        raise ValueError(f"baseline: must be among {BASELINES}, got {unknown[0]!r}")
+    fields = PERTURBATIONS[perturbation][1]
+    reference = Bench(config.nominal())
+    rows = []
+    for level in levels:
+        bench = Bench(config.replace(**fields(level, reference)))
+        for baseline in baselines:
+            contrast = np.array([_episode(bench, baseline, seed, steps, wfsc) for seed in seeds])
+            cost = calibration_exposures(bench.n_actuators) if baseline == "measured" else 0
+            median = np.median(contrast, axis=0).tolist()
+            rows.append(RobustnessRow(perturbation, float(level), baseline, median, cost))
+    return rows
+
+
+def format_robustness_table(rows: Sequence[RobustnessRow], seeds: int) -> str:
+    """Markdown: one row per level and baseline, median contrast per step."""
+    steps = len(rows[0].median)
+    unit = PERTURBATIONS[rows[0].perturbation][0]
+    lines = [f"{rows[0].perturbation} ({unit}), median of {seeds} seeds",
+             "",
+             "| level | baseline | calibration exposures | "
+             + " | ".join(f"step {s}" for s in range(steps)) + " |",
+             "|---|---|---|" + "---|" * steps]
+    for row in rows:
+        values = " | ".join(f"{value:.2g}" for value in row.median)
+        lines.append(f"| {row.level:g} | {row.baseline} | {row.calibration_exposures} | {values} |")
+    return "\n".join(lines)
+
+
+def plot_robustness(rows: Sequence[RobustnessRow], path: Path, seeds: int) -> None:
+    """Final contrast against perturbation level, one curve per baseline."""
+    plt = _pyplot()
+    figure, axes = plt.subplots(figsize=(6, 4))
+    for baseline in dict.fromkeys(row.baseline for row in rows):
+        chosen = [row for row in rows if row.baseline == baseline]
+        axes.semilogy([r.level for r in chosen], [r.median[-1] for r in chosen], "o-", label=baseline)
+    axes.set_xlabel(f"{rows[0].perturbation} [{PERTURBATIONS[rows[0].perturbation][0]}]")
+    axes.set_ylabel(f"final dark-hole contrast (step {len(rows[0].median) - 1})")
+    axes.set_title(f"PWP+EFC on a perturbed bench: median of {seeds} seeds", fontsize=9)
+    axes.grid(True, alpha=0.3)
+    axes.legend(fontsize=8)
+    figure.tight_layout()
+    _save(figure, path, 100)
