@@ -34,6 +34,7 @@ PERTURBATIONS: dict[str, tuple[str, Callable[[float, Bench], dict]]] = {
     "dm_magnification": ("relative pitch error", lambda level, b: {"truth.dm_magnification": 1.0 + level}),
     "gain": ("rms relative gain error", lambda level, b: {"truth.gain_rms": level}),
     "coupling": ("true coupling", lambda level, b: {"truth.dm_coupling": level}),
+    "drift": ("rad rms per step", lambda level, b: {"truth.drift_rms": level}),
 }
 BASELINES = ("nominal", "calibrated", "measured")
 
