@@ -28,6 +28,9 @@ __all__ = [
 # still in its history: a recorder starved of CPU lost all but the last 10 probes.
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=10,
                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+# Streams: one message per DM state. ``dm/surface`` is one too: a KEEP_LAST 1 writer
+# replaces a state not yet delivered, so a recorder lost 340 of 2001 surfaces of a command
+# burst even with a KEEP_ALL reader (its image, KEEP_ALL, was never lost).
 STREAM_QOS = COMMAND_QOS
 # Latched state: a late joiner (a restarted controller) gets the latest value.
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
@@ -44,7 +47,7 @@ LATCHED_READER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
 TOPICS: dict[str, tuple[type, QoSProfile]] = {
     "dm/correction": (JointState, COMMAND_QOS),
     "dm/probe": (JointState, COMMAND_QOS),
-    "dm/surface": (JointState, LATCHED_QOS),
+    "dm/surface": (JointState, STREAM_QOS),
     "dm/saturation": (JointState, STREAM_QOS),
     "camera/image": (Image, STREAM_QOS),
     "bench/reset": (UInt32, COMMAND_QOS),

@@ -1,28 +1,50 @@
-"""``episode_recorder``: every contract topic into a rosbag2 bag (MCAP, via rosbags).
+"""``episode_recorder``: every contract topic into rosbag2 bags (MCAP, via rosbags), one per episode.
 
 Raw subscriptions hand the serialized CDR bytes straight to the writer (no
-re-serialization). Beside the bag go copies of the parameter files and
-``episodes.yaml`` (seed and start stamp of every ``bench/episode``), rewritten at each
-episode. SIGINT/SIGTERM close the writer, so the bag is always readable.
+re-serialization). ``<output>/bag/`` holds one complete rosbag2 bag per episode,
+``episode_000_seed_4/``, ...: each ``bench/episode`` marker opens the next bag, and the
+previous one is closed (MCAP summary and ``metadata.yaml`` written) as soon as the new
+episode is under way, so a crash of any node, the recorder included (SIGKILL), loses at
+most the episode in progress. Messages go to the bag of their stamp's episode; received
+before the first marker, to ``before_first_episode/``; ``bench/reset`` (no stamp) to the
+newest bag open when it arrives (usually the one before the episode it starts). Each
+connection carries its publisher's QoS (``offered_qos_profiles``), so a replay keeps
+latching. Beside ``bag/`` go copies of the parameter files and
+``episodes.yaml`` (seed, start stamp and bag of every episode), replaced atomically at
+each episode. SIGINT/SIGTERM first record what was already received, then close the bag.
 """
 
 from __future__ import annotations
 
+import math
+import os
 import shutil
+import struct
+import time
 from pathlib import Path
 
 import yaml
 from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
 
-from .contract import TOPICS, reader_qos, record_values
+from .contract import TOPICS, record_values
 from .params import declare_value
 from .runtime import run_node
 
-__all__ = ["EpisodeRecorder", "main", "ros_type_name"]
+__all__ = ["EpisodeRecorder", "main", "recorder_qos", "bag_qos", "ros_type_name", "episode_seed",
+           "header_stamp"]
+
+BEFORE_FIRST_EPISODE = "before_first_episode"
+IDLE_CLOSE = 2.0  # [s] an older episode's bag that received nothing for this long is closed
+# Topics without a message in every episode (or without a stamp): not waited for before closing a bag.
+UNORDERED = frozenset({"bench/reset", "bench/episode", "dm/saturation"})
+# rclpy's "infinite" duration as rosbag2 writes it into metadata.yaml
+_INFINITE = QosTime(sec=9223372036, nsec=854775807)
 
 
 def ros_type_name(message_type: type) -> str:
@@ -30,8 +52,85 @@ def ros_type_name(message_type: type) -> str:
     return f"{message_type.__module__.split('.')[0]}/msg/{message_type.__name__}"
 
 
+def recorder_qos(topic: str) -> QoSProfile:
+    """The recorder's subscription QoS: reliable, KEEP_ALL, the publisher's durability.
+
+    A KEEP_LAST reader drops the oldest samples when callbacks lag behind a burst (with
+    depth 50, 1079 of 2096 ``dm/surface`` states were recorded); history is not part of
+    QoS matching, so a KEEP_ALL reader still matches (and, transient local, receives the
+    latched value of) a KEEP_LAST 1 publisher.
+    """
+    return QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=TOPICS[topic][1].durability)
+
+
+def bag_qos(profile: QoSProfile) -> Qos:
+    """A publisher's QoS as a rosbags ``offered_qos_profiles`` entry."""
+    return Qos(history=QosHistory[profile.history.name], depth=profile.depth,
+               reliability=QosReliability[profile.reliability.name],
+               durability=QosDurability[profile.durability.name], deadline=_INFINITE,
+               lifespan=_INFINITE, liveliness=QosLiveliness.AUTOMATIC,
+               liveliness_lease_duration=_INFINITE, avoid_ros_namespace_conventions=False)
+
+
+def episode_seed(message: JointState) -> int:
+    """The seed of a ``bench/episode`` marker.
+
+    Raises
+    ------
+    ValueError
+        If the marker has no ``seed`` field or the seed is not an integer in [0, 2**32).
+    """
+    seed = record_values(message).get("seed")
+    if seed is None or not math.isfinite(seed) or seed != int(seed) or not 0 <= seed < 2**32:
+        raise ValueError(f"not an episode marker: names {list(message.name)}, values "
+                         f"{list(message.position)} (expected one integer 'seed' in [0, 2**32))")
+    return int(seed)
+
+
+def header_stamp(data: bytes) -> int:
+    """``header.stamp`` [ns] of a serialized message that starts with a ``std_msgs/Header`` (CDR)."""
+    sec, nanosec = struct.unpack_from("<iI" if data[1] & 1 else ">iI", data, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+def _write_atomically(path: Path, text: str) -> None:
+    temporary = path.with_name(f".{path.name}.tmp")
+    temporary.write_text(text)
+    os.replace(temporary, path)
+
+
+class _EpisodeBag:
+    """One open rosbag2 bag: the messages stamped from ``start`` [ns] on (until the next bag's start)."""
+
+    def __init__(self, path: Path, start: int, connections: dict) -> None:
+        self.path, self.start = path, start
+        self.writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self.writer.open()
+        self.connections = {topic: self.writer.add_connection(*args, **kwargs)
+                            for topic, (args, kwargs) in connections.items()}
+        self.last_write = time.monotonic()
+        self.stamped: set[str] = set()  # topics written with a stamp of this episode
+        self.reached: set[str] = set()  # topics that delivered a stamp >= start (newest bag only)
+
+    def write(self, topic: str, stamp: int, data: bytes) -> None:
+        """Write the serialized ``data`` of ``topic``, received at ``stamp`` [ns]."""
+        self.writer.write(self.connections[topic], stamp, data)
+        self.last_write = time.monotonic()
+
+
 class EpisodeRecorder(Node):
-    """Records :data:`darkhole_ros.nodes.contract.TOPICS` into ``<output>/bag``."""
+    """Records :data:`darkhole_ros.nodes.contract.TOPICS` into ``<output>/bag/<episode>/``.
+
+    Messages go to the open bag of their stamp's episode: callbacks take one message per
+    topic in turn, so the streams (five images per step) lag behind the records, and the
+    previous episode's images are still arriving after the new marker. Each publisher
+    sends in stamp order, so the previous bag is complete, and closed, once every topic it
+    holds or that has a publisher (but the sparse :data:`UNORDERED` ones) has delivered a
+    message of the new episode, or after :data:`IDLE_CLOSE` s without a message, or at
+    shutdown. A straggler arriving later
+    goes into the current bag and is logged.
+    """
 
     drain_on_shutdown = True
 
@@ -41,46 +140,105 @@ class EpisodeRecorder(Node):
                                "and the parameter files; bag/ must not exist yet")
         topics = declare_value(self, "topics", list(TOPICS), "contract topics to record")
         files = declare_value(self, "config_files", [""], "parameter files copied beside the bag")
-        self._output = Path(output)
-        self._output.mkdir(parents=True, exist_ok=True)
-        for name in filter(None, files):
-            if Path(name).resolve() != (self._output / Path(name).name).resolve():
-                shutil.copy(name, self._output / Path(name).name)
         unknown = sorted(set(topics) - set(TOPICS))
         if unknown:
             raise ValueError(f"topics: {unknown} are not contract topics ({sorted(TOPICS)})")
-        self._episodes: list[dict] = []
-        self._writer = Writer(self._output / "bag", version=9, storage_plugin=StoragePlugin.MCAP)
-        self._writer.open()
+        self._output = Path(output)
+        self._root = self._output / "bag"
+        if self._root.exists():
+            raise ValueError(f"output: {self._root} exists; give a new folder (a bag is never overwritten)")
+        self._root.mkdir(parents=True)
+        for name in filter(None, files):
+            if Path(name).resolve() != (self._output / Path(name).name).resolve():
+                shutil.copy(name, self._output / Path(name).name)
         typestore = get_typestore(Stores.ROS2_KILTED)
-        for topic in topics:
-            message_type = TOPICS[topic][0]
-            connection = self._writer.add_connection(self.resolve_topic_name(topic),
-                                                     ros_type_name(message_type), typestore=typestore)
-            self.create_subscription(message_type, topic, self._writer_callback(topic, connection),
-                                     reader_qos(topic),
-                                     raw=True)
-        self.get_logger().info(f"recording {len(topics)} topics into {self._output / 'bag'}")
+        self._connections = {
+            topic: ((self.resolve_topic_name(topic), ros_type_name(TOPICS[topic][0])),
+                    {"typestore": typestore, "offered_qos_profiles": [bag_qos(TOPICS[topic][1])]})
+            for topic in topics}
+        self._started = self.get_clock().now().nanoseconds
+        self._open: list[_EpisodeBag] = []  # by start stamp; at most the previous and the current
+        self._episodes: list[dict] = []
+        self.recorded = 0
+        self.create_timer(IDLE_CLOSE / 4, self._close_idle)
+        # Callbacks ready together run in subscription order: the marker (published first)
+        # before the surface and the image of the reset state.
+        self._readers = {
+            topic: self.create_subscription(TOPICS[topic][0], topic, self._writer_callback(topic),
+                                            recorder_qos(topic), raw=True)
+            for topic in sorted(topics, key=lambda name: name != "bench/episode")}
+        self.get_logger().info(f"recording {len(topics)} topics into {self._root}, one bag per episode")
 
-    def _writer_callback(self, topic: str, connection):
+    def _writer_callback(self, topic: str):
         def callback(data: bytes) -> None:
-            self._writer.write(connection, self.get_clock().now().nanoseconds, data)
+            stamp = header_stamp(data) if topic != "bench/reset" else None
             if topic == "bench/episode":
                 self._on_episode(deserialize_message(data, JointState))
+            if not self._open:
+                self._open.append(_EpisodeBag(self._root / BEFORE_FIRST_EPISODE, 0, self._connections))
+            bag = self._bag_for(topic, stamp)
+            bag.write(topic, self.get_clock().now().nanoseconds, data)
+            self.recorded += 1
+            if stamp is not None:
+                bag.stamped.add(topic)
+                if bag is self._open[-1] and len(self._open) > 1:
+                    bag.reached.add(topic)
+                    self._close_finished()
         return callback
 
+    def _close_finished(self) -> None:
+        """Close the older bags once every ordered topic they hold or that has a publisher has
+        delivered a message of the newest episode (the older episodes' are then all in)."""
+        current = self._open[-1]
+        live = {topic for topic, subscription in self._readers.items()
+                if subscription.get_publisher_count() > 0}
+        while len(self._open) > 1 and (self._open[0].stamped | live) - UNORDERED <= current.reached:
+            self._close(self._open.pop(0))
+
+    def _bag_for(self, topic: str, stamp: int | None) -> _EpisodeBag:
+        """The open bag whose episode ``stamp`` belongs to (the current one without a stamp)."""
+        if stamp is None or stamp >= self._open[-1].start:
+            return self._open[-1]
+        for bag in reversed(self._open):
+            if stamp >= bag.start:
+                return bag
+        self.get_logger().warning(f"{topic}: a message stamped before the episodes still open: recorded in "
+                                  f"{self._open[-1].path.name}")
+        return self._open[-1]
+
     def _on_episode(self, message: JointState) -> None:
+        """Open the new episode's bag (the marker goes into it) and list the episode."""
+        try:
+            seed = episode_seed(message)
+        except ValueError as error:
+            self.get_logger().error(f"bench/episode: recorded, no new episode: {error}")
+            return
         stamp = message.header.stamp
-        self._episodes.append({"seed": int(record_values(message)["seed"]),
-                               "stamp": {"sec": stamp.sec, "nanosec": stamp.nanosec}})
-        (self._output / "episodes.yaml").write_text(yaml.safe_dump({"episodes": self._episodes}))
+        start = stamp.sec * 1_000_000_000 + stamp.nanosec
+        if start < self._started or (self._open and start <= self._open[-1].start):
+            self.get_logger().warning(f"bench/episode: seed {seed} stamped before the recording or the "
+                                      "current episode (a latched or stale marker): recorded, no new episode")
+            return
+        name = f"episode_{len(self._episodes):03d}_seed_{seed}"
+        self._open.append(_EpisodeBag(self._root / name, start, self._connections))
+        self._episodes.append({"seed": seed, "stamp": {"sec": stamp.sec, "nanosec": stamp.nanosec},
+                               "bag": f"bag/{name}"})
+        _write_atomically(self._output / "episodes.yaml", yaml.safe_dump({"episodes": self._episodes}))
+
+    def _close_idle(self) -> None:
+        """Close the oldest bags that have received nothing for :data:`IDLE_CLOSE` s (a topic
+        that stopped publishing, e.g. both controllers inactive, never reaches the new episode)."""
+        while len(self._open) > 1 and time.monotonic() - self._open[0].last_write > IDLE_CLOSE:
+            self._close(self._open.pop(0))
+
+    def _close(self, bag: _EpisodeBag) -> None:
+        bag.writer.close()
+        self.get_logger().info(f"bag closed: {bag.path}")
 
     def close(self) -> None:
-        """Flush and close the bag (called on shutdown)."""
-        if self._writer is not None:
-            self._writer.close()
-            self._writer = None
-            self.get_logger().info(f"bag closed: {self._output / 'bag'}")
+        """Flush and close the open bags (called on shutdown)."""
+        while self._open:
+            self._close(self._open.pop(0))
 
 
 def main(args: list[str] | None = None) -> int:

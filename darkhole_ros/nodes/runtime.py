@@ -6,6 +6,7 @@ import json
 import os
 import signal
 import sys
+import time
 from collections.abc import Callable
 
 import rclpy
@@ -19,14 +20,16 @@ from std_srvs.srv import Trigger
 
 __all__ = ["run_node", "later_stamp", "publish_when_matched", "add_ready_service"]
 
-_DRAIN_ROUNDS = 10  # spins of 20 ms after a stop signal for nodes with ``drain_on_shutdown``
+_DRAIN_QUIET = 0.2  # [s] a node with ``drain_on_shutdown`` stops once it records nothing for this long
+_DRAIN_LIMIT = 8.0  # [s] ... or after this (run_loop and the tests SIGKILL after 10 s)
 
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Create the node with ``factory`` and spin it until SIGINT/SIGTERM.
 
     After the signal, a node whose ``drain_on_shutdown`` is true first handles the
-    messages already received (the recorder: they belong in the bag); then
+    messages already received, until its ``recorded`` count stays unchanged for
+    ``_DRAIN_QUIET`` s (the recorder: they belong in the bag); then
     ``node.close()`` (when defined) runs before the node is destroyed. Returns the
     process exit status.
     """
@@ -45,8 +48,8 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
         executor.add_node(node)
         while not stop:
             executor.spin_once(timeout_sec=0.1)
-        for _ in range(_DRAIN_ROUNDS if getattr(node, "drain_on_shutdown", False) else 0):
-            executor.spin_once(timeout_sec=0.02)
+        if getattr(node, "drain_on_shutdown", False):
+            _drain(executor, node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ValueError, InvalidParameterTypeException, InvalidParameterValueException) as error:
@@ -59,6 +62,18 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
             node.destroy_node()
         rclpy.try_shutdown()
     return status
+
+
+def _drain(executor: SingleThreadedExecutor, node: Node) -> None:
+    """Spin until ``node.recorded`` stays unchanged for ``_DRAIN_QUIET`` s (at most ``_DRAIN_LIMIT`` s)."""
+    deadline = time.monotonic() + _DRAIN_LIMIT
+    while time.monotonic() < deadline:
+        before = node.recorded
+        quiet_until = time.monotonic() + _DRAIN_QUIET
+        while time.monotonic() < quiet_until:
+            executor.spin_once(timeout_sec=0.05)
+        if node.recorded == before:
+            return
 
 
 def add_ready_service(node: Node) -> None:

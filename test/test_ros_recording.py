@@ -1,0 +1,127 @@
+"""The recorder over ROS: every ``dm/surface`` of a command burst kept, one complete bag per
+episode that survives a SIGKILL of the recorder, the publishers' QoS in the metadata, and
+malformed episode markers recorded without a crash."""
+
+from collections import Counter
+
+import numpy as np
+import pytest
+import yaml
+from conftest import domain, params_args
+from rosbags.rosbag2 import Reader
+from sensor_msgs.msg import Image, JointState
+from std_msgs.msg import UInt32
+
+from darkhole_ros.nodes.contract import TOPICS, joint_state, reader_qos, record_values
+
+BURST = 2000
+
+
+def bags(output):
+    """The per-episode bag folders under ``output/bag``, in name order."""
+    return sorted(path for path in (output / "bag").iterdir() if path.is_dir())
+
+
+def topic_counts(path):
+    with Reader(path) as reader:
+        return Counter(connection.topic for connection, _, _ in reader.messages())
+
+
+def reset(client, seed):
+    """Publish ``bench/reset`` and wait for the episode marker it causes."""
+    publisher = client.create_publisher(UInt32, "bench/reset", TOPICS["bench/reset"][1])
+    requested = client.get_clock().now().nanoseconds
+    client.wait_for(lambda: publisher.get_subscription_count() > 0, 30, "bench/reset subscriber")
+    publisher.publish(UInt32(data=seed))
+
+    def started():
+        return any(record_values(m)["seed"] == seed and m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+                   >= requested for m in client.episodes)
+    client.wait_for(started, 30, f"episode marker of seed {seed}")
+
+
+@pytest.mark.parametrize("ros", [domain(40)], indirect=True)
+def test_recorder_keeps_every_surface_of_a_command_burst(ros, tmp_path):
+    _, client = ros
+    client.start("bench_sim", params_args())
+    recorder = client.start("episode_recorder", ["-p", f"output:={tmp_path}"])
+    images = []
+    client.create_subscription(Image, "camera/image", images.append, reader_qos("camera/image"))
+    correction = client.create_publisher(JointState, "dm/correction", TOPICS["dm/correction"][1])
+    client.wait_matched()
+    reset(client, 1)
+    first = client.get_clock().now().to_msg()
+    for index in range(BURST):  # as fast as the test process can publish
+        values = np.full(62, 1e-10 * (index % 7))
+        correction.publish(joint_state(client.get_clock().now().to_msg(), [], values))
+    client.wait_for(lambda: sum(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+                                >= first.sec * 10**9 + first.nanosec for m in images) == BURST,
+                    60, f"{BURST} exposures")
+    assert recorder.stop() == 0
+    counts = sum((topic_counts(path) for path in bags(tmp_path)), Counter())
+    assert counts["/dm/correction"] == BURST
+    assert counts["/dm/surface"] == counts["/camera/image"] >= BURST + 1, counts  # + the reset state
+
+
+@pytest.mark.parametrize("ros", [domain(41)], indirect=True)
+def test_finished_episodes_survive_a_sigkill_of_the_recorder(ros, tmp_path):
+    _, client = ros
+    steps = 2
+    client.start("bench_sim", params_args())
+    client.start("pwp_estimator", params_args(f"wfsc.steps:={steps}"))
+    client.start("efc_controller", params_args())
+    recorder = client.start("episode_recorder", ["-p", f"output:={tmp_path}"])
+    for seed in (3, 4):
+        client.run_episode(seed, steps)
+    client.run_episode(5, 0)  # the third episode is under way: the first two are finished
+    second = tmp_path / "bag" / "episode_001_seed_4"
+    client.wait_for(lambda: (second / "metadata.yaml").exists(), 30, "the second episode's bag closed")
+    recorder.kill()
+    listed = yaml.safe_load((tmp_path / "episodes.yaml").read_text())["episodes"]
+    assert [(e["seed"], e["bag"]) for e in listed] == [
+        (3, "bag/episode_000_seed_3"), (4, "bag/episode_001_seed_4"), (5, "bag/episode_002_seed_5")]
+    for entry in listed[:2]:
+        counts = topic_counts(tmp_path / entry["bag"])
+        assert counts["/bench/episode"] == 1 and counts["/wfsc/step"] == steps + 1, counts
+        assert counts["/camera/image"] == counts["/dm/surface"] == 5 * steps + 1, counts
+        assert counts["/dm/probe"] == 4 * steps and counts["/dm/correction"] == steps, counts
+    # the episode in progress at the kill is the only bag without its metadata
+    assert [path.name for path in bags(tmp_path) if not (path / "metadata.yaml").exists()] == [
+        "episode_002_seed_5"]
+
+
+@pytest.mark.parametrize("ros", [domain(42)], indirect=True)
+def test_bags_carry_the_publishers_qos(ros, tmp_path):
+    _, client = ros
+    client.start("bench_sim", params_args())
+    recorder = client.start("episode_recorder", ["-p", f"output:={tmp_path}"])
+    reset(client, 2)
+    assert recorder.stop() == 0
+    with Reader(bags(tmp_path)[-1]) as reader:
+        offered = {c.topic.lstrip("/"): c.ext.offered_qos_profiles for c in reader.connections}
+    assert offered.keys() == TOPICS.keys()
+    for topic, (_, qos) in TOPICS.items():
+        (profile,) = offered[topic]
+        assert (profile.history.name, profile.depth, profile.reliability.name, profile.durability.name) == (
+            qos.history.name, qos.depth, qos.reliability.name, qos.durability.name), topic
+    assert offered["bench/episode"][0].durability.name == "TRANSIENT_LOCAL"
+
+
+@pytest.mark.parametrize("ros", [domain(43)], indirect=True)
+def test_recorder_records_malformed_markers_and_refuses_an_existing_bag(ros, tmp_path):
+    group, client = ros
+    recorder = client.start("episode_recorder", ["-p", f"output:={tmp_path}"])
+    marker = client.create_publisher(JointState, "bench/episode", TOPICS["bench/episode"][1])
+    client.wait_for(lambda: marker.get_subscription_count() > 0, 30, "recorder subscription")
+    now = client.get_clock().now().to_msg()
+    for names, values in ((["seed"], [float("nan")]), ([], []), (["seed"], [-1.0]), (["seed"], [2.5])):
+        marker.publish(joint_state(now, names, values))
+    marker.publish(joint_state(client.get_clock().now().to_msg(), ["seed"], [6.0]))
+    client.wait_for(lambda: (tmp_path / "episodes.yaml").exists(), 30, "the valid marker listed")
+    assert recorder.alive and recorder.stop() == 0
+    assert [path.name for path in bags(tmp_path)] == ["before_first_episode", "episode_000_seed_6"]
+    assert topic_counts(bags(tmp_path)[0])["/bench/episode"] == 4
+    assert "no new episode" in recorder.output()
+    again = group.start("episode_recorder", ["-p", f"output:={tmp_path}"])
+    assert again.popen.wait(30) == 1
+    assert "exists; give a new folder" in again.output() and "Traceback" not in again.output()
