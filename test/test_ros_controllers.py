@@ -1,6 +1,7 @@
 """Controllers over ROS: switching the active controller between episodes (EFC, then the
-SAC policy, each matching its in-process loop), and killing the active controller
-mid-episode (the bench stays up, the restarted controller resumes, the bag reads back)."""
+SAC policy, each matching its in-process loop), killing the active controller
+mid-episode (the bench stays up, the restarted controller resumes, the bag reads back), and
+malformed inputs (dropped with a log line, never a crash, even latched after a restart)."""
 
 from collections import Counter
 
@@ -9,14 +10,23 @@ import pytest
 import torch
 from conftest import domain, params_args
 from rosbags.rosbag2 import Reader
+from sensor_msgs.msg import JointState
 
-from darkhole_ros.nodes.contract import record_values
+from darkhole_ros.nodes.contract import (
+    TOPICS,
+    actuator_names,
+    array_to_image,
+    joint_state,
+    reader_qos,
+    record_values,
+    stamp_key,
+)
 from darkhole_ros.optics import Bench, BenchConfig, load_config
 from darkhole_ros.rl import DarkHoleEnv, PolicyController, RLConfig
 from darkhole_ros.rl.episode import run_policy_episode
 from darkhole_ros.rl.policy import attach_metadata
 from darkhole_ros.rl.training import load_sac_config, make_sac
-from darkhole_ros.wfsc import WfscConfig, load_wfsc_config, run_episode
+from darkhole_ros.wfsc import WfscConfig, load_wfsc_config, run_episode, synthetic_model
 
 STEPS = 3
 
@@ -83,3 +93,54 @@ def test_killing_the_active_controller_mid_episode(ros, tmp_path):
     # Readable, with every step; the restarted controller's first corrections may precede
     # the recorder's discovery of that new process, so they are not all required.
     assert counts["/wfsc/step"] >= steps + 1 and counts["/dm/correction"] >= 1
+
+
+def estimate_set(client, publishers, shape, step_names, step_values, proposal):
+    """Publish one stamp's estimate, valid map, conditioning, science image, step record and
+    EFC proposal (what pwp_estimator and efc_controller publish) and return the stamp."""
+    stamp = client.get_clock().now().to_msg()
+    images = {"wfsc/estimate": (np.zeros((*shape, 2)), "64FC2"), "wfsc/valid": (np.full(shape, 255), "mono8"),
+              "wfsc/conditioning": (np.ones(shape), "64FC1"), "wfsc/science": (np.full(shape, 1e-6), "32FC1")}
+    for topic, (array, encoding) in images.items():
+        publishers[topic].publish(array_to_image(array, stamp, encoding))
+    publishers["efc/proposal"].publish(joint_state(stamp, [], proposal))
+    publishers["wfsc/step"].publish(joint_state(stamp, step_names, step_values))
+    return stamp
+
+
+@pytest.mark.parametrize("ros", [domain(44)], indirect=True)
+def test_controllers_drop_malformed_inputs_even_latched_after_a_restart(ros):
+    group, client = ros
+    model = synthetic_model(load_config("config/bench.yaml"))
+    shape, n = model.dark_hole.shape, model.n_actuators
+    step_names = ["step", "contrast", *actuator_names(n)]
+    efc = client.start("efc_controller", params_args())
+    rl = client.start("rl_policy", params_args("active:=true"))
+    topics = ("wfsc/estimate", "wfsc/valid", "wfsc/conditioning", "wfsc/science", "efc/proposal", "wfsc/step")
+    publishers = {topic: client.create_publisher(TOPICS[topic][0], topic, TOPICS[topic][1])
+                  for topic in topics}
+    corrections, proposals = [], []
+    client.create_subscription(JointState, "dm/correction", corrections.append, reader_qos("dm/correction"))
+    client.create_subscription(JointState, "efc/proposal", proposals.append, reader_qos("efc/proposal"))
+    client.wait_matched()
+    bad = [((10, 10), step_names, [0, 1e-6, *np.zeros(n)], np.zeros(n)),  # a 10x10 estimate
+           (shape, step_names, [float("nan"), 1e-6, *np.zeros(n)], np.zeros(n)),  # a NaN step
+           (shape, step_names, [1.5, 1e-6, *np.zeros(n)], np.zeros(n)),  # a fractional step
+           (shape, [], [], np.full(n, np.nan))]  # no names (and a NaN proposal)
+    for case in bad:
+        estimate_set(client, publishers, *case)
+
+    def dropped(process, count):
+        return lambda: process.output().count("message dropped") >= count
+    client.wait_for(dropped(efc, 3), 30, "efc_controller to drop the bad step records")
+    client.wait_for(dropped(rl, 4 + 3), 30, "rl_policy to drop the bad images, records and proposal")
+    assert efc.alive and rl.alive
+    # restarted, the controller first receives the latched bad record, and survives it
+    efc.kill()
+    efc = client.start("efc_controller", params_args())
+    client.wait_for(dropped(efc, 4), 30, "the restarted efc_controller to drop the latched bad record")
+    good = estimate_set(client, publishers, shape, step_names, [0, 1e-6, *np.zeros(n)], np.zeros(n))
+    client.wait_for(lambda: any(stamp_key(p.header.stamp) == stamp_key(good) for p in proposals), 30,
+                    "the proposal of a good estimate")
+    client.wait_for(lambda: len(corrections) >= 2, 30, "a correction from each controller")
+    assert efc.alive and rl.alive and "Traceback" not in efc.output() + rl.output()

@@ -20,7 +20,7 @@ __all__ = [
     "COMMAND_QOS", "LATCHED_QOS", "LATCHED_READER_QOS", "STREAM_QOS", "TOPICS", "IMAGE_ENCODINGS",
     "reader_qos",
     "StampJoin", "actuator_names", "array_to_image", "image_to_array", "joint_state",
-    "record_values", "stamp_key",
+    "record_values", "stamp_key", "actuator_vector", "checked_image",
 ]
 
 # Commands and exposures: reliable and KEEP_ALL, every message matters to the handshake
@@ -60,6 +60,8 @@ TOPICS: dict[str, tuple[type, QoSProfile]] = {
     "efc/proposal": (JointState, LATCHED_QOS),
 }
 
+# Images whose infinite values carry meaning (the condition number outside the dark hole).
+INFINITE_ALLOWED = frozenset({"wfsc/conditioning"})
 # encoding -> (numpy dtype, channels); 64-bit encodings are lossless for float64 data.
 IMAGE_ENCODINGS: dict[str, tuple[type, int]] = {
     "32FC1": (np.float32, 1), "64FC1": (np.float64, 1), "64FC2": (np.float64, 2), "mono8": (np.uint8, 1),
@@ -121,6 +123,43 @@ def image_to_array(message: Image, accepted: Iterable[str]) -> np.ndarray:
     if message.encoding == "64FC2":
         return array[..., 0] + 1j * array[..., 1]
     return array[..., 0].astype(np.float64)
+
+
+def actuator_vector(message: JointState, n_actuators: int) -> np.ndarray:
+    """The finite ``(n_actuators,)`` values of a DM-shaped message (names empty or ``act_00..``).
+
+    Raises
+    ------
+    ValueError
+        On a wrong length, wrong names or non-finite values.
+    """
+    values = np.asarray(message.position, dtype=np.float64)
+    if values.shape != (n_actuators,):
+        raise ValueError(f"expected {n_actuators} values (one per active actuator), got {values.size}")
+    if message.name and list(message.name) != actuator_names(n_actuators):
+        raise ValueError("actuator names must be empty or act_00.. in order")
+    if not np.all(np.isfinite(values)):
+        raise ValueError("contains NaN or infinite values")
+    return values
+
+
+def checked_image(topic: str, message: Image, encodings: tuple[str, ...],
+                  shape: tuple[int, int]) -> np.ndarray:
+    """The array of an image of ``topic``, checked for encoding, ``shape`` and values.
+
+    Raises
+    ------
+    ValueError
+        On another encoding or shape, a NaN, or an infinity (but in :data:`INFINITE_ALLOWED`).
+    """
+    array = image_to_array(message, encodings)
+    if array.shape != tuple(shape):
+        raise ValueError(f"image is {array.shape[1]}x{array.shape[0]}, expected {shape[1]}x{shape[0]} "
+                         "(the dark-hole camera frame)")
+    finite = ~np.isnan(array) if topic in INFINITE_ALLOWED else np.isfinite(array)
+    if not np.all(finite):
+        raise ValueError("contains NaN or infinite values")
+    return array
 
 
 def _header(stamp: Time, frame_id: str) -> Header:

@@ -7,21 +7,60 @@ of the science state (from the step record), so a clamped DM never winds the loo
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
+from builtin_interfaces.msg import Time
 from rclpy.node import Node
 from sensor_msgs.msg import Image, JointState
 
 from darkhole_ros.wfsc import FieldEstimate
 
-from .contract import TOPICS, StampJoin, image_to_array, joint_state, reader_qos, record_values, stamp_key
+from .contract import (
+    TOPICS,
+    StampJoin,
+    actuator_names,
+    actuator_vector,
+    checked_image,
+    joint_state,
+    reader_qos,
+    stamp_key,
+)
 from .params import declare_value
 from .runtime import publish_when_matched
 
-__all__ = ["ControllerNode", "estimate_from_parts"]
+__all__ = ["ControllerNode", "StepRecord", "estimate_from_parts", "step_record"]
 
 ESTIMATE_PARTS = {"wfsc/estimate": ("64FC2",), "wfsc/valid": ("mono8",), "wfsc/conditioning": ("64FC1",)}
+
+
+class StepRecord(NamedTuple):
+    """A validated ``wfsc/step`` record."""
+
+    step: int
+    command: np.ndarray  # applied surface u_t [m]
+    stamp: Time
+
+
+def step_record(message: JointState, n_actuators: int) -> StepRecord:
+    """Step index and applied surface of a ``wfsc/step`` record.
+
+    Raises
+    ------
+    ValueError
+        Unless the names are ``step, contrast, act_00..`` with one finite value each and the
+        step is a non-negative integer.
+    """
+    names = ["step", "contrast", *actuator_names(n_actuators)]
+    if list(message.name) != names or len(message.position) != len(names):
+        raise ValueError(f"expected the names step, contrast, {names[2]}..{names[-1]} with one value each, "
+                         f"got {len(message.name)} names and {len(message.position)} values")
+    values = np.asarray(message.position, dtype=np.float64)
+    if not np.all(np.isfinite(values)):
+        raise ValueError("contains NaN or infinite values")
+    if values[0] < 0 or values[0] != int(values[0]):
+        raise ValueError(f"step must be a non-negative integer, got {values[0]}")
+    return StepRecord(int(values[0]), values[2:], message.header.stamp)
 
 
 def estimate_from_parts(parts: dict[str, Any]) -> FieldEstimate:
@@ -42,8 +81,23 @@ class ControllerNode(Node):
     extra_images : dict
         Further Image topics to join, with their accepted encodings.
     extra_records : tuple of str
-        Further JointState topics to join (stamped like the estimate).
+        Further JointState topics to join (stamped like the estimate), actuator vectors
+        (checked with :func:`actuator_vector`).
+
+    Attributes
+    ----------
+    n_actuators : int
+        Length of every DM vector it accepts (set by the subclass's constructor: callbacks
+        run only once the node spins).
+    image_shape : tuple of int
+        Shape of every image it accepts (idem).
+
+    Every input is checked on arrival and dropped with an ERROR log line when malformed,
+    so a bad (or latched bad) message never reaches the core.
     """
+
+    n_actuators: int
+    image_shape: tuple[int, int]
 
     def __init__(self, name: str, active: bool, extra_images: dict[str, tuple[str, ...]] | None = None,
                  extra_records: tuple[str, ...] = ()) -> None:
@@ -65,28 +119,34 @@ class ControllerNode(Node):
     def _image_callback(self, topic: str, encodings: tuple[str, ...]):
         def callback(message: Image) -> None:
             try:
-                self._join.add(topic, stamp_key(message.header.stamp), image_to_array(message, encodings))
+                array = checked_image(topic, message, encodings, self.image_shape)
             except ValueError as error:
                 self.get_logger().error(f"{topic}: message dropped: {error}")
+                return
+            self._join.add(topic, stamp_key(message.header.stamp), array)
         return callback
 
     def _record_callback(self, topic: str):
         def callback(message: JointState) -> None:
-            self._join.add(topic, stamp_key(message.header.stamp), message)
+            try:
+                value = (step_record(message, self.n_actuators) if topic == "wfsc/step"
+                         else actuator_vector(message, self.n_actuators))
+            except ValueError as error:
+                self.get_logger().error(f"{topic}: message dropped: {error}")
+                return
+            self._join.add(topic, stamp_key(message.header.stamp), value)
         return callback
 
     def _on_step(self, key: tuple[int, int], parts: dict[str, Any]) -> None:
-        record = parts["wfsc/step"]
-        values = record_values(record)
-        step = int(values["step"])
-        command = np.asarray(record.position[2:], dtype=np.float64)
+        record: StepRecord = parts["wfsc/step"]
         try:
-            delta = self.increment(step, command, estimate_from_parts(parts), parts, record.header.stamp)
+            delta = self.increment(record.step, record.command, estimate_from_parts(parts), parts,
+                                   record.stamp)
         except ValueError as error:
-            self.get_logger().error(f"step {step}: no increment: {error}")
+            self.get_logger().error(f"step {record.step}: no increment: {error}")
             return
         if delta is not None and self.active:
-            message = joint_state(self.get_clock().now().to_msg(), [], command + delta)
+            message = joint_state(self.get_clock().now().to_msg(), [], record.command + delta)
             publish_when_matched(self, self._correction, message)
 
     def increment(self, step: int, command: np.ndarray, estimate: FieldEstimate, parts: dict[str, Any],

@@ -25,6 +25,7 @@ class EfcController(ControllerNode):
     def __init__(self) -> None:
         super().__init__("efc_controller", active=True)
         model = synthetic_model(bench_config(self))
+        self.n_actuators, self.image_shape = model.n_actuators, model.dark_hole.shape
         self._efc = EFC(model, wfsc_config(self).efc)
         self._names = actuator_names(model.n_actuators)
         self._proposal = self.create_publisher(JointState, "efc/proposal", TOPICS["efc/proposal"][1])

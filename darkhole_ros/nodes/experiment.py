@@ -186,11 +186,13 @@ class LoopClient(Node):
         return any(info.node_name == node for info in infos)
 
     def wait_ready(self, nodes: Iterable[str], timeout: float = 60.0) -> None:
-        """Wait until every node of ``nodes`` has its :data:`READY_TOPICS` subscription."""
+        """Wait until every node of ``nodes`` has its :data:`READY_TOPICS` subscription (and,
+        for ``bench_sim``, until this client's ``bench/reset`` publisher has matched it)."""
         nodes = list(nodes)
         self.wait_for(lambda: all(self.subscribed(n, READY_TOPICS[n]) for n in nodes), timeout,
                       f"nodes {nodes}")
-        self.wait_for(lambda: self._reset.get_subscription_count() > 0, timeout, "bench/reset subscriber")
+        if "bench_sim" in nodes:
+            self.wait_for(lambda: self._reset.get_subscription_count() > 0, timeout, "bench/reset subscriber")
 
     def start(self, node: str, ros_args: Iterable[str] = (), timeout: float = 60.0) -> NodeProcess:
         """Start ``node`` in :attr:`group` and wait until it is up.

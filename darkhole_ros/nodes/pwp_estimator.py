@@ -18,8 +18,9 @@ from .contract import (
     TOPICS,
     StampJoin,
     actuator_names,
+    actuator_vector,
     array_to_image,
-    image_to_array,
+    checked_image,
     joint_state,
     reader_qos,
     stamp_key,
@@ -48,7 +49,7 @@ class PwpEstimator(Node):
         self._join = StampJoin(("image", "surface"), self._on_state)
         self._episodes: set[tuple[int, int]] = set()
         self._step = -1
-        self._science: tuple | None = None  # (key, stamp, image, surface) being probed
+        self._science: tuple | None = None  # (stamp, science Image, applied surface) being probed
         self._probes: list[np.ndarray] = []
         self._waiting: tuple[int, int] | None = None
         self.create_subscription(JointState, "bench/episode", self._on_episode, reader_qos("bench/episode"))
@@ -59,13 +60,16 @@ class PwpEstimator(Node):
         self._episodes.add(stamp_key(message.header.stamp))
 
     def _on_surface(self, message: JointState) -> None:
-        self._join.add("surface", stamp_key(message.header.stamp), message)
+        try:
+            surface = actuator_vector(message, self._model.n_actuators)
+        except ValueError as error:
+            self.get_logger().error(f"dm/surface: surface dropped: {error}")
+            return
+        self._join.add("surface", stamp_key(message.header.stamp), surface)
 
     def _on_image(self, message: Image) -> None:
         try:
-            image = image_to_array(message, CAMERA_ENCODINGS)
-            if image.shape != self._model.dark_hole.shape:
-                raise ValueError(f"image is {image.shape}, the bench camera is {self._model.dark_hole.shape}")
+            image = checked_image("camera/image", message, CAMERA_ENCODINGS, self._model.dark_hole.shape)
         except ValueError as error:
             self.get_logger().error(f"camera/image: image dropped: {error}")
             return
@@ -77,11 +81,13 @@ class PwpEstimator(Node):
         self._join.add("image", key, (message, image))
 
     def _on_state(self, key: tuple[int, int], parts: dict) -> None:
-        (message, image), surface = parts["image"], parts["surface"]
+        (message, image), command = parts["image"], parts["surface"]
+        if not self._episodes:
+            self.get_logger().warning("a DM state before any bench/episode: ignored (no episode asked for)")
+            return
         if self._waiting is not None:
             self.get_logger().warning("probe sequence interrupted by a new DM state; restarting it")
         self._step = 0 if key in self._episodes else self._step + 1
-        command = np.asarray(surface.position, dtype=np.float64)
         self._science = (message.header.stamp, message, command)
         self._publish_science(message, image, command)
         self._probes, self._waiting = [], None

@@ -33,6 +33,8 @@ class RlPolicy(ControllerNode):
                          extra_records=("efc/proposal",))
         path = declare_value(self, "policy", "", "SB3 SAC zip from scripts/train.py; empty: shipped one")
         self._controller = PolicyController.load(path or None)
+        self.n_actuators = self._controller.model.action_space.shape[0]
+        self.image_shape = self._controller.dark_hole.shape
         self._last_step: int | None = None
         self.get_logger().info(f"policy loaded: {path or 'shipped default'}")
         for line in self._controller.configuration_differences(bench_config(self), wfsc_config(self)):
@@ -47,8 +49,7 @@ class RlPolicy(ControllerNode):
         if step == 0 or self._last_step != step - 1:
             self._controller.reset()
         self._last_step = step
-        proposal = np.asarray(parts["efc/proposal"].position, dtype=np.float64)
-        return self._controller.increment(parts["wfsc/science"], estimate, proposal)
+        return self._controller.increment(parts["wfsc/science"], estimate, parts["efc/proposal"])
 
 
 def main(args: list[str] | None = None) -> int:
