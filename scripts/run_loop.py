@@ -3,10 +3,12 @@
 
     python scripts/run_loop.py --controller efc --episodes 3 --seed-start 0 --out results/ros_efc
 
-DIR receives ``results.json`` (the ``scripts/evaluate.py`` schema), ``bag/`` (MCAP),
-``episodes.yaml``, the parameter files, ``run.json`` (command lines and overrides) and
-``logs/``. Every node is stopped on exit, on an error, on SIGINT/SIGTERM and when one
-of them dies (the run then fails).
+DIR receives ``results.json`` (the ``scripts/evaluate.py`` schema, rewritten atomically
+after every finished episode), ``bag/`` (one MCAP bag per episode), ``episodes.yaml``, the
+parameter files, ``run.json`` (command lines and overrides) and ``logs/``. Every node is
+stopped on exit, on an error, on SIGINT/SIGTERM and when one of them dies: the run then
+exits non-zero with one line saying why, and the finished episodes stay in
+``results.json`` and in their bags.
 """
 
 from __future__ import annotations
@@ -74,8 +76,27 @@ def results(controller: str, seeds: list[int], steps: int, contrast: list[list[f
             "q75": np.quantile(table, 0.75, axis=0).tolist()}
 
 
-def run(args: argparse.Namespace) -> dict:
-    """Start the nodes, run the episodes, return the results (nodes stopped on return)."""
+class InterruptedRunError(RuntimeError):
+    """The run was interrupted by a signal (its exit status is ``128 + signal``)."""
+
+    def __init__(self, number: int) -> None:
+        super().__init__(f"interrupted by {signal.Signals(number).name}")
+        self.status = 128 + number
+
+
+def write_results(out: Path, summary: dict) -> None:
+    """``out/results.json``, replaced atomically (a reader never sees a partial file)."""
+    temporary = out / ".results.json.tmp"
+    temporary.write_text(json.dumps(summary, indent=1))
+    os.replace(temporary, out / "results.json")
+
+
+def run(args: argparse.Namespace, finished: list[int]) -> dict:
+    """Start the nodes, run the episodes, return the results (nodes stopped on return).
+
+    The seed of every finished episode is appended to ``finished`` as its results are
+    written, so that a caller still knows them when the run is aborted.
+    """
     steps = args.steps if args.steps is not None else load_wfsc_config(
         next(p for p in args.params if p.name == "wfsc.yaml")).steps
     if (args.out / "bag").exists():
@@ -89,26 +110,26 @@ def run(args: argparse.Namespace) -> dict:
               "nodes": arguments}
     (args.out / "run.json").write_text(json.dumps(record, indent=1))
     rclpy.init(domain_id=args.domain_id, signal_handler_options=SignalHandlerOptions.NO)
+    contrast: list[list[float]] = []
     with ProcessGroup(ros_environment(args.domain_id), args.out / "logs") as group:
         client = LoopClient(group)
         try:
-            # The bench first: its start-up exposure must not start an episode in the others.
+            # Nothing runs until the first bench/reset: starting order is only discovery.
             for name, ros_args in arguments.items():
                 client.start(name, ros_args, args.timeout)
-            contrast = []
             for seed in seeds:
                 contrast.append(client.run_episode(seed, steps, args.timeout))
+                write_results(args.out, results(args.controller, seeds[:len(contrast)], steps, contrast))
+                finished.append(seed)
                 print(f"seed {seed}: " + " ".join(f"{c:.3e}" for c in contrast[-1]), flush=True)
         finally:
             client.destroy_node()
             rclpy.try_shutdown()
-    summary = results(args.controller, seeds, steps, contrast)
-    (args.out / "results.json").write_text(json.dumps(summary, indent=1))
-    return summary
+    return results(args.controller, seeds, steps, contrast)
 
 
 def _terminate(number: int, frame: object) -> None:
-    raise SystemExit(128 + number)
+    raise InterruptedRunError(number)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -116,11 +137,14 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _terminate)
     signal.signal(signal.SIGINT, _terminate)
     args = parse_args(argv)
+    finished: list[int] = []
     try:
-        summary = run(args)
+        summary = run(args, finished)
     except (RuntimeError, TimeoutError) as error:
-        print(f"run_loop: {error}", file=sys.stderr)
-        return 1
+        kept = f"{len(finished)} finished episode(s) in {args.out / 'results.json'}" if finished else \
+            "no episode finished"
+        print(f"run_loop: aborted: {error}; {kept}", file=sys.stderr, flush=True)
+        return getattr(error, "status", 1)
     print("median " + " ".join(f"{c:.3e}" for c in summary["median"]))
     return 0
 

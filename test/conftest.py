@@ -33,6 +33,11 @@ def params_args(*overrides: str) -> list[str]:
     return args
 
 
+def bags(output: Path) -> list[Path]:
+    """The per-episode bag folders the recorder wrote under ``output/bag``, in name order."""
+    return sorted(path for path in (output / "bag").iterdir() if path.is_dir())
+
+
 def domain_processes(domain_id: int) -> list[int]:
     """Pids of live darkhole_ros node processes in ``domain_id`` (read from /proc)."""
     found = []

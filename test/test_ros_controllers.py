@@ -8,7 +8,7 @@ from collections import Counter
 import numpy as np
 import pytest
 import torch
-from conftest import domain, params_args
+from conftest import bags, domain, params_args
 from rosbags.rosbag2 import Reader
 from sensor_msgs.msg import JointState
 
@@ -88,8 +88,10 @@ def test_killing_the_active_controller_mid_episode(ros, tmp_path):
     history = [(record_values(r)["step"], record_values(r)["contrast"]) for r in records]
     assert record_values(records[-1])["contrast"] < 1e-9 and bench.alive, history  # (step, contrast)
     recorder.stop()
-    with Reader(tmp_path / "rec" / "bag") as reader:
-        counts = Counter(connection.topic for connection, _, _ in reader.messages())
+    counts = Counter()
+    for path in bags(tmp_path / "rec"):
+        with Reader(path) as reader:
+            counts.update(connection.topic for connection, _, _ in reader.messages())
     # Readable, with every step; the restarted controller's first corrections may precede
     # the recorder's discovery of that new process, so they are not all required.
     assert counts["/wfsc/step"] >= steps + 1 and counts["/dm/correction"] >= 1

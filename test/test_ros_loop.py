@@ -8,11 +8,12 @@ import signal
 import subprocess
 import sys
 from collections import Counter, defaultdict
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from conftest import ROOT, domain, domain_processes
+from conftest import ROOT, bags, domain, domain_processes
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
@@ -72,13 +73,15 @@ def test_ros_loop_with_the_shipped_policy_matches_the_in_process_policy(tmp_path
     assert contrast[1] < 1e-3 * contrast[0]
 
 
-def read_bag(path):
+def read_bags(output):
+    """Every message of every bag under ``output/bag``, by topic, bag after bag."""
     typestore = get_typestore(Stores.ROS2_KILTED)
     messages = defaultdict(list)
-    with Reader(path) as reader:
-        assert reader.connections[0].msgtype  # metadata.yaml complete
-        for connection, _, raw in reader.messages():
-            messages[connection.topic].append(typestore.deserialize_cdr(raw, connection.msgtype))
+    for path in bags(output):
+        with Reader(path) as reader:
+            assert reader.connections[0].msgtype  # metadata.yaml complete
+            for connection, _, raw in reader.messages():
+                messages[connection.topic].append(typestore.deserialize_cdr(raw, connection.msgtype))
     return messages
 
 
@@ -87,7 +90,7 @@ def key(message):
 
 
 def test_bag_holds_every_message_in_order_tied_by_stamps(efc_run):
-    bag = read_bag(efc_run / "bag")
+    bag = read_bags(efc_run)
     episodes = len(SEEDS)
     counts = Counter({topic: len(messages) for topic, messages in bag.items()})
     assert counts["/bench/episode"] >= episodes  # plus the latched start-up marker
@@ -118,7 +121,8 @@ def test_run_loop_stops_everything_when_a_node_dies(tmp_path):
                        "--policy", str(tmp_path / "missing.zip"), "--timeout", "60")
     output, _ = process.communicate(timeout=120)
     assert process.returncode == 1
-    assert "rl_policy exited with status 1" in output and "no such file" in output
+    (error,) = [line for line in output.splitlines() if line.startswith("run_loop:")]
+    assert "rl_policy exited with status 1" in error and "no such file" in error, output
     assert domain_processes(domain(12)) == []
 
 
@@ -135,3 +139,67 @@ def test_killed_run_loop_takes_its_nodes_with_it(tmp_path):
         deadline_polls += 1
         subprocess.run(["sleep", "0.05"], check=True)
     assert domain_processes(domain(13)) == []
+
+
+def node_pid(domain_id, node):
+    """Pid of the live ``darkhole_ros.nodes.<node>`` process in ``domain_id``."""
+    (pid,) = [pid for pid in domain_processes(domain_id)
+              if f"darkhole_ros.nodes.{node}".encode() in Path(f"/proc/{pid}/cmdline").read_bytes()]
+    return pid
+
+
+@pytest.fixture
+def long_run(tmp_path):
+    """``start(domain_id)``: a run_loop of 500 short episodes, returned once its first episode
+    has finished (killed at teardown if still running)."""
+    processes = []
+
+    def start(domain_id):
+        process = run_loop(tmp_path, domain_id, "--episodes", "500", "--seed-start", "2", "--steps", "1",
+                           "--timeout", "60")
+        processes.append(process)
+        for line in process.stdout:
+            if line.startswith("seed 2:"):
+                return process
+        raise AssertionError(f"run_loop ended before its first episode: {process.wait()}")
+    yield start
+    for process in processes:
+        process.kill()
+        process.wait()
+
+
+def finished_seeds(out):
+    results = json.loads((out / "results.json").read_text())
+    assert len(results["contrast"]) == len(results["seeds"]) and results["steps"] == [0, 1]
+    return results["seeds"]
+
+
+@pytest.mark.parametrize("node", ["pwp_estimator", "episode_recorder"])
+def test_run_loop_keeps_the_finished_episodes_when_a_node_is_killed(tmp_path, long_run, node):
+    domain_id = domain(45) if node == "pwp_estimator" else domain(46)
+    process = long_run(domain_id)
+    first = tmp_path / "bag" / "episode_000_seed_2"
+    if node == "episode_recorder":  # what it has closed is safe: wait for the first bag to be closed
+        while not (first / "metadata.yaml").exists():
+            subprocess.run(["sleep", "0.05"], check=True)
+    os.kill(node_pid(domain_id, node), signal.SIGKILL)
+    output = process.stdout.read()
+    assert process.wait(60) == 1
+    (error,) = [line for line in output.splitlines() if line.startswith("run_loop:")]
+    assert f"{node} was killed by SIGKILL" in error and "finished episode(s) in" in error, output
+    seeds = finished_seeds(tmp_path)
+    assert seeds[0] == 2 and len(seeds) < 500 and f"{len(seeds)} finished episode(s)" in error
+    with Reader(first) as reader:
+        assert Counter(c.topic for c, _, _ in reader.messages())["/wfsc/step"] == 2
+    assert domain_processes(domain_id) == []
+
+
+def test_interrupted_run_loop_exits_non_zero_and_keeps_the_finished_episodes(tmp_path, long_run):
+    process = long_run(domain(47))
+    process.send_signal(signal.SIGINT)
+    output = process.stdout.read()
+    assert process.wait(60) == 128 + signal.SIGINT
+    (error,) = [line for line in output.splitlines() if line.startswith("run_loop:")]
+    assert "interrupted by SIGINT" in error, output
+    assert finished_seeds(tmp_path)[0] == 2
+    assert domain_processes(domain(47)) == []

@@ -7,7 +7,7 @@ from collections import Counter
 import numpy as np
 import pytest
 import yaml
-from conftest import domain, params_args
+from conftest import bags, domain, params_args
 from rosbags.rosbag2 import Reader
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import UInt32
@@ -15,11 +15,6 @@ from std_msgs.msg import UInt32
 from darkhole_ros.nodes.contract import TOPICS, joint_state, reader_qos, record_values
 
 BURST = 2000
-
-
-def bags(output):
-    """The per-episode bag folders under ``output/bag``, in name order."""
-    return sorted(path for path in (output / "bag").iterdir() if path.is_dir())
 
 
 def topic_counts(path):
@@ -78,10 +73,10 @@ def test_finished_episodes_survive_a_sigkill_of_the_recorder(ros, tmp_path):
     client.wait_for(lambda: (second / "metadata.yaml").exists(), 30, "the second episode's bag closed")
     recorder.kill()
     listed = yaml.safe_load((tmp_path / "episodes.yaml").read_text())["episodes"]
-    assert [(e["seed"], e["bag"]) for e in listed] == [
-        (3, "bag/episode_000_seed_3"), (4, "bag/episode_001_seed_4"), (5, "bag/episode_002_seed_5")]
+    assert [(e["seed"], e["bags"]) for e in listed] == [
+        (3, ["bag/episode_000_seed_3"]), (4, ["bag/episode_001_seed_4"]), (5, ["bag/episode_002_seed_5"])]
     for entry in listed[:2]:
-        counts = topic_counts(tmp_path / entry["bag"])
+        counts = topic_counts(tmp_path / entry["bags"][0])
         assert counts["/bench/episode"] == 1 and counts["/wfsc/step"] == steps + 1, counts
         assert counts["/camera/image"] == counts["/dm/surface"] == 5 * steps + 1, counts
         assert counts["/dm/probe"] == 4 * steps and counts["/dm/correction"] == steps, counts

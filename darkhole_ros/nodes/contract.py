@@ -6,6 +6,7 @@ taken under it and everything derived from that exposure carry the same stamp.
 
 from __future__ import annotations
 
+import math
 from collections import OrderedDict
 from collections.abc import Callable, Iterable
 from typing import Any
@@ -20,7 +21,7 @@ __all__ = [
     "COMMAND_QOS", "LATCHED_QOS", "LATCHED_READER_QOS", "STREAM_QOS", "TOPICS", "IMAGE_ENCODINGS",
     "reader_qos",
     "StampJoin", "actuator_names", "array_to_image", "image_to_array", "joint_state",
-    "record_values", "stamp_key", "actuator_vector", "checked_image",
+    "record_values", "stamp_key", "actuator_vector", "checked_image", "episode_seed", "step_values",
 ]
 
 # Commands and exposures: reliable and KEEP_ALL, every message matters to the handshake
@@ -101,6 +102,38 @@ def array_to_image(array: np.ndarray, stamp: Time, encoding: str, frame_id: str 
     height, width = data.shape[:2]
     return Image(header=_header(stamp, frame_id), height=height, width=width, encoding=encoding,
                  is_bigendian=0, step=width * channels * data.itemsize, data=data.tobytes())
+
+
+def episode_seed(message: JointState) -> int:
+    """The seed of a ``bench/episode`` marker.
+
+    Raises
+    ------
+    ValueError
+        If the marker has no ``seed`` field or the seed is not an integer in [0, 2**32).
+    """
+    seed = record_values(message).get("seed")
+    if seed is None or not math.isfinite(seed) or seed != int(seed) or not 0 <= seed < 2**32:
+        raise ValueError(f"not an episode marker: names {list(message.name)}, values "
+                         f"{list(message.position)} (expected one integer 'seed' in [0, 2**32))")
+    return int(seed)
+
+
+def step_values(message: JointState) -> tuple[int, float]:
+    """``(step, contrast)`` of a ``wfsc/step`` record.
+
+    Raises
+    ------
+    ValueError
+        If either is missing or not finite, or the step is not a non-negative integer.
+    """
+    values = record_values(message)
+    step, contrast = values.get("step"), values.get("contrast")
+    if step is None or contrast is None or not math.isfinite(step) or not math.isfinite(contrast) \
+            or step < 0 or step != int(step):
+        raise ValueError(f"not a step record: names {list(message.name)[:3]}..., expected a non-negative "
+                         "integer 'step' and a finite 'contrast'")
+    return int(step), contrast
 
 
 def image_to_array(message: Image, accepted: Iterable[str]) -> np.ndarray:

@@ -2,25 +2,26 @@
 
 Raw subscriptions hand the serialized CDR bytes straight to the writer (no
 re-serialization). ``<output>/bag/`` holds one complete rosbag2 bag per episode,
-``episode_000_seed_4/``, ...: each ``bench/episode`` marker opens the next bag, and the
-previous one is closed (MCAP summary and ``metadata.yaml`` written) as soon as the new
-episode is under way, so a crash of any node, the recorder included (SIGKILL), loses at
-most the episode in progress. Messages go to the bag of their stamp's episode; received
-before the first marker, to ``before_first_episode/``; ``bench/reset`` (no stamp) to the
-newest bag open when it arrives (usually the one before the episode it starts). Each
-connection carries its publisher's QoS (``offered_qos_profiles``), so a replay keeps
-latching. Beside ``bag/`` go copies of the parameter files and
-``episodes.yaml`` (seed, start stamp and bag of every episode), replaced atomically at
-each episode. SIGINT/SIGTERM first record what was already received, then close the bag.
+``episode_000_seed_4/``, ...: each ``bench/episode`` marker opens the next bag, and a bag
+is closed (MCAP summary and ``metadata.yaml`` written) once the next episode is under way
+or ``idle_close`` s (2) after its last message. A crash of any node, the recorder included
+(SIGKILL), therefore loses at most the messages of the episode in progress. Messages go
+to the bag of their stamp's episode; received before the first marker, to
+``before_first_episode/``; ``bench/reset`` (no stamp) to the newest bag when it arrives
+(usually the one before the episode it starts). Each connection carries its publisher's
+QoS (``offered_qos_profiles``), so a replay keeps latching. Beside ``bag/`` go copies of
+the parameter files and ``episodes.yaml`` (seed, start stamp and bags of every episode),
+replaced atomically whenever it changes. SIGINT/SIGTERM first record what was already
+received, then close the bags.
 """
 
 from __future__ import annotations
 
-import math
 import os
 import shutil
 import struct
 import time
+from collections import Counter
 from pathlib import Path
 
 import yaml
@@ -32,15 +33,13 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
 
-from .contract import TOPICS, record_values
+from .contract import TOPICS, episode_seed
 from .params import declare_value
 from .runtime import run_node
 
-__all__ = ["EpisodeRecorder", "main", "recorder_qos", "bag_qos", "ros_type_name", "episode_seed",
-           "header_stamp"]
+__all__ = ["EpisodeRecorder", "main", "recorder_qos", "bag_qos", "ros_type_name", "header_stamp"]
 
 BEFORE_FIRST_EPISODE = "before_first_episode"
-IDLE_CLOSE = 2.0  # [s] an older episode's bag that received nothing for this long is closed
 # Topics without a message in every episode (or without a stamp): not waited for before closing a bag.
 UNORDERED = frozenset({"bench/reset", "bench/episode", "dm/saturation"})
 # rclpy's "infinite" duration as rosbag2 writes it into metadata.yaml
@@ -71,21 +70,6 @@ def bag_qos(profile: QoSProfile) -> Qos:
                durability=QosDurability[profile.durability.name], deadline=_INFINITE,
                lifespan=_INFINITE, liveliness=QosLiveliness.AUTOMATIC,
                liveliness_lease_duration=_INFINITE, avoid_ros_namespace_conventions=False)
-
-
-def episode_seed(message: JointState) -> int:
-    """The seed of a ``bench/episode`` marker.
-
-    Raises
-    ------
-    ValueError
-        If the marker has no ``seed`` field or the seed is not an integer in [0, 2**32).
-    """
-    seed = record_values(message).get("seed")
-    if seed is None or not math.isfinite(seed) or seed != int(seed) or not 0 <= seed < 2**32:
-        raise ValueError(f"not an episode marker: names {list(message.name)}, values "
-                         f"{list(message.position)} (expected one integer 'seed' in [0, 2**32))")
-    return int(seed)
 
 
 def header_stamp(data: bytes) -> int:
@@ -127,9 +111,10 @@ class EpisodeRecorder(Node):
     previous episode's images are still arriving after the new marker. Each publisher
     sends in stamp order, so the previous bag is complete, and closed, once every topic it
     holds or that has a publisher (but the sparse :data:`UNORDERED` ones) has delivered a
-    message of the new episode, or after :data:`IDLE_CLOSE` s without a message, or at
-    shutdown. A straggler arriving later
-    goes into the current bag and is logged.
+    message of the new episode, or at shutdown. Any bag, the current one included, is also
+    closed once it has received nothing for ``idle_close`` s, so that a finished episode
+    is safe even when no other follows; a later message of that episode (a step slower
+    than ``idle_close``, a straggler) opens a continuation bag, ``<bag>_part1``, ...
     """
 
     drain_on_shutdown = True
@@ -157,10 +142,15 @@ class EpisodeRecorder(Node):
                     {"typestore": typestore, "offered_qos_profiles": [bag_qos(TOPICS[topic][1])]})
             for topic in topics}
         self._started = self.get_clock().now().nanoseconds
-        self._open: list[_EpisodeBag] = []  # by start stamp; at most the previous and the current
+        self._open: list[_EpisodeBag] = []  # by start stamp
         self._episodes: list[dict] = []
+        self._latest: tuple[str, int, dict | None] = (BEFORE_FIRST_EPISODE, 0, None)  # name, start, entry
+        self._parts: Counter[str] = Counter()
         self.recorded = 0
-        self.create_timer(IDLE_CLOSE / 4, self._close_idle)
+        self._idle_close = declare_value(self, "idle_close", 2.0, "seconds without a message after which "
+                                         "a bag is closed (a later message opens a continuation)",
+                                         (0.1, 3600.0))
+        self.create_timer(min(self._idle_close / 4, 0.5), self._close_idle)
         # Callbacks ready together run in subscription order: the marker (published first)
         # before the surface and the image of the reset state.
         self._readers = {
@@ -175,7 +165,7 @@ class EpisodeRecorder(Node):
             if topic == "bench/episode":
                 self._on_episode(deserialize_message(data, JointState))
             if not self._open:
-                self._open.append(_EpisodeBag(self._root / BEFORE_FIRST_EPISODE, 0, self._connections))
+                self._open_bag(*self._latest)
             bag = self._bag_for(topic, stamp)
             bag.write(topic, self.get_clock().now().nanoseconds, data)
             self.recorded += 1
@@ -215,20 +205,28 @@ class EpisodeRecorder(Node):
             return
         stamp = message.header.stamp
         start = stamp.sec * 1_000_000_000 + stamp.nanosec
-        if start < self._started or (self._open and start <= self._open[-1].start):
+        if start < self._started or start <= self._latest[1]:
             self.get_logger().warning(f"bench/episode: seed {seed} stamped before the recording or the "
                                       "current episode (a latched or stale marker): recorded, no new episode")
             return
-        name = f"episode_{len(self._episodes):03d}_seed_{seed}"
-        self._open.append(_EpisodeBag(self._root / name, start, self._connections))
-        self._episodes.append({"seed": seed, "stamp": {"sec": stamp.sec, "nanosec": stamp.nanosec},
-                               "bag": f"bag/{name}"})
-        _write_atomically(self._output / "episodes.yaml", yaml.safe_dump({"episodes": self._episodes}))
+        entry = {"seed": seed, "stamp": {"sec": stamp.sec, "nanosec": stamp.nanosec}, "bags": []}
+        self._episodes.append(entry)
+        self._latest = (f"episode_{len(self._episodes) - 1:03d}_seed_{seed}", start, entry)
+        self._open_bag(*self._latest)
+
+    def _open_bag(self, name: str, start: int, entry: dict | None) -> None:
+        """Open ``name`` (or its next continuation) as the newest bag; list it in ``entry``."""
+        folder = f"{name}_part{self._parts[name]}" if self._parts[name] else name
+        self._parts[name] += 1
+        self._open.append(_EpisodeBag(self._root / folder, start, self._connections))
+        if entry is not None:
+            entry["bags"].append(f"bag/{folder}")
+            _write_atomically(self._output / "episodes.yaml", yaml.safe_dump({"episodes": self._episodes}))
 
     def _close_idle(self) -> None:
-        """Close the oldest bags that have received nothing for :data:`IDLE_CLOSE` s (a topic
+        """Close the oldest bags that have received nothing for ``idle_close`` s (also a topic
         that stopped publishing, e.g. both controllers inactive, never reaches the new episode)."""
-        while len(self._open) > 1 and time.monotonic() - self._open[0].last_write > IDLE_CLOSE:
+        while self._open and time.monotonic() - self._open[0].last_write > self._idle_close:
             self._close(self._open.pop(0))
 
     def _close(self, bag: _EpisodeBag) -> None:

@@ -25,7 +25,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt32
 from std_srvs.srv import Trigger
 
-from .contract import TOPICS, reader_qos, record_values
+from .contract import TOPICS, episode_seed, reader_qos, record_values, step_values
 
 __all__ = ["NodeProcess", "ProcessGroup", "LoopClient", "ros_environment", "READY_TOPICS"]
 
@@ -133,11 +133,14 @@ class ProcessGroup:
         return process
 
     def check(self) -> None:
-        """Raise if a node has exited on its own."""
+        """Raise if a node has exited on its own: one line, with the last line of its log."""
         for name, process in self.processes.items():
             if not process.alive:
-                raise RuntimeError(f"{name} exited with status {process.popen.returncode}; "
-                                   f"its log:\n{process.output()[-2000:]}")
+                code = process.popen.returncode
+                how = (f"was killed by {signal.Signals(-code).name}" if code < 0
+                       else f"exited with status {code}")
+                lines = process.output().strip().splitlines() or ["(empty log)"]
+                raise RuntimeError(f"{name} {how}: {lines[-1].strip()} (log: {process.log})")
 
     def stop(self) -> None:
         """Stop every node in start order: start the recorder last and it records to the end."""
@@ -166,9 +169,21 @@ class LoopClient(Node):
         self.records: list[JointState] = []
         self.episodes: list[JointState] = []
         self._reset = self.create_publisher(UInt32, "bench/reset", TOPICS["bench/reset"][1])
-        self.create_subscription(JointState, "wfsc/step", self.records.append, reader_qos("wfsc/step"))
-        self.create_subscription(JointState, "bench/episode", self.episodes.append,
+        self.create_subscription(JointState, "wfsc/step", self._keep_valid(self.records, step_values),
+                                 reader_qos("wfsc/step"))
+        self.create_subscription(JointState, "bench/episode", self._keep_valid(self.episodes, episode_seed),
                                  reader_qos("bench/episode"))
+
+    def _keep_valid(self, kept: list[JointState], parse: Callable[[JointState], object]):
+        """Callback appending the messages that ``parse`` accepts to ``kept``; others are logged."""
+        def callback(message: JointState) -> None:
+            try:
+                parse(message)
+            except ValueError as error:
+                self.get_logger().error(f"message dropped: {error}")
+                return
+            kept.append(message)
+        return callback
 
     def wait_for(self, condition: Callable[[], bool], timeout: float, what: str) -> None:
         """Spin until ``condition()``; raise TimeoutError after ``timeout`` s or if a node died."""
@@ -277,9 +292,11 @@ class LoopClient(Node):
         return start if start is not None and self._episode_records(start) else None
 
     def _episode_start(self, seed: int, requested: int) -> int | None:
+        """Stamp of the first episode of ``seed`` stamped after ``requested``: a marker from
+        before the reset (a stray or latched earlier state) is not this episode."""
         for marker in self.episodes:
             stamp = _nanoseconds(marker)
-            if record_values(marker)["seed"] == seed and stamp >= requested:
+            if episode_seed(marker) == seed and stamp >= requested:
                 return stamp
         return None
 
@@ -287,7 +304,7 @@ class LoopClient(Node):
         """Records of the episode that starts at ``start``, in step order, up to a gap."""
         chosen = []
         for record in self.records:
-            if _nanoseconds(record) >= start and int(record_values(record)["step"]) == len(chosen):
+            if _nanoseconds(record) >= start and step_values(record)[0] == len(chosen):
                 chosen.append(record)
         return chosen
 
