@@ -1,6 +1,7 @@
-"""The closed loop across processes: same contrasts as the in-process loop, a readable bag
-with every message in order and tied by stamps, and ``scripts/run_loop.py`` leaving no
-process behind."""
+"""The closed loop across processes: same contrasts as the in-process loop, readable bags
+with every message in order and tied by stamps, no episode but those asked for, and
+``scripts/run_loop.py`` leaving no process behind and keeping the finished episodes when it
+is aborted."""
 
 import json
 import os
@@ -13,14 +14,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import ROOT, bags, domain, domain_processes
+import yaml
+from conftest import ROOT, bags, domain, domain_processes, params_args
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
+from sensor_msgs.msg import JointState
 
+from darkhole_ros.nodes.contract import TOPICS, actuator_names, array_to_image, joint_state, reader_qos
 from darkhole_ros.optics import Bench, load_config
 from darkhole_ros.rl import PolicyController
 from darkhole_ros.rl.episode import run_policy_episode
-from darkhole_ros.wfsc import load_wfsc_config, run_episode
+from darkhole_ros.wfsc import load_wfsc_config, run_episode, synthetic_model
 
 STEPS, SEEDS = 3, [4, 5]  # run_loop runs consecutive seeds from --seed-start
 RUN_DOMAIN = domain(11)
@@ -203,3 +207,40 @@ def test_interrupted_run_loop_exits_non_zero_and_keeps_the_finished_episodes(tmp
     assert "interrupted by SIGINT" in error, output
     assert finished_seeds(tmp_path)[0] == 2
     assert domain_processes(domain(47)) == []
+
+
+def test_run_loop_records_only_the_requested_episodes(efc_run):
+    listed = yaml.safe_load((efc_run / "episodes.yaml").read_text())["episodes"]
+    assert [entry["seed"] for entry in listed] == SEEDS
+    assert [path.name for path in bags(efc_run)] in (
+        [f"episode_{i:03d}_seed_{seed}" for i, seed in enumerate(SEEDS)],
+        ["before_first_episode", *(f"episode_{i:03d}_seed_{seed}" for i, seed in enumerate(SEEDS))])
+    before = bags(efc_run)[0]
+    if before.name == "before_first_episode":  # the first bench/reset, and a latched start-up marker
+        with Reader(before) as reader:
+            assert {c.topic for c, _, _ in reader.messages()} <= {"/bench/reset", "/bench/episode"}
+
+
+@pytest.mark.parametrize("ros", [domain(48)], indirect=True)
+def test_estimator_ignores_a_dm_state_before_any_episode(ros):
+    _, client = ros
+    estimator = client.start("pwp_estimator", params_args())
+    model = synthetic_model(load_config("config/bench.yaml"))
+    names = actuator_names(model.n_actuators)
+    publishers = {topic: client.create_publisher(TOPICS[topic][0], topic, TOPICS[topic][1])
+                  for topic in ("dm/surface", "camera/image", "bench/episode")}
+    probes = []
+    client.create_subscription(JointState, "dm/probe", probes.append, reader_qos("dm/probe"))
+    client.wait_matched()
+
+    def state(stamp):
+        publishers["dm/surface"].publish(joint_state(stamp, names, np.zeros(len(names))))
+        publishers["camera/image"].publish(array_to_image(np.full(model.dark_hole.shape, 1e-6), stamp,
+                                                                   "32FC1"))
+    state(client.get_clock().now().to_msg())  # a stray state: no episode asked for
+    client.wait_for(lambda: "before any bench/episode: ignored" in estimator.output(), 30, "the stray state")
+    assert probes == []
+    start = client.get_clock().now().to_msg()
+    publishers["bench/episode"].publish(joint_state(start, ["seed"], [1]))
+    state(start)
+    client.wait_for(lambda: probes, 30, "the first probe of the episode")
