@@ -14,7 +14,7 @@ import sys
 import pytest
 from conftest import ROOT, domain, domain_processes
 
-pytest.importorskip("launch.launch_service", reason="ros2/launch is not installed (no PyPI wheel; see the README)")
+pytest.importorskip("launch.launch_service", reason="ros2/launch is not installed (no PyPI wheel)")
 pytest.importorskip("launch_ros", reason="ros2/launch_ros is not installed (no PyPI wheel)")
 
 NODES = ("bench_sim", "pwp_estimator", "efc_controller", "rl_policy", "episode_recorder")
@@ -62,8 +62,8 @@ def launch(prefix, domain_id, *arguments, env=None, timeout=120):
     after ``timeout`` s is killed with every node it started (one process group)."""
     environment = dict(os.environ if env is None else env, ROS_DOMAIN_ID=str(domain_id),
                        AMENT_PREFIX_PATH=f"{prefix}{os.pathsep}{sys.prefix}", PYTHONUNBUFFERED="1")
-    process = subprocess.Popen([sys.executable, "-c", RUNNER, str(ROOT / "launch" / "darkhole.launch.py"),
-                                *arguments], env=environment, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+    command = [sys.executable, "-c", RUNNER, str(ROOT / "launch" / "darkhole.launch.py"), *arguments]
+    process = subprocess.Popen(command, env=environment, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                text=True, cwd=prefix, start_new_session=True)
     try:
         output, _ = process.communicate(timeout=timeout)
