@@ -19,6 +19,7 @@ from conftest import ROOT, bags, domain, domain_processes, params_args
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
 
 from darkhole_ros.nodes.contract import TOPICS, actuator_names, array_to_image, joint_state, reader_qos
 from darkhole_ros.optics import Bench, load_config
@@ -222,7 +223,7 @@ def test_run_loop_records_only_the_requested_episodes(efc_run):
 
 
 @pytest.mark.parametrize("ros", [domain(48)], indirect=True)
-def test_estimator_ignores_a_dm_state_before_any_episode(ros):
+def test_estimator_ignores_a_dm_state_before_any_episode_and_reports_ready(ros):
     _, client = ros
     estimator = client.start("pwp_estimator", params_args())
     model = synthetic_model(load_config("config/bench.yaml"))
@@ -232,6 +233,13 @@ def test_estimator_ignores_a_dm_state_before_any_episode(ros):
     probes = []
     client.create_subscription(JointState, "dm/probe", probes.append, reader_qos("dm/probe"))
     client.wait_matched()
+    ready = client.create_client(Trigger, "pwp_estimator/ready")
+    client.wait_for(ready.service_is_ready, 30, "pwp_estimator/ready")
+    reply = ready.call_async(Trigger.Request())
+    client.wait_for(reply.done, 30, "the ~/ready reply")
+    answer = json.loads(reply.result().message)  # as msg_docs says (test_contract_docs.py)
+    assert answer.keys() == {"inputs", "outputs"} and answer["inputs"]["camera/image"] == 1
+    assert answer["outputs"]["dm/probe"] == 1
 
     def state(stamp):
         publishers["dm/surface"].publish(joint_state(stamp, names, np.zeros(len(names))))
