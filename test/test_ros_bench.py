@@ -52,7 +52,7 @@ def test_bad_commands_are_rejected_and_strokes_clamped(ros):
     images, surfaces = listen(client, "camera/image", Image), listen(client, "dm/surface", JointState)
     saturation = listen(client, "dm/saturation", JointState)
     correction = client.create_publisher(JointState, "dm/correction", TOPICS["dm/correction"][1])
-    client.wait_for(lambda: correction.get_subscription_count() > 0 and surfaces
+    client.wait_for(lambda: correction.get_subscription_count() > 0 and surfaces.matched
                     and images.matched and saturation.matched, 30,
                     "bench surface")
     good = np.full(62, 1e-9)
