@@ -17,8 +17,8 @@
         active_threshold: 0.03    # in-pupil influence volume / largest one
         max_stroke: 1.0e-7        # [m] OPD limit per actuator, clamped by the DM driver
       coronagraph:
-        model: ideal              # ideal (paper's regime) | physical (sampled FQPM)
-        fqpm_sampling: 8.0        # [samples per lambda/D] intermediate focal plane
+        model: fqpm               # fqpm (paper: FQPM on the aberrated light) | ideal | physical
+        fqpm_sampling: 32.0       # [samples per lambda/D] intermediate focal plane (converged, README)
         fqpm_field_radius: 40.0   # [lambda/D] half-width of that plane (full pupil band)
       detector:
         size_px: 48               # [px] 16 lambda/D field of view
@@ -32,7 +32,17 @@
         rms: 0.1                  # [rad] over the pupil, piston removed
         psd_knee: 4.3             # rho_c in FFT bins of the actuator grid
         # all: the paper's 8x8 influence-function basis (the 2 inactive actuators' in-pupil
-        # tails leave a loop floor of 7.9e-11); active: only the 62 controlled ones (no floor)
+        # tails leave a loop floor of 1.4e-11 with fqpm); active: only the 62 controlled ones (no floor)
         basis: all
       noise:
         snr: .inf                 # mean dark-hole Poisson SNR; .inf = noiseless
+      truth:                      # how the bench differs from the controllers' model (issue 13)
+        dm_shift_px: [0.0, 0.0]   # [px] (x, y) true actuator grid minus the model's
+        dm_rotation_deg: 0.0      # [deg] about the pupil centre
+        dm_magnification: 1.0     # true pitch / model pitch
+        dm_coupling: 0.0          # true influence at one pitch; 0 = the model's
+        gain_rms: 0.0             # rms of per-actuator relative gain errors, drawn per episode
+        # dead_actuators: [3, 17] # active-actuator indices that do not move (none when absent:
+        #                         # a ROS 2 parameter file cannot hold an empty list)
+        drift_rms: 0.0            # [rad] aberration added after each correction step
+        randomise: false          # per episode: shift, rotation, magnification, coupling x U(-1, 1)

@@ -11,6 +11,9 @@ checking every field's type against its annotation, so that a bad value raises a
 from __future__ import annotations
 
 import dataclasses
+import os
+import re
+import sys
 import typing
 from collections.abc import Mapping
 from pathlib import Path
@@ -18,9 +21,26 @@ from typing import Any, TypeVar
 
 import yaml
 
-__all__ = ["require", "build_section", "section_to_dict", "replace_fields", "read_parameter_file"]
+__all__ = ["require", "build_section", "section_to_dict", "replace_fields", "read_parameter_file",
+           "shipped_config"]
 
 Section = TypeVar("Section")
+
+
+class _ParameterLoader(yaml.SafeLoader):
+    """YAML as ROS 2 reads a parameter file: ``1.0e6`` and ``1e-7`` are numbers.
+
+    PyYAML follows YAML 1.1, where an exponent needs a sign and a mantissa a dot, so
+    ``1.0e6`` would be the string ``'1.0e6'``; rcl's parameter parser (strtod) reads it as
+    the double 1e6, and so do we.
+    """
+
+
+_ParameterLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*\.[0-9_]*|\.[0-9_]+|[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)?$"
+               r"|^[-+]?\.(?:inf|Inf|INF)$|^\.(?:nan|NaN|NAN)$"),
+    list("-+0123456789."))
 
 
 def require(condition: bool, field: str, message: str, value: Any) -> None:
@@ -107,19 +127,47 @@ def replace_fields(config: Section, changes: Mapping[str, Any], prefix: str) -> 
     return new
 
 
-def read_parameter_file(path: str | Path, section: str) -> dict[str, Any]:
-    """Read one section of a ROS 2 parameter file.
+def shipped_config(name: str) -> Path:
+    """The configuration file ``name`` (e.g. ``bench.yaml``) shipped with the package.
+
+    Found in the source tree (a checkout or an editable install), else in the install
+    prefix's ``share/darkhole_ros/config`` (``pip install .``, colcon), so commands run
+    from any directory.
+
+    Raises
+    ------
+    ValueError
+        If no installed copy exists.
+    """
+    prefixes = [Path(__file__).resolve().parents[1], Path(sys.prefix) / "share" / "darkhole_ros"]
+    ament_prefixes = os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep)
+    prefixes += [Path(prefix) / "share" / "darkhole_ros" for prefix in ament_prefixes if prefix]
+    for prefix in prefixes:
+        if (prefix / "config" / name).is_file():
+            return prefix / "config" / name
+    raise ValueError(f"{name}: no shipped configuration file found (looked in {prefixes[0]}/config and "
+                     f"{prefixes[1]}/config)")
+
+
+def read_parameter_file(path: str | Path | None, section: str) -> dict[str, Any]:
+    """Read one section of a ROS 2 parameter file (``None``: the shipped ``<section>.yaml``).
 
     The file has the shape ``{"/**": {"ros__parameters": {section: {...}}}}``; the
     wildcard node name means every node started with ``--params-file`` sees it.
     """
-    path = Path(path)
+    path = shipped_config(f"{section}.yaml") if path is None else Path(path)
     try:
-        document = yaml.safe_load(path.read_text())
+        document = yaml.load(path.read_text(encoding="utf-8"), Loader=_ParameterLoader)
     except FileNotFoundError:
         raise ValueError(f"configuration file not found: {path}") from None
+    except IsADirectoryError:
+        raise ValueError(f"{path}: is a directory, expected a YAML parameter file") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not a text file, expected a YAML parameter file") from None
+    except OSError as error:
+        raise ValueError(f"{path}: cannot be read ({error.strerror})") from None
     except yaml.YAMLError as error:
-        raise ValueError(f"{path}: not valid YAML ({error})") from None
+        raise ValueError(f"{path}: not valid YAML ({str(error).splitlines()[0]})") from None
     try:
         parameters = document["/**"]["ros__parameters"]
     except (TypeError, KeyError):

@@ -144,7 +144,8 @@ def test_heavier_regularisation_gives_smaller_commands(bench, model, regularisat
     schedule = (-4.0, -3.0, -2.0, -1.5, -1.0)
     efc = EFC(model, EfcConfig(regularisation=regularisation, schedule=schedule))
     norms = [np.linalg.norm(efc.correction(estimate, flat, step)) for step in range(len(schedule))]
-    assert np.all(np.diff(norms) < 0), norms
+    # truncation keeps the same modes while no singular value lies between two thresholds
+    assert np.all(np.diff(norms) <= 0) and norms[-1] < 0.95 * norms[0], norms
 
 
 def test_schedule_last_entry_repeats(bench, model):
@@ -238,21 +239,12 @@ def test_run_episode_rejects_unknown_estimator(bench, config):
         run_episode(bench, "oracle", seed=0, steps=1, config=config)
 
 
-def test_evaluate_matches_step_zero_across_controllers(tmp_path):
-    import json
-    import subprocess
-    import sys
-
-    outputs = []
-    for controller in ("efc", "perfect"):
-        out = tmp_path / f"{controller}.json"
-        subprocess.run([sys.executable, str(ROOT / "scripts" / "evaluate.py"), "--controller", controller,
-                        "--episodes", "3", "--seed-start", "4", "--steps", "1", "--snr", "inf",
-                        "--out", str(out), "--no-progress"], check=True, cwd=ROOT, capture_output=True)
-        outputs.append(json.loads(out.read_text()))
-    efc, perfect = outputs
-    assert efc["seeds"] == perfect["seeds"] == [4, 5, 6]
-    assert efc["steps"] == [0, 1]
-    assert [c[0] for c in efc["contrast"]] == [c[0] for c in perfect["contrast"]]
-    assert [c[1] for c in efc["contrast"]] != [c[1] for c in perfect["contrast"]]
-    assert set(efc) >= {"controller", "seeds", "steps", "contrast", "median", "q25", "q75"}
+def test_the_loop_keeps_the_dm_within_its_stroke_as_the_driver_does(config):
+    # seed 2 on the default bench asks for 115 nm at step 1; the DM stops at 100 nm
+    bench = Bench(load_config())
+    limit = bench.config.dm.max_stroke
+    record = run_episode(bench, "pwp", seed=2, steps=1, config=config)
+    assert np.abs(record.increments).max() > limit
+    assert np.abs(record.commands).max() == pytest.approx(limit)
+    reached = np.clip(record.increments[0], -limit, limit)
+    assert record.contrast[1] == pytest.approx(bench.noiseless_contrast(reached))

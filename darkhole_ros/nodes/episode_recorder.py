@@ -122,9 +122,10 @@ class EpisodeRecorder(Node):
     def __init__(self) -> None:
         super().__init__("episode_recorder")
         output = declare_value(self, "output", "episode_bag", "folder that receives bag/, episodes.yaml "
-                               "and the parameter files; bag/ must not exist yet")
-        topics = declare_value(self, "topics", list(TOPICS), "contract topics to record")
-        files = declare_value(self, "config_files", [""], "parameter files copied beside the bag")
+                               "and the parameter files; bag/ must not exist yet", read_only=True)
+        topics = declare_value(self, "topics", list(TOPICS), "contract topics to record", read_only=True)
+        files = declare_value(self, "config_files", [""], "parameter files copied beside the bag",
+                              read_only=True)
         unknown = sorted(set(topics) - set(TOPICS))
         if unknown:
             raise ValueError(f"topics: {unknown} are not contract topics ({sorted(TOPICS)})")
@@ -149,7 +150,9 @@ class EpisodeRecorder(Node):
         self.recorded = 0
         self._idle_close = declare_value(self, "idle_close", 2.0, "seconds without a message after which "
                                          "a bag is closed (a later message opens a continuation)",
-                                         (0.1, 3600.0))
+                                         read_only=True)
+        if not 0.1 <= self._idle_close <= 3600.0:
+            raise ValueError(f"idle_close: must be in [0.1, 3600] s, got {self._idle_close}")
         self.create_timer(min(self._idle_close / 4, 0.5), self._close_idle)
         # Callbacks ready together run in subscription order: the marker (published first)
         # before the surface and the image of the reset state.

@@ -6,13 +6,15 @@ same calls in the same order reproduces these numbers bit for bit, photon noise
 included, because the noise generator advances once per ``bench.image`` call):
 
 1. ``science_t = bench.image(u_t)``
-2. ``probe_images = [bench.image(u_t + p) for p in pwp.probe_commands]`` (order
-   ``+p1, -p1, +p2, -p2``); skipped by the perfect estimator, which reads
+2. ``probe_images = [bench.image(within_stroke(u_t + p)) for p in pwp.probe_commands]`` (order
+   ``+p1, -p1, +p2, -p2``; ``within_stroke`` limits each actuator to ``+-dm.max_stroke``, as the DM
+   driver does); skipped by the perfect estimator, which reads
    ``bench.field(u_t)`` instead and draws no noise
 3. ``estimate_t = estimator.estimate(...)``
 4. ``delta_t = efc.correction(estimate_t, u_t, t)`` (or, with a ``policy``,
-   ``policy(science_t, estimate_t, efc.correction(...))``); ``u_{t+1} = u_t + delta_t``
-5. ``bench.adapt_exposure(u_{t+1})``
+   ``policy(science_t, estimate_t, efc.correction(...))``); ``u_{t+1} = within_stroke(u_t + delta_t)``
+5. ``bench.step(u_{t+1})``: the aberration drifts (``truth.drift_rms``), the exposure
+   follows the contrast
 
 After the last step one more ``science_N = bench.image(u_N)`` gives ``contrast[N]``.
 The episode starts with ``bench.reset(seed)`` and ``u_0 = 0`` (flat DM).
@@ -32,7 +34,8 @@ from .config import WfscConfig
 from .control import EFC
 from .estimation import FieldEstimate, PairwiseProbing, PerfectEstimator
 
-__all__ = ["EpisodeRecord", "run_episode", "synthetic_model", "controllers_for", "ESTIMATORS"]
+__all__ = ["EpisodeRecord", "StepMeasurement", "measure_step", "estimate_at", "apply_increment",
+           "within_stroke", "run_episode", "synthetic_model", "controllers_for", "ESTIMATORS"]
 
 ESTIMATORS = ("pwp", "perfect")
 
@@ -83,8 +86,9 @@ class EpisodeRecord:
 
 @functools.lru_cache(maxsize=4)
 def synthetic_model(bench_config: BenchConfig) -> Bench:
-    """The synthetic model of a bench configuration: same optics, zero aberration."""
-    return Bench(bench_config)
+    """The synthetic model of a bench configuration: same optics, zero aberration, and
+    none of the bench's ``truth`` (the controllers know only the model)."""
+    return Bench(bench_config.nominal())
 
 
 @functools.lru_cache(maxsize=8)
@@ -94,11 +98,46 @@ def controllers_for(bench_config: BenchConfig, config: WfscConfig) -> tuple[Pair
     return PairwiseProbing(model, config.pwp), EFC(model, config.efc)
 
 
-def _measure(bench: Bench, estimator: str, pwp: PairwiseProbing, command: np.ndarray) -> FieldEstimate:
+def within_stroke(bench: Bench, command: np.ndarray) -> np.ndarray:
+    """The DM state a command reaches: each actuator clamped to ``+-dm.max_stroke``, as the
+    DM driver (``bench_sim``, a real DM's) does."""
+    limit = bench.config.dm.max_stroke
+    return np.clip(command, -limit, limit)
+
+
+def estimate_at(bench: Bench, estimator: str, pwp: PairwiseProbing, command: np.ndarray) -> FieldEstimate:
+    """Call 2-3 of the step sequence: probe images around ``command`` and their estimate
+    (or the true field, ``estimator="perfect"``)."""
     if estimator == "perfect":
         return PerfectEstimator(bench).estimate(command)
-    probe_images = np.stack([bench.image(command + probe) for probe in pwp.probe_commands])
+    probe_images = np.stack([bench.image(within_stroke(bench, command + probe))
+                             for probe in pwp.probe_commands])
     return pwp.estimate(probe_images, command)
+
+
+@dataclasses.dataclass(frozen=True)
+class StepMeasurement:
+    """What one step measures at ``u_t``: science frame, field estimate, EFC's increment."""
+
+    science: np.ndarray
+    estimate: FieldEstimate
+    efc_increment: np.ndarray
+
+
+def measure_step(bench: Bench, pwp: PairwiseProbing, efc: EFC, command: np.ndarray, step: int,
+                 estimator: str = "pwp") -> StepMeasurement:
+    """Calls 1-4 of the step sequence (module docstring) at DM state ``command``."""
+    science = bench.image(command)
+    estimate = estimate_at(bench, estimator, pwp, command)
+    return StepMeasurement(science, estimate, efc.correction(estimate, command, step))
+
+
+def apply_increment(bench: Bench, command: np.ndarray, increment: np.ndarray) -> np.ndarray:
+    """Call 5: ``u_{t+1} = u_t + delta_t`` within the stroke limit, then ``bench.step``
+    (drift, exposure). Returns the DM state reached (what the DM driver reports)."""
+    command = within_stroke(bench, command + increment)
+    bench.step(command)
+    return command
 
 
 def run_episode(bench: Bench, estimator: str = "pwp", seed: int = 0, steps: int | None = None,
@@ -147,18 +186,17 @@ def run_episode(bench: Bench, estimator: str = "pwp", seed: int = 0, steps: int 
     command = np.zeros(bench.n_actuators)
     commands, increments, estimates, images = [command], [], [], []
     for step in range(steps):
-        images.append(bench.image(command))
-        estimate = _measure(bench, estimator, pwp, command)
-        increment = efc.correction(estimate, command, step)
+        measured = measure_step(bench, pwp, efc, command, step, estimator)
+        increment = measured.efc_increment
         if policy is not None:
-            increment = policy(images[-1], estimate, increment)
-        command = command + increment
-        bench.adapt_exposure(command)
-        estimates.append(estimate)
+            increment = policy(measured.science, measured.estimate, increment)
+        command = apply_increment(bench, command, increment)
+        images.append(measured.science)
+        estimates.append(measured.estimate)
         increments.append(increment)
         commands.append(command)
     images.append(bench.image(command))
-    last = _measure(bench, estimator, pwp, command) if final_estimate else None
+    last = estimate_at(bench, estimator, pwp, command) if final_estimate else None
     commands = np.array(commands)
     return EpisodeRecord(
         seed=seed, estimator=estimator, controller=controller,
