@@ -115,6 +115,12 @@ class EpisodeRecorder(Node):
     closed once it has received nothing for ``idle_close`` s, so that a finished episode
     is safe even when no other follows; a later message of that episode (a step slower
     than ``idle_close``, a straggler) opens a continuation bag, ``<bag>_part1``, ...
+
+    Attributes
+    ----------
+    recorded : int
+        Messages written so far (the shutdown drain of :func:`run_node` waits until it
+        stops growing).
     """
 
     drain_on_shutdown = True
