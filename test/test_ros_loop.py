@@ -223,7 +223,7 @@ def test_run_loop_records_only_the_requested_episodes(efc_run):
 
 
 @pytest.mark.parametrize("ros", [domain(48)], indirect=True)
-def test_estimator_ignores_a_dm_state_before_any_episode_and_reports_ready(ros):
+def test_estimator_drops_bad_input_ignores_a_state_before_any_episode_and_reports_ready(ros):
     _, client = ros
     estimator = client.start("pwp_estimator", params_args())
     model = synthetic_model(load_config("config/bench.yaml"))
@@ -245,6 +245,10 @@ def test_estimator_ignores_a_dm_state_before_any_episode_and_reports_ready(ros):
         publishers["dm/surface"].publish(joint_state(stamp, names, np.zeros(len(names))))
         publishers["camera/image"].publish(array_to_image(np.full(model.dark_hole.shape, 1e-6), stamp,
                                                                    "32FC1"))
+    bad = joint_state(client.get_clock().now().to_msg(), names[:-1], np.zeros(len(names) - 1))
+    publishers["dm/surface"].publish(bad)  # a malformed surface: dropped, the node stays up
+    dropped = f"dm/surface: surface dropped: expected {len(names)} values"
+    client.wait_for(lambda: dropped in estimator.output(), 30, "the malformed surface")
     state(client.get_clock().now().to_msg())  # a stray state: no episode asked for
     client.wait_for(lambda: "before any bench/episode: ignored" in estimator.output(), 30, "the stray state")
     assert probes == []
