@@ -1,6 +1,7 @@
-"""The closed loop across processes: same contrasts as the in-process loop, a readable bag
-with every message in order and tied by stamps, and ``scripts/run_loop.py`` leaving no
-process behind."""
+"""The closed loop across processes: same contrasts as the in-process loop, readable bags
+with every message in order and tied by stamps, no episode but those asked for, and
+``scripts/run_loop.py`` leaving no process behind and keeping the finished episodes when it
+is aborted."""
 
 import json
 import os
@@ -8,18 +9,23 @@ import signal
 import subprocess
 import sys
 from collections import Counter, defaultdict
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from conftest import ROOT, domain, domain_processes
+import yaml
+from conftest import ROOT, bags, domain, domain_processes, params_args
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
 
+from darkhole_ros.nodes.contract import TOPICS, actuator_names, array_to_image, joint_state, reader_qos
 from darkhole_ros.optics import Bench, load_config
 from darkhole_ros.rl import PolicyController
 from darkhole_ros.rl.episode import run_policy_episode
-from darkhole_ros.wfsc import load_wfsc_config, run_episode
+from darkhole_ros.wfsc import load_wfsc_config, run_episode, synthetic_model
 
 STEPS, SEEDS = 3, [4, 5]  # run_loop runs consecutive seeds from --seed-start
 RUN_DOMAIN = domain(11)
@@ -80,13 +86,15 @@ def test_ros_loop_with_the_shipped_policy_matches_the_in_process_policy(tmp_path
     assert contrast[1] < 1e-3 * contrast[0]
 
 
-def read_bag(path):
+def read_bags(output):
+    """Every message of every bag under ``output/bag``, by topic, bag after bag."""
     typestore = get_typestore(Stores.ROS2_KILTED)
     messages = defaultdict(list)
-    with Reader(path) as reader:
-        assert reader.connections[0].msgtype  # metadata.yaml complete
-        for connection, _, raw in reader.messages():
-            messages[connection.topic].append(typestore.deserialize_cdr(raw, connection.msgtype))
+    for path in bags(output):
+        with Reader(path) as reader:
+            assert reader.connections[0].msgtype  # metadata.yaml complete
+            for connection, _, raw in reader.messages():
+                messages[connection.topic].append(typestore.deserialize_cdr(raw, connection.msgtype))
     return messages
 
 
@@ -95,7 +103,7 @@ def key(message):
 
 
 def test_bag_holds_every_message_in_order_tied_by_stamps(efc_run):
-    bag = read_bag(efc_run / "bag")
+    bag = read_bags(efc_run)
     episodes = len(SEEDS)
     counts = Counter({topic: len(messages) for topic, messages in bag.items()})
     assert counts["/bench/episode"] >= episodes  # plus the latched start-up marker
@@ -126,7 +134,8 @@ def test_run_loop_stops_everything_when_a_node_dies(tmp_path):
                        "--policy", str(tmp_path / "missing.zip"), "--timeout", "60")
     output, _ = process.communicate(timeout=120)
     assert process.returncode == 1
-    assert "rl_policy exited with status 1" in output and "no such file" in output
+    (error,) = [line for line in output.splitlines() if line.startswith("run_loop:")]
+    assert "rl_policy exited with status 1" in error and "no such file" in error, output
     assert domain_processes(domain(12)) == []
 
 
@@ -143,3 +152,115 @@ def test_killed_run_loop_takes_its_nodes_with_it(tmp_path):
         deadline_polls += 1
         subprocess.run(["sleep", "0.05"], check=True)
     assert domain_processes(domain(13)) == []
+
+
+def node_pid(domain_id, node):
+    """Pid of the live ``darkhole_ros.nodes.<node>`` process in ``domain_id``."""
+    (pid,) = [pid for pid in domain_processes(domain_id)
+              if f"darkhole_ros.nodes.{node}".encode() in Path(f"/proc/{pid}/cmdline").read_bytes()]
+    return pid
+
+
+@pytest.fixture
+def long_run(tmp_path):
+    """``start(domain_id)``: a run_loop of 500 short episodes, returned once its first episode
+    has finished (killed at teardown if still running)."""
+    processes = []
+
+    def start(domain_id):
+        process = run_loop(tmp_path, domain_id, "--episodes", "500", "--seed-start", "2", "--steps", "1",
+                           "--timeout", "60")
+        processes.append(process)
+        for line in process.stdout:
+            if line.startswith("seed 2:"):
+                return process
+        raise AssertionError(f"run_loop ended before its first episode: {process.wait()}")
+    yield start
+    for process in processes:
+        process.kill()
+        process.wait()
+
+
+def finished_seeds(out):
+    results = json.loads((out / "results.json").read_text())
+    assert len(results["contrast"]) == len(results["seeds"]) and results["steps"] == [0, 1]
+    return results["seeds"]
+
+
+@pytest.mark.parametrize("node", ["pwp_estimator", "episode_recorder"])
+def test_run_loop_keeps_the_finished_episodes_when_a_node_is_killed(tmp_path, long_run, node):
+    domain_id = domain(45) if node == "pwp_estimator" else domain(46)
+    process = long_run(domain_id)
+    first = tmp_path / "bag" / "episode_000_seed_2"
+    if node == "episode_recorder":  # what it has closed is safe: wait for the first bag to be closed
+        while not (first / "metadata.yaml").exists():
+            subprocess.run(["sleep", "0.05"], check=True)
+    os.kill(node_pid(domain_id, node), signal.SIGKILL)
+    output = process.stdout.read()
+    assert process.wait(60) == 1
+    (error,) = [line for line in output.splitlines() if line.startswith("run_loop:")]
+    assert f"{node} was killed by SIGKILL" in error and "finished episode(s) in" in error, output
+    seeds = finished_seeds(tmp_path)
+    assert seeds[0] == 2 and len(seeds) < 500 and f"{len(seeds)} finished episode(s)" in error
+    with Reader(first) as reader:
+        assert Counter(c.topic for c, _, _ in reader.messages())["/wfsc/step"] == 2
+    assert domain_processes(domain_id) == []
+
+
+def test_interrupted_run_loop_exits_non_zero_and_keeps_the_finished_episodes(tmp_path, long_run):
+    process = long_run(domain(47))
+    process.send_signal(signal.SIGINT)
+    output = process.stdout.read()
+    assert process.wait(60) == 128 + signal.SIGINT
+    (error,) = [line for line in output.splitlines() if line.startswith("run_loop:")]
+    assert "interrupted by SIGINT" in error, output
+    assert finished_seeds(tmp_path)[0] == 2
+    assert domain_processes(domain(47)) == []
+
+
+def test_run_loop_records_only_the_requested_episodes(efc_run):
+    listed = yaml.safe_load((efc_run / "episodes.yaml").read_text())["episodes"]
+    assert [entry["seed"] for entry in listed] == SEEDS
+    assert [path.name for path in bags(efc_run)] in (
+        [f"episode_{i:03d}_seed_{seed}" for i, seed in enumerate(SEEDS)],
+        ["before_first_episode", *(f"episode_{i:03d}_seed_{seed}" for i, seed in enumerate(SEEDS))])
+    before = bags(efc_run)[0]
+    if before.name == "before_first_episode":  # the first bench/reset, and a latched start-up marker
+        with Reader(before) as reader:
+            assert {c.topic for c, _, _ in reader.messages()} <= {"/bench/reset", "/bench/episode"}
+
+
+@pytest.mark.parametrize("ros", [domain(48)], indirect=True)
+def test_estimator_drops_bad_input_ignores_a_state_before_any_episode_and_reports_ready(ros):
+    _, client = ros
+    estimator = client.start("pwp_estimator", params_args())
+    model = synthetic_model(load_config("config/bench.yaml"))
+    names = actuator_names(model.n_actuators)
+    publishers = {topic: client.create_publisher(TOPICS[topic][0], topic, TOPICS[topic][1])
+                  for topic in ("dm/surface", "camera/image", "bench/episode")}
+    probes = []
+    client.create_subscription(JointState, "dm/probe", probes.append, reader_qos("dm/probe"))
+    client.wait_matched()
+    ready = client.create_client(Trigger, "pwp_estimator/ready")
+    client.wait_for(ready.service_is_ready, 30, "pwp_estimator/ready")
+    reply = ready.call_async(Trigger.Request())
+    client.wait_for(reply.done, 30, "the ~/ready reply")
+    answer = json.loads(reply.result().message)  # as msg_docs says (test_contract_docs.py)
+    assert answer.keys() == {"inputs", "outputs"} and answer["inputs"]["camera/image"] == 1
+    assert answer["outputs"]["dm/probe"] == 1
+
+    def state(stamp):
+        publishers["dm/surface"].publish(joint_state(stamp, names, np.zeros(len(names))))
+        publishers["camera/image"].publish(array_to_image(np.full(model.dark_hole.shape, 1e-6), stamp,
+                                                                   "32FC1"))
+    bad = joint_state(client.get_clock().now().to_msg(), names[:-1], np.zeros(len(names) - 1))
+    publishers["dm/surface"].publish(bad)  # a malformed surface: dropped, the node stays up
+    dropped = f"dm/surface: surface dropped: expected {len(names)} values"
+    client.wait_for(lambda: dropped in estimator.output(), 30, "the malformed surface")
+    state(client.get_clock().now().to_msg())  # a stray state: no episode asked for
+    client.wait_for(lambda: "before any bench/episode: ignored" in estimator.output(), 30, "the stray state")
+    assert probes == []
+    start = client.get_clock().now().to_msg()
+    publishers["bench/episode"].publish(joint_state(start, ["seed"], [1]))
+    state(start)
+    client.wait_for(lambda: probes, 30, "the first probe of the episode")

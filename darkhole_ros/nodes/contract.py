@@ -6,6 +6,7 @@ taken under it and everything derived from that exposure carry the same stamp.
 
 from __future__ import annotations
 
+import math
 from collections import OrderedDict
 from collections.abc import Callable, Iterable
 from typing import Any
@@ -20,7 +21,7 @@ __all__ = [
     "COMMAND_QOS", "LATCHED_QOS", "LATCHED_READER_QOS", "STREAM_QOS", "TOPICS", "IMAGE_ENCODINGS",
     "reader_qos",
     "StampJoin", "actuator_names", "array_to_image", "image_to_array", "joint_state",
-    "record_values", "stamp_key",
+    "record_values", "stamp_key", "actuator_vector", "checked_image", "episode_seed", "step_values",
 ]
 
 # Commands and exposures: reliable and KEEP_ALL, every message matters to the handshake
@@ -28,6 +29,9 @@ __all__ = [
 # still in its history: a recorder starved of CPU lost all but the last 10 probes.
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=10,
                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+# Streams: one message per DM state. ``dm/surface`` is one too: a KEEP_LAST 1 writer
+# replaces a state not yet delivered, so a recorder lost 340 of 2001 surfaces of a command
+# burst even with a KEEP_ALL reader (its image, KEEP_ALL, was never lost).
 STREAM_QOS = COMMAND_QOS
 # Latched state: a late joiner (a restarted controller) gets the latest value.
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
@@ -44,7 +48,7 @@ LATCHED_READER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
 TOPICS: dict[str, tuple[type, QoSProfile]] = {
     "dm/correction": (JointState, COMMAND_QOS),
     "dm/probe": (JointState, COMMAND_QOS),
-    "dm/surface": (JointState, LATCHED_QOS),
+    "dm/surface": (JointState, STREAM_QOS),
     "dm/saturation": (JointState, STREAM_QOS),
     "camera/image": (Image, STREAM_QOS),
     "bench/reset": (UInt32, COMMAND_QOS),
@@ -57,6 +61,8 @@ TOPICS: dict[str, tuple[type, QoSProfile]] = {
     "efc/proposal": (JointState, LATCHED_QOS),
 }
 
+# Images whose infinite values carry meaning (the condition number outside the dark hole).
+INFINITE_ALLOWED = frozenset({"wfsc/conditioning"})
 # encoding -> (numpy dtype, channels); 64-bit encodings are lossless for float64 data.
 IMAGE_ENCODINGS: dict[str, tuple[type, int]] = {
     "32FC1": (np.float32, 1), "64FC1": (np.float64, 1), "64FC2": (np.float64, 2), "mono8": (np.uint8, 1),
@@ -98,6 +104,38 @@ def array_to_image(array: np.ndarray, stamp: Time, encoding: str, frame_id: str 
                  is_bigendian=0, step=width * channels * data.itemsize, data=data.tobytes())
 
 
+def episode_seed(message: JointState) -> int:
+    """The seed of a ``bench/episode`` marker.
+
+    Raises
+    ------
+    ValueError
+        If the marker has no ``seed`` field or the seed is not an integer in [0, 2**32).
+    """
+    seed = record_values(message).get("seed")
+    if seed is None or not math.isfinite(seed) or seed != int(seed) or not 0 <= seed < 2**32:
+        raise ValueError(f"not an episode marker: names {list(message.name)}, values "
+                         f"{list(message.position)} (expected one integer 'seed' in [0, 2**32))")
+    return int(seed)
+
+
+def step_values(message: JointState) -> tuple[int, float]:
+    """``(step, contrast)`` of a ``wfsc/step`` record.
+
+    Raises
+    ------
+    ValueError
+        If either is missing or not finite, or the step is not a non-negative integer.
+    """
+    values = record_values(message)
+    step, contrast = values.get("step"), values.get("contrast")
+    if step is None or contrast is None or not math.isfinite(step) or not math.isfinite(contrast) \
+            or step < 0 or step != int(step):
+        raise ValueError(f"not a step record: names {list(message.name)[:3]}..., expected a non-negative "
+                         "integer 'step' and a finite 'contrast'")
+    return int(step), contrast
+
+
 def image_to_array(message: Image, accepted: Iterable[str]) -> np.ndarray:
     """Float64 (or complex128 for ``64FC2``) array of an Image.
 
@@ -118,6 +156,43 @@ def image_to_array(message: Image, accepted: Iterable[str]) -> np.ndarray:
     if message.encoding == "64FC2":
         return array[..., 0] + 1j * array[..., 1]
     return array[..., 0].astype(np.float64)
+
+
+def actuator_vector(message: JointState, n_actuators: int) -> np.ndarray:
+    """The finite ``(n_actuators,)`` values of a DM-shaped message (names empty or ``act_00..``).
+
+    Raises
+    ------
+    ValueError
+        On a wrong length, wrong names or non-finite values.
+    """
+    values = np.asarray(message.position, dtype=np.float64)
+    if values.shape != (n_actuators,):
+        raise ValueError(f"expected {n_actuators} values (one per active actuator), got {values.size}")
+    if message.name and list(message.name) != actuator_names(n_actuators):
+        raise ValueError("actuator names must be empty or act_00.. in order")
+    if not np.all(np.isfinite(values)):
+        raise ValueError("contains NaN or infinite values")
+    return values
+
+
+def checked_image(topic: str, message: Image, encodings: tuple[str, ...],
+                  shape: tuple[int, int]) -> np.ndarray:
+    """The array of an image of ``topic``, checked for encoding, ``shape`` and values.
+
+    Raises
+    ------
+    ValueError
+        On another encoding or shape, a NaN, or an infinity (but in :data:`INFINITE_ALLOWED`).
+    """
+    array = image_to_array(message, encodings)
+    if array.shape != tuple(shape):
+        raise ValueError(f"image is {array.shape[1]}x{array.shape[0]}, expected {shape[1]}x{shape[0]} "
+                         "(the dark-hole camera frame)")
+    finite = ~np.isnan(array) if topic in INFINITE_ALLOWED else np.isfinite(array)
+    if not np.all(finite):
+        raise ValueError("contains NaN or infinite values")
+    return array
 
 
 def _header(stamp: Time, frame_id: str) -> Header:

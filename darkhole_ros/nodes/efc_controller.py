@@ -30,6 +30,7 @@ class EfcController(ControllerNode):
         declare_section(self, "bench")
         declare_section(self, "wfsc", live=LIVE)
         self._model = synthetic_model(bench_config(self))
+        self.n_actuators, self.image_shape = self._model.n_actuators, self._model.dark_hole.shape
         self._efc = EFC(self._model, wfsc_config(self).efc)
         self._names = actuator_names(self._model.n_actuators)
         self._proposal = self.create_publisher(JointState, "efc/proposal", TOPICS["efc/proposal"][1])
