@@ -71,7 +71,7 @@ class PhysicalFQPM:
         if field.ndim == 2:
             return self.lyot_stop * (self.transfer @ field @ self._transfer_t)
         # A stack: each product as one large GEMM (K F_b = (F_b^T K^T)^T), which threads
-        # better than a loop of small ones (measured 1.6x faster on 2 threads).
+        # better than a loop of small ones (1.1-1.15x faster end to end on 2 threads).
         n = field.shape[-1]
         right = (field.reshape(-1, n) @ self._transfer_t).reshape(field.shape)
         left = (np.swapaxes(right, -1, -2).reshape(-1, n) @ self._transfer_t).reshape(field.shape)
