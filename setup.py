@@ -37,5 +37,6 @@ setup(
         # the experiment commands (scripts/*.py call the same functions)
         f"darkhole-evaluate = {PACKAGE}.experiments.cli:evaluate_main",
         f"darkhole-train = {PACKAGE}.rl.pipeline:train_main",
+        f"darkhole-run-loop = {PACKAGE}.experiments.ros_run:run_loop_main",
     ]},
 )

@@ -23,7 +23,8 @@ import rclpy
 from threadpoolctl import threadpool_info
 
 from darkhole_ros.config_schema import shipped_config
-from darkhole_ros.nodes.experiment import LoopClient, ProcessGroup, ros_environment
+from darkhole_ros.experiments.processes import ProcessGroup, ros_environment
+from darkhole_ros.experiments.ros_client import LoopClient
 from darkhole_ros.optics import Bench, load_config
 from darkhole_ros.wfsc import load_wfsc_config, run_episode
 

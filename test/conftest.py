@@ -65,7 +65,8 @@ def ros(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator:
     """
     import rclpy
 
-    from darkhole_ros.nodes.experiment import LoopClient, ProcessGroup, ros_environment
+    from darkhole_ros.experiments.processes import ProcessGroup, ros_environment
+    from darkhole_ros.experiments.ros_client import LoopClient
 
     domain_id = request.param
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"

@@ -1,6 +1,6 @@
 """The closed loop across processes: same contrasts as the in-process loop, readable bags
 with every message in order and tied by stamps, no episode but those asked for, and
-``scripts/run_loop.py`` leaving no process behind and keeping the finished episodes when it
+``run_loop`` leaving no process behind and keeping the finished episodes when it
 is aborted."""
 
 import json
@@ -32,10 +32,10 @@ RUN_DOMAIN = domain(11)
 
 
 def run_loop(out, domain_id, *extra, **kwargs):
-    command = [sys.executable, str(ROOT / "scripts" / "run_loop.py"), "--out", str(out),
+    command = [sys.executable, "-m", "darkhole_ros.experiments.ros_run", "--out", str(out),
                "--domain-id", str(domain_id), *extra]
-    return subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            **kwargs)
+    kwargs.setdefault("cwd", ROOT)
+    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kwargs)
 
 
 @pytest.fixture(scope="module")
@@ -130,13 +130,30 @@ def test_run_loop_left_no_process(efc_run):
 
 
 def test_run_loop_stops_everything_when_a_node_dies(tmp_path):
+    # a zip that is no SB3 policy passes the command's checks and kills rl_policy at load
+    import zipfile
+    with zipfile.ZipFile(tmp_path / "broken.zip", "w") as archive:
+        archive.writestr("data", "not a policy")
     process = run_loop(tmp_path / "out", domain(12), "--controller", "rl",
-                       "--policy", str(tmp_path / "missing.zip"), "--timeout", "60")
+                       "--policy", str(tmp_path / "broken.zip"), "--timeout", "60")
     output, _ = process.communicate(timeout=120)
     assert process.returncode == 1
     (error,) = [line for line in output.splitlines() if line.startswith("run_loop:")]
-    assert "rl_policy exited with status 1" in error and "no such file" in error, output
+    assert "rl_policy exited with status 1" in error and "is not an SB3 SAC policy" in error, output
     assert domain_processes(domain(12)) == []
+
+
+@pytest.mark.parametrize("arguments, message", [
+    (["--episodes", "0"], "--episodes: must be >= 1"),
+    (["--controller", "rl", "--policy", "missing.zip"], "--policy: missing.zip is not an SB3 policy zip"),
+    (["--params", "bench.yaml"], "--params: no file holds a 'wfsc' section"),
+])
+def test_run_loop_refuses_bad_arguments_before_starting_a_node(tmp_path, arguments, message):
+    (tmp_path / "bench.yaml").write_text((ROOT / "config" / "bench.yaml").read_text())
+    process = run_loop(tmp_path / "out", domain(15), *arguments, cwd=tmp_path)
+    output, _ = process.communicate(timeout=60)
+    assert process.returncode == 2 and message in output, output
+    assert not (tmp_path / "out").exists()
 
 
 def test_killed_run_loop_takes_its_nodes_with_it(tmp_path):

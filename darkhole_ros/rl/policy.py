@@ -9,6 +9,7 @@ action to a DM increment with the environment's own map.
 from __future__ import annotations
 
 import importlib.resources
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -152,7 +153,11 @@ class PolicyController:
     def _from_file(cls, path: Path) -> PolicyController:
         if not path.is_file():
             raise ValueError(f"policy: no such file {path}")
-        model = SAC.load(path, device="cpu")
+        try:
+            model = SAC.load(path, device="cpu")
+        except (ValueError, KeyError, OSError, zipfile.BadZipFile) as error:  # JSON, archive, pickle errors
+            reason = f"{type(error).__name__}: {error}"
+            raise ValueError(f"policy: {path} is not an SB3 SAC policy ({reason})") from None
         metadata = getattr(model, _METADATA, None)
         if metadata is None:
             raise ValueError(f"policy: {path} is a SAC model without darkhole_ros configuration "

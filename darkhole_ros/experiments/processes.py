@@ -1,0 +1,125 @@
+"""Nodes as child processes: started together, always stopped together.
+
+Each node runs in its own session with the parent-death signal set, so neither a node
+that dies nor a killed parent leaves a process behind.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from collections.abc import Iterable
+from pathlib import Path
+
+__all__ = ["NodeProcess", "ProcessGroup", "ros_environment"]
+
+# Exec the node with PR_SET_PDEATHSIG = SIGTERM: it stops when its parent dies, even by SIGKILL.
+_EXEC_WITH_PARENT_DEATH_SIGNAL = (
+    "import ctypes, os, sys; ctypes.CDLL(None).prctl(1, 15); "
+    "os.execv(sys.executable, [sys.executable, '-m', *sys.argv[1:]])"
+)
+
+def ros_environment(domain_id: int | None = None) -> dict[str, str]:
+    """Environment of a ROS process of this project: loopback-only DDS, optional domain."""
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    # Several node processes share the cores: BLAS worker threads spinning in each of them
+    # cost far more latency than the small per-node matrix products gain.
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        env.setdefault(name, "1")
+    env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+    if domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(domain_id)
+    return env
+
+
+class NodeProcess:
+    """One node as a child process (``python -m darkhole_ros.nodes.<node> --ros-args ...``).
+
+    Parameters
+    ----------
+    node : str
+        Module name in :mod:`darkhole_ros.nodes` (``bench_sim``, ...).
+    ros_args : list of str
+        Arguments after ``--ros-args`` (``--params-file``, ``-p name:=value``).
+    env : dict
+        Environment (see :func:`ros_environment`).
+    log : Path
+        File receiving the node's stdout and stderr.
+    """
+
+    def __init__(self, node: str, ros_args: list[str], env: dict[str, str], log: Path) -> None:
+        self.node, self.log = node, Path(log)
+        self.command = [sys.executable, "-c", _EXEC_WITH_PARENT_DEATH_SIGNAL, f"darkhole_ros.nodes.{node}",
+                        "--ros-args", *ros_args]
+        self.log.parent.mkdir(parents=True, exist_ok=True)
+        with self.log.open("ab") as stream:
+            self.popen = subprocess.Popen(self.command, env=env, stdout=stream, stderr=subprocess.STDOUT,
+                                          stdin=subprocess.DEVNULL, start_new_session=True)
+
+    @property
+    def alive(self) -> bool:
+        """Whether the process is still running."""
+        return self.popen.poll() is None
+
+    def output(self) -> str:
+        """Everything the node has logged so far."""
+        return self.log.read_text(errors="replace")
+
+    def stop(self, timeout: float = 10.0) -> int:
+        """SIGINT, then SIGKILL after ``timeout`` s, to the node's whole process group."""
+        if self.alive:
+            self._signal(signal.SIGINT)
+            try:
+                return self.popen.wait(timeout)
+            except subprocess.TimeoutExpired:
+                pass
+        self.kill()
+        return self.popen.returncode
+
+    def kill(self) -> None:
+        """SIGKILL the process group and reap it."""
+        self._signal(signal.SIGKILL)
+        self.popen.wait()
+
+    def _signal(self, number: int) -> None:
+        try:
+            os.killpg(self.popen.pid, number)
+        except ProcessLookupError:
+            pass
+
+
+class ProcessGroup:
+    """Nodes started together and always stopped together (context manager)."""
+
+    def __init__(self, env: dict[str, str], log_dir: Path) -> None:
+        self.env, self.log_dir = env, Path(log_dir)
+        self.processes: dict[str, NodeProcess] = {}
+
+    def start(self, node: str, ros_args: Iterable[str] = ()) -> NodeProcess:
+        """Start ``node`` (replacing a dead process of the same name)."""
+        process = NodeProcess(node, list(ros_args), self.env, self.log_dir / f"{node}.log")
+        self.processes[node] = process
+        return process
+
+    def check(self) -> None:
+        """Raise if a node has exited on its own: one line, with the last line of its log."""
+        for name, process in self.processes.items():
+            if not process.alive:
+                code = process.popen.returncode
+                how = (f"was killed by {signal.Signals(-code).name}" if code < 0
+                       else f"exited with status {code}")
+                lines = process.output().strip().splitlines() or ["(empty log)"]
+                raise RuntimeError(f"{name} {how}: {lines[-1].strip()} (log: {process.log})")
+
+    def stop(self) -> None:
+        """Stop every node in start order: start the recorder last and it records to the end."""
+        for process in self.processes.values():
+            process.stop()
+
+    def __enter__(self) -> ProcessGroup:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

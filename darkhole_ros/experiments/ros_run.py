@@ -1,0 +1,202 @@
+"""N closed-loop episodes through ROS 2, every node a separate process (``darkhole-run-loop``).
+
+``OUT`` receives ``results.json`` (the evaluation schema of
+:mod:`darkhole_ros.experiments.evaluation`, rewritten atomically after every finished
+episode), ``bag/`` (one MCAP bag per episode), ``episodes.yaml``, the parameter files,
+``run.json`` (command lines and overrides) and ``logs/``. Every argument is checked before
+a node starts; every node is stopped on exit, on an error, on SIGINT/SIGTERM and when one
+of them dies: the run then exits non-zero with one line saying why, and the finished
+episodes stay in ``results.json`` and in their bags.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import signal
+import sys
+import time
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from darkhole_ros.commandline import OneLineParser
+from darkhole_ros.config_schema import read_parameter_file, shipped_config
+from darkhole_ros.wfsc import wfsc_config_from_dict
+
+from .evaluation import summarise
+from .outputs import write_json
+
+__all__ = ["CONTROLLER_NODES", "run_loop_main", "node_arguments", "loop_results"]
+
+CONTROLLER_NODES = {"efc": ("efc_controller",), "rl": ("efc_controller", "rl_policy")}
+
+
+def _parser() -> OneLineParser:
+    parser = OneLineParser(prog="darkhole-run-loop", description=__doc__.splitlines()[0])
+    parser.add_argument("--controller", choices=sorted(CONTROLLER_NODES), default="efc")
+    parser.add_argument("--episodes", type=int, default=1)
+    parser.add_argument("--seed-start", type=int, default=0)
+    parser.add_argument("--steps", type=int, default=None,
+                        help="corrections per episode (default: wfsc.steps)")
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--params", type=Path, nargs="+",
+                        help="ROS 2 parameter files given to every node (default: the shipped bench.yaml and "
+                             "wfsc.yaml); one of them must hold the wfsc section")
+    parser.add_argument("--policy", type=Path, help="SAC policy zip for --controller rl (default: shipped)")
+    parser.add_argument("--domain-id", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "0")))
+    parser.add_argument("--timeout", type=float, default=120.0, help="seconds per wait")
+    return parser
+
+
+def _checked(args: argparse.Namespace) -> int:
+    """Validate ``args`` before any work; return the number of steps per episode."""
+    if args.episodes < 1:
+        raise ValueError(f"--episodes: must be >= 1, got {args.episodes}")
+    if args.seed_start < 0:
+        raise ValueError(f"--seed-start: must be >= 0, got {args.seed_start}")
+    if args.steps is not None and args.steps < 1:
+        raise ValueError(f"--steps: must be >= 1, got {args.steps}")
+    if not 0 <= args.domain_id <= 232:
+        raise ValueError(f"--domain-id: must be in [0, 232], got {args.domain_id}")
+    if not args.timeout > 0:
+        raise ValueError(f"--timeout: must be > 0 s, got {args.timeout}")
+    if args.policy is not None:
+        if args.controller != "rl":
+            raise ValueError("--policy: only with --controller rl")
+        if not args.policy.is_file() or not zipfile.is_zipfile(args.policy):
+            raise ValueError(f"--policy: {args.policy} is not an SB3 policy zip")
+    if args.out.exists() and not args.out.is_dir():
+        raise ValueError(f"--out: {args.out} exists and is not a directory")
+    if (args.out / "bag").exists():
+        raise ValueError(f"--out: {args.out / 'bag'} exists: give a new --out (a bag is never overwritten)")
+    names = [path.name for path in args.params]
+    if len(set(names)) != len(names):
+        raise ValueError(f"--params: the files are copied into --out by name, so names must differ: {names}")
+    wfsc = None
+    for path in args.params:
+        try:
+            wfsc = wfsc_config_from_dict(read_parameter_file(path, "wfsc"))
+            break
+        except ValueError as error:
+            if "no 'wfsc' section" not in str(error):
+                raise
+    if wfsc is None:
+        raise ValueError("--params: no file holds a 'wfsc' section (PWP+EFC settings)")
+    return wfsc.steps if args.steps is None else args.steps
+
+
+def node_arguments(args: argparse.Namespace, steps: int) -> dict[str, list[str]]:
+    """``--ros-args`` of every node; the parameter files are the copies in ``OUT``."""
+    files = [arg for path in args.params for arg in ("--params-file", str(args.out / path.name))]
+    active = {"efc": args.controller == "efc", "rl": args.controller == "rl"}
+    nodes = {
+        "bench_sim": files,
+        "pwp_estimator": [*files, "-p", f"wfsc.steps:={steps}"],
+        "efc_controller": [*files, "-p", f"active:={str(active['efc']).lower()}"],
+        # rcl cannot parse an empty override ("policy:="): the node's default is the shipped policy
+        "rl_policy": [*files, "-p", f"active:={str(active['rl']).lower()}",
+                      *(["-p", f"policy:={args.policy}"] if args.policy else [])],
+        "episode_recorder": ["-p", f"output:={args.out}", "-p",
+                             f"config_files:=[{','.join(str(args.out / p.name) for p in args.params)}]"],
+    }
+    return {name: nodes[name] for name in ("bench_sim", "pwp_estimator", *CONTROLLER_NODES[args.controller],
+                                           "episode_recorder")}
+
+
+def loop_results(controller: str, seeds: list[int], steps: int, contrast: list[list[float]]) -> dict:
+    """The evaluation result schema for episodes run over ROS."""
+    return {"controller": controller, "label": f"{controller} over ROS 2", "transport": "ros2",
+            "seeds": seeds, "steps": list(range(steps + 1)), "contrast": contrast,
+            **summarise(np.array(contrast))}
+
+
+class InterruptedRunError(RuntimeError):
+    """The run was interrupted by a signal (its exit status is ``128 + signal``)."""
+
+    def __init__(self, number: int) -> None:
+        super().__init__(f"interrupted by {signal.Signals(number).name}")
+        self.status = 128 + number
+
+
+def _run(args: argparse.Namespace, steps: int, finished: list[int]) -> dict:
+    """Start the nodes, run the episodes, return the results (nodes stopped on return).
+
+    The seed of every finished episode is appended to ``finished`` as its results are
+    written, so that a caller still knows them when the run is aborted.
+    """
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    from .processes import ProcessGroup, ros_environment
+    from .ros_client import LoopClient
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    for path in args.params:
+        shutil.copy(path, args.out / path.name)
+    arguments = node_arguments(args, steps)
+    seeds = list(range(args.seed_start, args.seed_start + args.episodes))
+    record = {"argv": sys.argv, "domain_id": args.domain_id, "steps": steps, "seeds": seeds,
+              "nodes": arguments}
+    (args.out / "run.json").write_text(json.dumps(record, indent=1))
+    rclpy.init(domain_id=args.domain_id, signal_handler_options=SignalHandlerOptions.NO)
+    contrast: list[list[float]] = []
+    with ProcessGroup(ros_environment(args.domain_id), args.out / "logs") as group:
+        client = LoopClient(group)
+        try:
+            # Nothing runs until the first bench/reset: starting order is only discovery.
+            for name, ros_args in arguments.items():
+                start = time.monotonic()
+                print(f"starting {name}", flush=True)
+                client.start(name, ros_args, args.timeout)
+                print(f"{name} ready ({time.monotonic() - start:.1f} s)", flush=True)
+            for seed in seeds:
+                contrast.append(client.run_episode(seed, steps, args.timeout))
+                done = loop_results(args.controller, seeds[:len(contrast)], steps, contrast)
+                write_json(args.out / "results.json", done)
+                finished.append(seed)
+                values = " ".join(f"{c:.2e}" for c in contrast[-1])
+                print(f"seed {seed}: dark-hole contrast per step {values} "
+                      f"(episode {len(contrast)}/{len(seeds)})", flush=True)
+        finally:
+            client.destroy_node()
+            rclpy.try_shutdown()
+    return loop_results(args.controller, seeds, steps, contrast)
+
+
+def _terminate(number: int, frame: object) -> None:
+    raise InterruptedRunError(number)
+
+
+def run_loop_main(argv: list[str] | None = None) -> int:
+    """``darkhole-run-loop`` / ``scripts/run_loop.py``: returns the exit status."""
+    from .summary import step_table
+
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.params is None:
+        args.params = [shipped_config("bench.yaml"), shipped_config("wfsc.yaml")]
+    try:
+        steps = _checked(args)
+    except ValueError as error:
+        parser.error(str(error))
+    signal.signal(signal.SIGTERM, _terminate)
+    signal.signal(signal.SIGINT, _terminate)
+    finished: list[int] = []
+    try:
+        summary = _run(args, steps, finished)
+    except (RuntimeError, TimeoutError) as error:
+        kept = f"{len(finished)} finished episode(s) in {args.out / 'results.json'}" if finished else \
+            "no episode finished"
+        print(f"run_loop: aborted: {error}; {kept}", file=sys.stderr, flush=True)
+        return getattr(error, "status", 1)
+    print(step_table(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(run_loop_main())
