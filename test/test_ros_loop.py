@@ -59,6 +59,29 @@ def test_ros_loop_matches_the_in_process_loop(efc_run):
     np.testing.assert_allclose(results["median"], np.median(results["contrast"], axis=0))
 
 
+def test_a_perturbed_bench_sim_equals_the_in_process_perturbed_bench(tmp_path):
+    # issue 13: the truth reaches bench_sim as parameters; the controllers stay nominal
+    (tmp_path / "config").mkdir()
+    bench_yaml = ((ROOT / "config" / "bench.yaml").read_text()
+                  .replace("dm_shift_px: [0.0, 0.0] ", "dm_shift_px: [1.0, 0.0] ")
+                  .replace("gain_rms: 0.0 ", "gain_rms: 0.1 ")
+                  .replace("drift_rms: 0.0 ", "drift_rms: 0.001 "))
+    (tmp_path / "config" / "bench.yaml").write_text(bench_yaml)
+    params = [tmp_path / "config" / "bench.yaml", ROOT / "config" / "wfsc.yaml"]
+    config = load_config(params[0])
+    assert config.truth.gain_rms == 0.1 and config.truth.drift_rms == 0.001
+    process = run_loop(tmp_path / "out", domain(16), "--episodes", "2", "--seed-start", "6", "--steps", "3",
+                       "--timeout", "60", "--params", *map(str, params))
+    output, _ = process.communicate(timeout=120)
+    assert process.returncode == 0, output
+    results = json.loads((tmp_path / "out" / "results.json").read_text())
+    nominal = run_episode(Bench(load_config()), "pwp", 6, 3, load_wfsc_config()).contrast
+    for seed, contrast in zip(results["seeds"], results["contrast"], strict=True):
+        reference = run_episode(Bench(config), "pwp", seed, 3, load_wfsc_config(params[1])).contrast
+        np.testing.assert_allclose(contrast, reference, rtol=1e-6)
+    assert results["contrast"][0][-1] > 10 * nominal[-1]  # the perturbation mattered
+
+
 def test_ros_loop_with_the_shipped_policy_matches_the_in_process_policy(tmp_path):
     # --controller rl without --policy: the rl_policy node's default, the shipped ensemble
     # (its noise gate reads the 32FC1 science image that crossed ROS), on the coronagraph

@@ -66,7 +66,7 @@ class EpisodeRecord:
     increments : ndarray
         ``(N, n_act)`` applied increments [m].
     entrance_phase : ndarray
-        ``(n, n)`` static aberration of the episode [rad].
+        ``(n, n)`` aberration of the episode [rad] (at its end, when it drifts).
     final_estimate : FieldEstimate or None
         Estimate at ``u_N`` when asked for (4 extra probe images after ``science_N``).
     """
@@ -185,7 +185,9 @@ def run_episode(bench: Bench, estimator: str = "pwp", seed: int = 0, steps: int 
     bench.reset(seed=seed)
     command = np.zeros(bench.n_actuators)
     commands, increments, estimates, images = [command], [], [], []
+    contrasts = []  # true contrast of each state when it is imaged (the aberration may drift)
     for step in range(steps):
+        contrasts.append(bench.noiseless_contrast(command))
         measured = measure_step(bench, pwp, efc, command, step, estimator)
         increment = measured.efc_increment
         if policy is not None:
@@ -195,12 +197,12 @@ def run_episode(bench: Bench, estimator: str = "pwp", seed: int = 0, steps: int 
         estimates.append(measured.estimate)
         increments.append(increment)
         commands.append(command)
+    contrasts.append(bench.noiseless_contrast(command))
     images.append(bench.image(command))
     last = estimate_at(bench, estimator, pwp, command) if final_estimate else None
     commands = np.array(commands)
     return EpisodeRecord(
-        seed=seed, estimator=estimator, controller=controller,
-        contrast=np.array([bench.noiseless_contrast(u) for u in commands]),
+        seed=seed, estimator=estimator, controller=controller, contrast=np.array(contrasts),
         measured_contrast=np.asarray(bench.contrast(np.array(images)), dtype=np.float64),
         science_images=np.array(images), estimates=estimates, commands=commands,
         increments=np.array(increments).reshape(steps, bench.n_actuators),
