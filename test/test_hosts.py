@@ -61,11 +61,11 @@ def exchange(hosts: VirtualHosts, env_talker: dict, env_listener: dict, seconds:
 def test_nodes_on_two_hosts_discover_each_other(discovery):
     with VirtualHosts(["bench", "control"]) as hosts:
         if discovery == "multicast":
-            env_a = env_b = host_environment(domain(45), ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET")
+            env_a = env_b = host_environment(domain(17), ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET")
         else:  # a network that blocks multicast: multicast stays on each host, unicast to the named peer
-            env_a = host_environment(domain(46), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+            env_a = host_environment(domain(18), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                                      ROS_STATIC_PEERS=hosts.address("control"))
-            env_b = host_environment(domain(46), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+            env_b = host_environment(domain(18), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                                      ROS_STATIC_PEERS=hosts.address("bench"))
         assert exchange(hosts, env_a, env_b) == "across hosts"
 
@@ -73,7 +73,7 @@ def test_nodes_on_two_hosts_discover_each_other(discovery):
 def test_a_pulled_link_stops_the_traffic():
     with VirtualHosts(["bench", "control"]) as hosts:
         hosts.link("control", up=False)
-        env = host_environment(domain(47), ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET")
+        env = host_environment(domain(19), ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET")
         assert exchange(hosts, env, env, seconds=4.0) == "nothing"
 
 
@@ -83,4 +83,44 @@ def test_no_namespace_is_left_behind_even_when_the_body_fails():
         raise RuntimeError("a failing test")
     listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, check=True).stdout
     assert not any(name in listed for name in made)
+    assert PREFIX not in listed
+
+
+def bag_counts(out) -> dict:
+    """Messages per topic over every bag of a run_loop output."""
+    from collections import Counter
+
+    from rosbags.rosbag2 import Reader
+
+    counts = Counter()
+    for bag in sorted((out / "bag").iterdir()):
+        with Reader(bag) as reader:
+            counts.update(connection.topic for connection, _, _ in reader.messages())
+    return dict(counts)
+
+
+def test_the_loop_across_two_hosts_equals_the_in_process_loop_and_loses_nothing(tmp_path):
+    import json
+
+    import numpy as np
+
+    from darkhole_ros.optics import Bench, load_config
+    from darkhole_ros.wfsc import load_wfsc_config, run_episode
+
+    runs = {}
+    for hosts, offset in (("one", 23), ("bench,control", 24)):
+        out = tmp_path / hosts.replace(",", "_")
+        command = [sys.executable, "-m", "darkhole_ros.experiments.ros_run", "--out", str(out),
+                   "--domain-id", str(domain(offset)), "--episodes", "2", "--seed-start", "4", "--steps", "3",
+                   "--timeout", "60", "--hosts", hosts]
+        process = subprocess.run(command, capture_output=True, text=True, timeout=180,
+                                 env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"))
+        assert process.returncode == 0, process.stdout + process.stderr
+        runs[hosts] = out
+    results = json.loads((runs["bench,control"] / "results.json").read_text())
+    for seed, contrast in zip(results["seeds"], results["contrast"], strict=True):
+        reference = run_episode(Bench(load_config()), "pwp", seed, 3, load_wfsc_config()).contrast
+        np.testing.assert_allclose(contrast, reference, rtol=1e-6)
+    assert bag_counts(runs["bench,control"]) == bag_counts(runs["one"])
+    listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, check=True).stdout
     assert PREFIX not in listed

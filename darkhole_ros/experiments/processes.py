@@ -6,6 +6,7 @@ that dies nor a killed parent leaves a process behind.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -13,7 +14,16 @@ import sys
 from collections.abc import Iterable
 from pathlib import Path
 
-__all__ = ["NodeProcess", "ProcessGroup", "ros_environment"]
+__all__ = ["NodeProcess", "ProcessGroup", "ros_environment", "HOSTS_ENV"]
+
+# Set by ``run_loop --hosts`` for the run it starts inside a network namespace: JSON
+# ``{"discovery": "SUBNET", "prefixes": {node: [command prefix], ...}}`` (e.g. ``ip netns
+# exec <bench namespace>`` for bench_sim). Absent: every node on this host, loopback DDS.
+HOSTS_ENV = "DARKHOLE_HOSTS"
+
+
+def _hosts() -> dict:
+    return json.loads(os.environ.get(HOSTS_ENV, '{"discovery": "LOCALHOST", "prefixes": {}}'))
 
 # Exec the node with PR_SET_PDEATHSIG = SIGTERM: it stops when its parent dies, even by SIGKILL.
 _EXEC_WITH_PARENT_DEATH_SIGNAL = (
@@ -22,8 +32,9 @@ _EXEC_WITH_PARENT_DEATH_SIGNAL = (
 )
 
 def ros_environment(domain_id: int | None = None) -> dict[str, str]:
-    """Environment of a ROS process of this project: loopback-only DDS, optional domain."""
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    """Environment of a ROS process of this project: loopback-only DDS (the subnet of the
+    namespaces when run by ``run_loop --hosts``), optional domain."""
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE=_hosts()["discovery"])
     # Several node processes share the cores: BLAS worker threads spinning in each of them
     # cost far more latency than the small per-node matrix products gain.
     for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -47,12 +58,15 @@ class NodeProcess:
         Environment (see :func:`ros_environment`).
     log : Path
         File receiving the node's stdout and stderr.
+    prefix : iterable of str
+        Command that runs the node on another host (``ip netns exec <namespace>``).
     """
 
-    def __init__(self, node: str, ros_args: list[str], env: dict[str, str], log: Path) -> None:
+    def __init__(self, node: str, ros_args: list[str], env: dict[str, str], log: Path,
+                 prefix: Iterable[str] = ()) -> None:
         self.node, self.log = node, Path(log)
-        self.command = [sys.executable, "-c", _EXEC_WITH_PARENT_DEATH_SIGNAL, f"darkhole_ros.nodes.{node}",
-                        "--ros-args", *ros_args]
+        self.command = [*prefix, sys.executable, "-c", _EXEC_WITH_PARENT_DEATH_SIGNAL,
+                        f"darkhole_ros.nodes.{node}", "--ros-args", *ros_args]
         self.log.parent.mkdir(parents=True, exist_ok=True)
         with self.log.open("ab") as stream:
             self.popen = subprocess.Popen(self.command, env=env, stdout=stream, stderr=subprocess.STDOUT,
@@ -99,7 +113,8 @@ class ProcessGroup:
 
     def start(self, node: str, ros_args: Iterable[str] = ()) -> NodeProcess:
         """Start ``node`` (replacing a dead process of the same name)."""
-        process = NodeProcess(node, list(ros_args), self.env, self.log_dir / f"{node}.log")
+        prefix = _hosts()["prefixes"].get(node, ())
+        process = NodeProcess(node, list(ros_args), self.env, self.log_dir / f"{node}.log", prefix)
         self.processes[node] = process
         return process
 

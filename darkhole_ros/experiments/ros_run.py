@@ -16,6 +16,7 @@ import json
 import os
 import shutil
 import signal
+import subprocess
 import sys
 import time
 import zipfile
@@ -49,6 +50,10 @@ def _parser() -> OneLineParser:
     parser.add_argument("--policy", type=Path, help="SAC policy zip for --controller rl (default: shipped)")
     parser.add_argument("--domain-id", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "0")))
     parser.add_argument("--timeout", type=float, default=120.0, help="seconds per wait")
+    parser.add_argument("--hosts", choices=("one", "bench,control"), default="one",
+                        help="bench,control: bench_sim on one network namespace, every other node and "
+                             "this command on another, joined by a bridge (needs root; DDS multicast on "
+                             "198.18.0.0/24 only)")
     return parser
 
 
@@ -171,17 +176,46 @@ def _terminate(number: int, frame: object) -> None:
     raise InterruptedRunError(number)
 
 
+def _across_hosts(argv: list[str]) -> int:
+    """Rerun this command inside the ``control`` namespace, bench_sim on ``bench``."""
+    from .hosts import VirtualHosts, can_make_hosts
+    from .processes import HOSTS_ENV
+
+    reason = can_make_hosts()
+    if reason is not None:
+        raise ValueError(f"--hosts: cannot make hosts here: {reason}")
+    inner = [arg for arg in argv if arg != "--hosts" and not arg.startswith("--hosts=")]
+    if "bench,control" in inner:
+        inner.remove("bench,control")
+    with VirtualHosts(["bench", "control"]) as hosts:
+        layout = {"discovery": "SUBNET", "prefixes": {"bench_sim": hosts.exec_prefix("bench")}}
+        env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET", **{HOSTS_ENV: json.dumps(layout)})
+        command = [*hosts.exec_prefix("control"), sys.executable, "-m", __spec__.name, *inner]
+        child = subprocess.Popen(command, env=env)
+        try:
+            return child.wait()
+        except BaseException:  # forward the interrupt, let the run stop its nodes, then remove the hosts
+            child.send_signal(signal.SIGINT)
+            child.wait()
+            raise
+
+
 def run_loop_main(argv: list[str] | None = None) -> int:
     """``darkhole-run-loop`` / ``scripts/run_loop.py``: returns the exit status."""
+    from .processes import HOSTS_ENV
     from .summary import step_table
 
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    if HOSTS_ENV not in os.environ:  # inside a namespace of --hosts, DDS may use its subnet
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     parser = _parser()
+    argv = sys.argv[1:] if argv is None else argv
     args = parser.parse_args(argv)
     if args.params is None:
         args.params = [shipped_config("bench.yaml"), shipped_config("wfsc.yaml")]
     try:
         steps = _checked(args)
+        if args.hosts != "one":
+            return _across_hosts(argv)
     except ValueError as error:
         parser.error(str(error))
     signal.signal(signal.SIGTERM, _terminate)
