@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import shutil
 import signal
@@ -25,7 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from darkhole_ros.commandline import OneLineParser
-from darkhole_ros.config_schema import read_parameter_file, shipped_config
+from darkhole_ros.config_schema import read_parameter_file, section_to_dict, shipped_config
+from darkhole_ros.optics import BenchConfig, config_from_dict
 from darkhole_ros.wfsc import wfsc_config_from_dict
 
 from .evaluation import summarise
@@ -91,7 +93,19 @@ def _checked(args: argparse.Namespace) -> int:
                 raise
     if wfsc is None:
         raise ValueError("--params: no file holds a 'wfsc' section (PWP+EFC settings)")
+    args.bench_config = _bench_config(args.params)
     return wfsc.steps if args.steps is None else args.steps
+
+
+def _bench_config(params: list[Path]) -> BenchConfig:
+    """The bench section of the parameter files (the shipped defaults where none has one)."""
+    for path in params:
+        try:
+            return config_from_dict(read_parameter_file(path, "bench"))
+        except ValueError as error:
+            if "no 'bench' section" not in str(error):
+                raise
+    return BenchConfig()
 
 
 def node_arguments(args: argparse.Namespace, steps: int) -> dict[str, list[str]]:
@@ -112,11 +126,14 @@ def node_arguments(args: argparse.Namespace, steps: int) -> dict[str, list[str]]
                                            "episode_recorder")}
 
 
-def loop_results(controller: str, seeds: list[int], steps: int, contrast: list[list[float]]) -> dict:
+def loop_results(controller: str, seeds: list[int], steps: int, contrast: list[list[float]],
+                 bench_config: BenchConfig) -> dict:
     """The evaluation result schema for episodes run over ROS."""
+    snr = bench_config.noise.snr
     return {"controller": controller, "label": f"{controller} over ROS 2", "transport": "ros2",
-            "seeds": seeds, "steps": list(range(steps + 1)), "contrast": contrast,
-            **summarise(np.array(contrast))}
+            "snr": None if math.isinf(snr) else snr, "seeds": seeds, "steps": list(range(steps + 1)),
+            "contrast": contrast, **summarise(np.array(contrast)),
+            "bench_config": section_to_dict(bench_config)}
 
 
 class InterruptedRunError(RuntimeError):
@@ -160,8 +177,9 @@ def _run(args: argparse.Namespace, steps: int, finished: list[int]) -> dict:
                 print(f"{name} ready ({time.monotonic() - start:.1f} s)", flush=True)
             for seed in seeds:
                 contrast.append(client.run_episode(seed, steps, args.timeout))
-                done = loop_results(args.controller, seeds[:len(contrast)], steps, contrast)
-                write_json(args.out / "results.json", done)
+                finished_seeds = seeds[:len(contrast)]
+                write_json(args.out / "results.json",
+                           loop_results(args.controller, finished_seeds, steps, contrast, args.bench_config))
                 finished.append(seed)
                 values = " ".join(f"{c:.2e}" for c in contrast[-1])
                 print(f"seed {seed}: dark-hole contrast per step {values} "
@@ -169,7 +187,7 @@ def _run(args: argparse.Namespace, steps: int, finished: list[int]) -> dict:
         finally:
             client.destroy_node()
             rclpy.try_shutdown()
-    return loop_results(args.controller, seeds, steps, contrast)
+    return loop_results(args.controller, seeds, steps, contrast, args.bench_config)
 
 
 def _terminate(number: int, frame: object) -> None:
