@@ -10,10 +10,9 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import zipfile
 from pathlib import Path
 
-from darkhole_ros.commandline import OneLineParser
+from darkhole_ros.commandline import OneLineParser, check_episodes, check_policy
 from darkhole_ros.optics import load_config
 from darkhole_ros.optics.config import CORONAGRAPH_MODELS
 from darkhole_ros.wfsc import load_wfsc_config
@@ -68,21 +67,12 @@ def _check_evaluate_args(args: argparse.Namespace) -> None:
         return
     if args.table is not None:
         raise ValueError("--table: only with --compare (a run prints its own table)")
-    if args.episodes < 1:
-        raise ValueError(f"--episodes: must be >= 1, got {args.episodes}")
-    if args.seed_start < 0:
-        raise ValueError(f"--seed-start: must be >= 0, got {args.seed_start}")
-    if args.steps is not None and args.steps < 1:
-        raise ValueError(f"--steps: must be >= 1, got {args.steps}")
+    check_episodes(args.episodes, args.seed_start, args.steps)
     if not args.snr > 0:
         raise ValueError(f"--snr: must be > 0 (inf for noiseless), got {args.snr}")
     if args.state_plot is not None and not 0 <= args.state_episode < args.episodes:
         raise ValueError(f"--state-episode: must be in [0, {args.episodes}), got {args.state_episode}")
-    if args.policy is not None:
-        if args.controller != "rl":
-            raise ValueError("--policy: only with --controller rl")
-        if not args.policy.is_file() or not zipfile.is_zipfile(args.policy):
-            raise ValueError(f"--policy: {args.policy} is not an SB3 policy zip")
+    check_policy(args.policy, args.controller)
     check_output_file(args.out, "--out", (".json",))
     check_output_file(args.state_plot, "--state-plot", FIGURE_SUFFIXES)
     check_output_dir(args.save_fits, "--save-fits")

@@ -20,12 +20,11 @@ import signal
 import subprocess
 import sys
 import time
-import zipfile
 from pathlib import Path
 
 import numpy as np
 
-from darkhole_ros.commandline import OneLineParser
+from darkhole_ros.commandline import OneLineParser, check_episodes, check_policy
 from darkhole_ros.config_schema import read_parameter_file, section_to_dict, shipped_config
 from darkhole_ros.optics import BenchConfig, config_from_dict
 from darkhole_ros.wfsc import wfsc_config_from_dict
@@ -61,21 +60,12 @@ def _parser() -> OneLineParser:
 
 def _checked(args: argparse.Namespace) -> int:
     """Validate ``args`` before any work; return the number of steps per episode."""
-    if args.episodes < 1:
-        raise ValueError(f"--episodes: must be >= 1, got {args.episodes}")
-    if args.seed_start < 0:
-        raise ValueError(f"--seed-start: must be >= 0, got {args.seed_start}")
-    if args.steps is not None and args.steps < 1:
-        raise ValueError(f"--steps: must be >= 1, got {args.steps}")
+    check_episodes(args.episodes, args.seed_start, args.steps)
     if not 0 <= args.domain_id <= 232:
         raise ValueError(f"--domain-id: must be in [0, 232], got {args.domain_id}")
     if not args.timeout > 0:
         raise ValueError(f"--timeout: must be > 0 s, got {args.timeout}")
-    if args.policy is not None:
-        if args.controller != "rl":
-            raise ValueError("--policy: only with --controller rl")
-        if not args.policy.is_file() or not zipfile.is_zipfile(args.policy):
-            raise ValueError(f"--policy: {args.policy} is not an SB3 policy zip")
+    check_policy(args.policy, args.controller)
     if args.out.exists() and not args.out.is_dir():
         raise ValueError(f"--out: {args.out} exists and is not a directory")
     if (args.out / "bag").exists():
