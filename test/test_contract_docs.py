@@ -20,8 +20,10 @@ def table_rows():
 
 def test_every_topic_is_documented_with_its_qos():
     rows = table_rows()
-    for topic, (message_type, qos) in TOPICS.items():
-        _, documented_type, _, documented_qos, *_ = rows[topic]
+    for topic, (message_type, qos, publishers) in TOPICS.items():
+        _, documented_type, _, documented_qos, documented_publishers, *_ = rows[topic]
+        for node in publishers:  # the code's publishers are the documented ones
+            assert node in documented_publishers, (topic, node, documented_publishers)
         assert documented_type.endswith(message_type.__name__), topic
         latched = qos.durability == DurabilityPolicy.TRANSIENT_LOCAL
         assert ("latched" in documented_qos) == latched, (topic, documented_qos)

@@ -95,7 +95,7 @@ def test_bags_carry_the_publishers_qos(ros, tmp_path):
     with Reader(bags(tmp_path)[-1]) as reader:
         offered = {c.topic.lstrip("/"): c.ext.offered_qos_profiles for c in reader.connections}
     assert offered.keys() == TOPICS.keys()
-    for topic, (_, qos) in TOPICS.items():
+    for topic, (_, qos, _) in TOPICS.items():
         (profile,) = offered[topic]
         assert (profile.history.name, profile.depth, profile.reliability.name, profile.durability.name) == (
             qos.history.name, qos.depth, qos.reliability.name, qos.durability.name), topic

@@ -21,17 +21,9 @@ from darkhole_ros.nodes.contract import TOPICS, episode_seed, reader_qos, record
 
 from .processes import NodeProcess, ProcessGroup
 
-__all__ = ["LoopClient", "READY_TOPICS", "PUBLISHED_BY"]
+__all__ = ["LoopClient", "READY_TOPICS"]
 
 RESET_RETRY = 3.0  # [s] see LoopClient.run_episode
-
-# topic -> nodes that publish it ("run_loop": the orchestrator, this module's LoopClient).
-PUBLISHED_BY = {
-    "dm/correction": ("efc_controller", "rl_policy"), "dm/probe": ("pwp_estimator",),
-    "bench/reset": ("run_loop",), "efc/proposal": ("efc_controller",),
-    **{topic: ("bench_sim",) for topic in ("dm/surface", "dm/saturation", "camera/image", "bench/episode")},
-    **{topic: ("pwp_estimator",) for topic in TOPICS if topic.startswith("wfsc/")},
-}
 
 # node -> a subscription that exists once the node is up (checked in the ROS graph).
 READY_TOPICS = {"bench_sim": "bench/reset", "pwp_estimator": "camera/image",
@@ -125,7 +117,7 @@ class LoopClient(Node):
         subscribers = Counter(topic for answer in answers for topic in answer["inputs"])
         subscribers.update(s.topic_name.lstrip("/") for s in self.subscriptions)
         for answer in answers:
-            if any(count < len(started.intersection(PUBLISHED_BY.get(topic, ())))
+            if any(count < len(started.intersection(TOPICS[topic].publishers if topic in TOPICS else ()))
                    for topic, count in answer["inputs"].items()):
                 return False
             if any(count < subscribers[topic] for topic, count in answer["outputs"].items()):

@@ -119,7 +119,7 @@ class BenchSim(LifecycleNode):
         self._dm = DMChannels(self._names, config.dm.max_stroke)
         self._has_state = False
         for topic in ("dm/surface", "dm/saturation", "camera/image", "bench/episode"):
-            message_type, qos = TOPICS[topic]
+            message_type, qos, _ = TOPICS[topic]
             self._pubs[topic] = self.create_lifecycle_publisher(message_type, topic, qos)
         for channel in CHANNELS:
             topic = f"dm/{channel}"

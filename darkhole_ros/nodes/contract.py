@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from collections import OrderedDict
 from collections.abc import Callable, Iterable
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -18,7 +18,7 @@ from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Header, UInt32
 
 __all__ = [
-    "COMMAND_QOS", "LATCHED_QOS", "LATCHED_READER_QOS", "STREAM_QOS", "TOPICS", "IMAGE_ENCODINGS",
+    "COMMAND_QOS", "LATCHED_QOS", "LATCHED_READER_QOS", "STREAM_QOS", "Topic", "TOPICS", "IMAGE_ENCODINGS",
     "reader_qos",
     "StampJoin", "actuator_names", "array_to_image", "image_to_array", "joint_state",
     "record_values", "stamp_key", "actuator_vector", "checked_image", "episode_seed", "step_values",
@@ -44,21 +44,32 @@ LATCHED_READER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
                                 reliability=ReliabilityPolicy.RELIABLE,
                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
-# topic -> (message type, publisher QoS); relative names so that a namespace or remapping moves them all.
-TOPICS: dict[str, tuple[type, QoSProfile]] = {
-    "dm/correction": (JointState, COMMAND_QOS),
-    "dm/probe": (JointState, COMMAND_QOS),
-    "dm/surface": (JointState, STREAM_QOS),
-    "dm/saturation": (JointState, STREAM_QOS),
-    "camera/image": (Image, STREAM_QOS),
-    "bench/reset": (UInt32, COMMAND_QOS),
-    "bench/episode": (JointState, LATCHED_QOS),
-    "wfsc/science": (Image, LATCHED_QOS),
-    "wfsc/estimate": (Image, LATCHED_QOS),
-    "wfsc/valid": (Image, LATCHED_QOS),
-    "wfsc/conditioning": (Image, LATCHED_QOS),
-    "wfsc/step": (JointState, LATCHED_QOS),
-    "efc/proposal": (JointState, LATCHED_QOS),
+class Topic(NamedTuple):
+    """One row of the topic table: message type, publisher QoS, the nodes that publish it
+    (``run_loop``: the orchestrator, :class:`darkhole_ros.experiments.ros_client.LoopClient`)."""
+
+    type: type
+    qos: QoSProfile
+    publishers: tuple[str, ...]
+
+
+_WFSC = ("pwp_estimator",)
+# The one table of topics (msg_docs/README.md describes it; test_contract_docs checks the two
+# agree); relative names so that a namespace or remapping moves them all.
+TOPICS: dict[str, Topic] = {
+    "dm/correction": Topic(JointState, COMMAND_QOS, ("efc_controller", "rl_policy")),
+    "dm/probe": Topic(JointState, COMMAND_QOS, _WFSC),
+    "dm/surface": Topic(JointState, STREAM_QOS, ("bench_sim",)),
+    "dm/saturation": Topic(JointState, STREAM_QOS, ("bench_sim",)),
+    "camera/image": Topic(Image, STREAM_QOS, ("bench_sim",)),
+    "bench/reset": Topic(UInt32, COMMAND_QOS, ("run_loop",)),
+    "bench/episode": Topic(JointState, LATCHED_QOS, ("bench_sim",)),
+    "wfsc/science": Topic(Image, LATCHED_QOS, _WFSC),
+    "wfsc/estimate": Topic(Image, LATCHED_QOS, _WFSC),
+    "wfsc/valid": Topic(Image, LATCHED_QOS, _WFSC),
+    "wfsc/conditioning": Topic(Image, LATCHED_QOS, _WFSC),
+    "wfsc/step": Topic(JointState, LATCHED_QOS, _WFSC),
+    "efc/proposal": Topic(JointState, LATCHED_QOS, ("efc_controller",)),
 }
 
 # Images whose infinite values carry meaning (the condition number outside the dark hole).
