@@ -38,5 +38,11 @@ setup(
         f"darkhole-evaluate = {PACKAGE}.experiments.cli:evaluate_main",
         f"darkhole-train = {PACKAGE}.rl.pipeline:train_main",
         f"darkhole-run-loop = {PACKAGE}.experiments.ros_run:run_loop_main",
+        f"darkhole-robustness = {PACKAGE}.experiments.robustness:robustness_main",
+        f"darkhole-coronagraph-sampling = {PACKAGE}.experiments.coronagraph_sampling:sampling_main",
+        f"darkhole-demo = {PACKAGE}.experiments.demo:demo_main",
+        f"darkhole-build-ensemble = {PACKAGE}.rl.assemble:build_ensemble_main",
+        *(f"darkhole-benchmark-{part} = {PACKAGE}.benchmarks.{part}:main"
+          for part in ("optics", "wfsc", "ros", "rl")),
     ]},
 )

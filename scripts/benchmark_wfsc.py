@@ -1,67 +1,10 @@
 #!/usr/bin/env python3
-"""Timing of PWP + EFC in one process: Jacobian build, one full step (5 images +
-estimate + command), a 5-step episode, with 1 and 2 BLAS threads. Prints, asserts nothing.
+"""Time PWP + EFC in one process: Jacobian, one step, one episode, 1 and 2 BLAS threads
+(darkhole_ros.benchmarks.wfsc)."""
 
-    python scripts/benchmark_wfsc.py
-"""
+import sys
 
-from __future__ import annotations
-
-import os
-import platform
-
-import numpy as np
-from threadpoolctl import threadpool_limits
-
-from darkhole_ros.optics import Bench, load_config
-from darkhole_ros.timing import wall_times
-from darkhole_ros.wfsc import EFC, PairwiseProbing, load_wfsc_config, run_episode
-from darkhole_ros.wfsc.jacobian import clear_jacobian_cache, model_field_jacobian
-
-
-def best_of(function, repeats: int) -> float:
-    """Median wall time of ``function()`` in milliseconds."""
-    return 1e3 * float(np.median(wall_times(function, repeats)))
-
-
-def one_step(bench: Bench, pwp: PairwiseProbing, efc: EFC, command: np.ndarray) -> np.ndarray:
-    bench.image(command)
-    probe_images = np.stack([bench.image(command + probe) for probe in pwp.probe_commands])
-    command = command + efc.correction(pwp.estimate(probe_images, command), command, 0)
-    bench.adapt_exposure(command)
-    return command
-
-
-def measure(bench_config, config) -> str:
-    """One line of figures at the current BLAS thread limit."""
-    model = Bench(bench_config)
-
-    def build_jacobian() -> None:
-        clear_jacobian_cache(model)
-        model_field_jacobian(model)
-
-    jacobian_ms = best_of(build_jacobian, 20)
-    setup_ms = best_of(lambda: (PairwiseProbing(model, config.pwp), EFC(model, config.efc)), 10)
-    pwp, efc = PairwiseProbing(model, config.pwp), EFC(model, config.efc)
-    bench = Bench(bench_config)
-    bench.reset(seed=0)
-    flat = np.zeros(bench.n_actuators)
-    step_ms = best_of(lambda: one_step(bench, pwp, efc, flat), 200)
-    seeds = iter(range(10**6))
-    episode_ms = best_of(lambda: run_episode(bench, "pwp", next(seeds), 5, config, pwp=pwp, efc=efc), 100)
-    return (f"Jacobian build {jacobian_ms:.1f} ms, PWP+EFC setup (Jacobian + SVD) {setup_ms:.1f} ms, "
-            f"one PWP+EFC step {step_ms:.2f} ms, 5-step episode (reset + 5 steps + final image "
-            f"+ true contrasts) {episode_ms:.2f} ms")
-
-
-def main() -> None:
-    bench_config, config = load_config(), load_wfsc_config()
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
-          f"precision {bench_config.precision}")
-    for threads in (1, 2):
-        with threadpool_limits(limits=threads, user_api="blas"):
-            print(f"{threads} BLAS thread(s): {measure(bench_config, config)}")
-
+from darkhole_ros.benchmarks.wfsc import main
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -1,18 +1,14 @@
 #!/usr/bin/env python3
-"""State figure of a ``run_loop.py`` run (``make demo``): ``DIR/state.png``.
+"""State figure of a ``run_loop`` run (``make demo``): ``DIR/state.png``::
 
     .venv/bin/python scripts/demo.py --out results/demo
+
+The logic is :mod:`darkhole_ros.experiments.demo` (``darkhole-demo``).
 """
 
-from pathlib import Path
+import sys
 
-from darkhole_ros.commandline import OneLineParser
-from darkhole_ros.experiments.demo import demo_figure
+from darkhole_ros.experiments.demo import demo_main
 
 if __name__ == "__main__":
-    parser = OneLineParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=Path("results/demo"), help="run_loop.py output folder")
-    try:
-        print(demo_figure(parser.parse_args().out))
-    except ValueError as error:
-        parser.error(str(error))
+    sys.exit(demo_main())

@@ -16,7 +16,7 @@ import numpy as np
 from darkhole_ros.optics import Bench, BenchConfig
 from darkhole_ros.wfsc import WfscConfig, run_episode
 
-__all__ = ["SamplingRow", "sampling_study", "format_sampling_table", "physical_floors"]
+__all__ = ["SamplingRow", "sampling_study", "format_sampling_table", "physical_floors", "sampling_main"]
 
 STATES = ("aberrated", "corrected")
 
@@ -119,3 +119,31 @@ def physical_floors(config: BenchConfig, samplings: list[float], lyot_ratios: li
             cells.append(f"{bench.noiseless_contrast(np.zeros(bench.n_actuators)):.2g}")
         lines.append(f"| {ratio:.0%} of pupil | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def sampling_main(argv: list[str] | None = None) -> int:
+    """``darkhole-coronagraph-sampling`` / ``scripts/coronagraph_sampling.py``: the README's tables."""
+    from darkhole_ros.commandline import OneLineParser
+    from darkhole_ros.optics import load_config
+
+    parser = OneLineParser(prog="darkhole-coronagraph-sampling",
+                           description="Convergence of the FQPM focal-plane sampling (issue 9)")
+    parser.add_argument("--bench-config", help="default: the shipped config/bench.yaml")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    parser.add_argument("--samplings", type=float, nargs="+", default=[2.0, 4.0, 8.0, 16.0, 32.0, 64.0])
+    parser.add_argument("--radii", type=float, nargs="+", default=[10.0, 20.0, 30.0, 40.0])
+    args = parser.parse_args(argv)
+    if min(args.seeds) < 0:
+        parser.error(f"--seeds: must be >= 0, got {min(args.seeds)}")
+    try:
+        config = load_config(args.bench_config)
+        rows = sampling_study(config, args.samplings, args.radii, args.seeds)
+    except ValueError as error:  # a sampling or radius the bench refuses, a bad file
+        parser.error(str(error))
+    coronagraph = config.coronagraph
+    print(f"model {coronagraph.model}, worst of seeds {args.seeds}, against 128 points per lambda/D "
+          f"over 40 lambda/D (double precision)")
+    print(format_sampling_table(rows, (coronagraph.fqpm_sampling, coronagraph.fqpm_field_radius)))
+    print("\nphysical model's floor (flat, unaberrated bench; dark-hole mean):")
+    print(physical_floors(config, [4.0, 8.0, 16.0, 32.0], [1.0, 0.96]))
+    return 0

@@ -12,7 +12,7 @@ from darkhole_ros.wfsc import load_wfsc_config, run_episode
 from .figures import plot_state
 from .outputs import read_results
 
-__all__ = ["demo_figure"]
+__all__ = ["demo_figure", "demo_main"]
 
 
 def demo_figure(run_dir: Path) -> str:
@@ -34,3 +34,16 @@ def demo_figure(run_dir: Path) -> str:
     plot_state(bench, record, path)
     return (f"seed {seed}: dark-hole contrast {record.contrast[0]:.2e} -> {record.contrast[-1]:.2e} in "
             f"{steps} steps (in process; largest difference to the ROS run {difference:.1e}); figure {path}")
+
+
+def demo_main(argv: list[str] | None = None) -> int:
+    """``darkhole-demo`` / ``scripts/demo.py``: the state figure of a ``run_loop`` folder."""
+    from darkhole_ros.commandline import OneLineParser
+
+    parser = OneLineParser(prog="darkhole-demo", description="State figure of a run_loop run: DIR/state.png")
+    parser.add_argument("--out", type=Path, default=Path("results/demo"), help="run_loop output folder")
+    try:
+        print(demo_figure(parser.parse_args(argv).out))
+    except ValueError as error:
+        parser.error(str(error))
+    return 0

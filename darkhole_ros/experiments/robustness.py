@@ -25,7 +25,7 @@ from darkhole_ros.wfsc.calibration import calibration_exposures, measure_jacobia
 from .figures import _pyplot, _save
 
 __all__ = ["PERTURBATIONS", "BASELINES", "RobustnessRow", "robustness_study", "format_robustness_table",
-           "plot_robustness"]
+           "plot_robustness", "robustness_main"]
 
 # name -> (unit of the level, dotted truth fields set from a level)
 PERTURBATIONS: dict[str, tuple[str, Callable[[float, Bench], dict]]] = {
@@ -123,3 +123,42 @@ def plot_robustness(rows: Sequence[RobustnessRow], path: Path, seeds: int) -> No
     axes.legend(fontsize=8)
     figure.tight_layout()
     _save(figure, path, 100)
+
+
+def robustness_main(argv: list[str] | None = None) -> int:
+    """``darkhole-robustness`` / ``scripts/robustness.py``: table and figure of one perturbation."""
+    from darkhole_ros.commandline import OneLineParser
+    from darkhole_ros.optics import load_config
+    from darkhole_ros.wfsc import load_wfsc_config
+
+    from .figures import FIGURE_SUFFIXES
+    from .outputs import check_output_file
+
+    parser = OneLineParser(prog="darkhole-robustness",
+                           description="PWP+EFC baselines on a bench that is not its model (issue 13)")
+    parser.add_argument("--perturbation", choices=sorted(PERTURBATIONS), required=True)
+    parser.add_argument("--levels", type=float, nargs="+", required=True)
+    parser.add_argument("--seeds", type=int, default=12, help="seeds 0..N-1")
+    parser.add_argument("--steps", type=int, default=5)
+    parser.add_argument("--baselines", nargs="+", choices=BASELINES, default=list(BASELINES))
+    parser.add_argument("--bench-config", type=Path)
+    parser.add_argument("--table", type=Path, help="markdown table (.md)")
+    parser.add_argument("--plot", type=Path, help="figure (.png/.pdf/.svg)")
+    args = parser.parse_args(argv)
+    try:
+        if args.seeds < 1 or args.steps < 1:
+            raise ValueError("--seeds and --steps: must be >= 1")
+        check_output_file(args.table, "--table", (".md",))
+        check_output_file(args.plot, "--plot", FIGURE_SUFFIXES)
+        rows = robustness_study(load_config(args.bench_config), load_wfsc_config(), args.perturbation,
+                                args.levels, range(args.seeds), args.steps, args.baselines)
+    except ValueError as error:
+        parser.error(str(error))
+    table = format_robustness_table(rows, args.seeds)
+    print(table)
+    if args.table is not None:
+        args.table.parent.mkdir(parents=True, exist_ok=True)
+        args.table.write_text(table + "\n")
+    if args.plot is not None:
+        plot_robustness(rows, args.plot, args.seeds)
+    return 0

@@ -1,0 +1,1 @@
+"""Benchmarks: side-by-side timings printed by ``make benchmark`` (they assert nothing)."""
