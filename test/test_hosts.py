@@ -1,6 +1,7 @@
 """Hosts as network namespaces (issue 14): discovery across them by multicast on the subnet
 and by unicast to named peers, a pulled link, and nothing left behind."""
 
+import json
 import os
 import subprocess
 import sys
@@ -100,8 +101,6 @@ def bag_counts(out) -> dict:
 
 
 def test_the_loop_across_two_hosts_equals_the_in_process_loop_and_loses_nothing(tmp_path):
-    import json
-
     import numpy as np
 
     from darkhole_ros.optics import Bench, load_config
@@ -124,3 +123,57 @@ def test_the_loop_across_two_hosts_equals_the_in_process_loop_and_loses_nothing(
     assert bag_counts(runs["bench,control"]) == bag_counts(runs["one"])
     listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, check=True).stdout
     assert PREFIX not in listed
+
+
+def run_across(hosts: VirtualHosts, out, domain_id: int, *arguments: str) -> subprocess.Popen:
+    """``run_loop`` on the ``control`` host with bench_sim on ``bench`` (what ``--hosts`` does)."""
+    from darkhole_ros.experiments.processes import HOSTS_ENV
+
+    layout = {"discovery": "SUBNET", "prefixes": {"bench_sim": hosts.exec_prefix("bench")}}
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET", **{HOSTS_ENV: json.dumps(layout)})
+    command = [*hosts.exec_prefix("control"), sys.executable, "-m", "darkhole_ros.experiments.ros_run",
+               "--out", str(out), "--domain-id", str(domain_id), *arguments]
+    return subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def test_a_link_down_for_seconds_mid_run_delays_but_changes_nothing(tmp_path):
+    import time
+
+    import numpy as np
+
+    from darkhole_ros.optics import Bench, load_config
+    from darkhole_ros.wfsc import load_wfsc_config, run_episode
+
+    with VirtualHosts(["bench", "control"]) as hosts:
+        process = run_across(hosts, tmp_path / "out", domain(25), "--episodes", "4", "--seed-start", "2",
+                             "--steps", "30", "--timeout", "60")
+        lines = []
+        for line in process.stdout:
+            lines.append(line)
+            if line.startswith("seed 2:"):  # the first episode is done: pull the cable for 3 s
+                hosts.link("bench", up=False)
+                time.sleep(3.0)
+                hosts.link("bench", up=True)
+                break
+        output = "".join(lines) + process.communicate(timeout=180)[0]
+    assert process.returncode == 0, output
+    results = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert results["seeds"] == [2, 3, 4, 5]
+    for seed, contrast in zip(results["seeds"], results["contrast"], strict=True):
+        reference = run_episode(Bench(load_config()), "pwp", seed, 30, load_wfsc_config()).contrast
+        np.testing.assert_allclose(contrast, reference, rtol=1e-6)  # no state twice, none out of order
+
+
+def test_a_link_down_longer_than_the_timeout_ends_the_run_with_one_line(tmp_path):
+    with VirtualHosts(["bench", "control"]) as hosts:
+        process = run_across(hosts, tmp_path / "out", domain(26), "--episodes", "50", "--steps", "30",
+                             "--timeout", "4")
+        for line in process.stdout:
+            if line.startswith("seed 0:"):
+                hosts.link("bench", up=False)
+                break
+        output = process.communicate(timeout=120)[0]
+    assert process.returncode == 1, output
+    (error,) = [line for line in output.splitlines() if line.startswith("run_loop: aborted")]
+    assert "timed out" in error and "finished episode(s)" in error, error
+    assert json.loads((tmp_path / "out" / "results.json").read_text())["seeds"][0] == 0

@@ -10,6 +10,7 @@ from collections.abc import Callable, Iterable
 
 import rclpy
 from rclpy.client import Client
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
@@ -141,22 +142,27 @@ class LoopClient(Node):
         """Reset the bench with ``seed`` and return the dark-hole contrast of steps 0..steps.
 
         A reset whose step-0 record does not come back within ``RESET_RETRY`` s is sent
-        again: right after start-up the bench may not yet be matched with the estimator's
-        image subscription (discovery is per endpoint), and that exposure is then lost. No
-        correction can be in flight before step 0 is published, so the retry is harmless.
+        again once the bench has acknowledged it: right after start-up the bench may not yet
+        be matched with the estimator's image subscription (discovery is per endpoint), and
+        that exposure is then lost. A reset not yet acknowledged (a link down) is only late:
+        the reliable writer delivers it when the link returns, and a second one would reset
+        the bench in the middle of the episode the first one started.
         """
         deadline = time.monotonic() + timeout
-        start = None
+        start, resend = None, True
         while start is None:
-            requested = self.get_clock().now().nanoseconds
-            self._reset.publish(UInt32(data=seed))
+            if resend:
+                requested = self.get_clock().now().nanoseconds
+                self._reset.publish(UInt32(data=seed))
             try:
                 self.wait_for(lambda since=requested: self._step_zero(seed, since) is not None,
                               min(RESET_RETRY, deadline - time.monotonic()), f"step 0 of seed {seed}")
             except TimeoutError:
                 if time.monotonic() > deadline:
                     raise
-                self.get_logger().warning(f"no step-0 record for seed {seed}: resetting again")
+                resend = self._reset.wait_for_all_acked(Duration(seconds=0))
+                self.get_logger().warning(f"no step-0 record for seed {seed}: " + (
+                    "resetting again" if resend else "the reset is not delivered yet, waiting"))
             start = self._step_zero(seed, requested)
         self.wait_for(lambda: len(self._episode_records(start)) > steps, deadline - time.monotonic(),
                       f"{steps + 1} step records of seed {seed}")
