@@ -46,3 +46,8 @@
         #                         # a ROS 2 parameter file cannot hold an empty list)
         drift_rms: 0.0            # [rad] aberration added after each correction step
         randomise: false          # per episode: shift, rotation, magnification, coupling x U(-1, 1)
+        coronagraph: ''           # the true coronagraph model (fqpm | ideal | physical); '' = the model's
+        fqpm_phase_error: 0.0     # [rad] error of the true mask's pi phase step
+        read_noise: 0.0           # [e- rms per pixel per exposure] (needs a finite noise.snr)
+        dark_current: 0.0         # [e- per pixel per exposure], dark-subtracted (its noise remains)
+        jitter_rms: 0.0           # [lambda/D rms per axis] tip-tilt of each exposure

@@ -186,3 +186,39 @@ def test_the_robustness_study_compares_the_baselines_on_the_same_perturbed_bench
     assert "| 0.1 | calibrated | 0 |" in format_robustness_table(rows, 2)
     with pytest.raises(ValueError, match="perturbation"):
         robustness_study(BenchConfig(), WfscConfig(), "vibration", [0.1], seeds=[0])
+
+
+def test_a_phase_step_error_leaks_light_the_model_does_not_know_of():
+    # the physical mask with a 0.1 rad error on its pi step passes (0.05)^2 of the flat field
+    flat = np.zeros(62)
+    nominal = truth_bench(coronagraph="physical")
+    leaking = truth_bench(coronagraph="physical", fqpm_phase_error=0.1)
+    floor = nominal.noiseless_contrast(flat)
+    assert leaking.noiseless_contrast(flat) > 10 * floor
+    assert synthetic_model(leaking.config).noiseless_contrast(flat) == 0.0  # the model is fqpm: dark
+
+
+def test_read_noise_and_dark_current_add_their_electrons_in_contrast_units():
+    bench = Bench(BenchConfig().replace(**{"noise.snr": 30.0, "truth.read_noise": 5.0}))
+    bench.reset(seed=0)
+    photons = bench.photons_per_contrast
+    clean = Bench(BenchConfig().replace(**{"noise.snr": 30.0}))
+    clean.reset(seed=0)
+    flat = np.zeros(62)
+    difference = bench.image(flat).astype(np.float64) - clean.image(flat)  # same photon noise draw
+    assert np.std(difference) * photons == pytest.approx(5.0, rel=0.05)
+    with pytest.raises(ValueError, match=r"bench\.truth\.read_noise: detector noise needs a finite"):
+        BenchConfig().replace(**{"truth.dark_current": 1.0})
+
+
+def test_jitter_moves_each_exposure_and_repeats_for_a_seed():
+    bench = truth_bench(jitter_rms=0.05)
+    images = []
+    for _ in range(2):
+        bench.reset(seed=3)
+        images.append([bench.image(np.zeros(62)) for _ in range(2)])
+    np.testing.assert_array_equal(images[0][0], images[1][0])
+    assert not np.array_equal(images[0][0], images[0][1])
+    steady = truth_bench()
+    steady.reset(seed=3)
+    assert not np.allclose(images[0][0], steady.image(np.zeros(62)))

@@ -35,6 +35,8 @@ PERTURBATIONS: dict[str, tuple[str, Callable[[float, Bench], dict]]] = {
     "gain": ("rms relative gain error", lambda level, b: {"truth.gain_rms": level}),
     "coupling": ("true coupling", lambda level, b: {"truth.dm_coupling": level}),
     "drift": ("rad rms per step", lambda level, b: {"truth.drift_rms": level}),
+    "phase_step": ("rad error of the FQPM's pi step", lambda level, b: {"truth.fqpm_phase_error": level}),
+    "jitter": ("lambda/D rms tip-tilt per exposure", lambda level, b: {"truth.jitter_rms": level}),
 }
 BASELINES = ("nominal", "calibrated", "measured")
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 
 import numpy as np
@@ -13,7 +14,7 @@ from .coronagraph import make_coronagraph
 from .dm import DeformableMirror
 from .geometry import centred_axis, circular_aperture, dark_hole_mask, mft_matrix
 from .noise import PhotonNoise
-from .truth import DRIFT_STREAM, draw_truth, true_influence_functions
+from .truth import DETECTOR_STREAM, DRIFT_STREAM, JITTER_STREAM, draw_truth, true_influence_functions
 
 __all__ = ["Bench"]
 
@@ -54,8 +55,12 @@ class Bench:
         self.lyot_stop = circular_aperture(n, n * config.pupil.lyot_stop_ratio)
         self.dm = DeformableMirror(config.dm, n, self.pupil)
         self.n_actuators = self.dm.n_actuators
-        self._coronagraph = make_coronagraph(config.coronagraph, self.pupil, self.lyot_stop, n,
-                                             self._complex)
+        truth = config.truth
+        coronagraph = config.coronagraph
+        if truth.coronagraph:  # the bench's own coronagraph, not the model's
+            coronagraph = dataclasses.replace(coronagraph, model=truth.coronagraph)
+        self._coronagraph = make_coronagraph(coronagraph, self.pupil, self.lyot_stop, n, self._complex,
+                                             truth.fqpm_phase_error)
         detector = config.detector
         focal = centred_axis(detector.size_px, detector.sampling)
         # Normalise so that the unmasked, Lyot-stopped pupil gives a field of 1 on axis.
@@ -74,7 +79,7 @@ class Bench:
         self._set_entrance_phase(np.zeros((n, n)))
         self._noise = PhotonNoise(config.noise.snr)
         self._noise_rng = np.random.default_rng()
-        self._drift_rng = np.random.default_rng()
+        self._drift_rng = self._detector_rng = self._jitter_rng = np.random.default_rng()
         self._true_phase: np.ndarray | None = None  # (n_act, n*n) true DM phase per metre
         self._draw_truth(seed=None)
 
@@ -122,7 +127,9 @@ class Bench:
     def _draw_truth(self, seed: int | None) -> None:
         """This episode's true DM (when ``truth`` moves it) and drift stream."""
         truth = self.config.truth
-        self._drift_rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(DRIFT_STREAM,)))
+        self._drift_rng, self._detector_rng, self._jitter_rng = (
+            np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(stream,)))
+            for stream in (DRIFT_STREAM, DETECTOR_STREAM, JITTER_STREAM))
         if not truth.moves_the_dm:
             return
         self.truth_draw = draw_truth(truth, self.config.dm.coupling, self.n_actuators, seed)
@@ -288,13 +295,38 @@ class Bench:
         Frames are float32, the camera's format (``32FC1`` on ROS), so an image carried
         over a topic is bit-identical to the one the in-process loop uses.
         """
-        intensity = np.abs(self.field(command)).astype(np.float64) ** 2
-        return self._noise.apply(intensity, self._noise_rng).astype(np.float32)
+        if self.config.truth.jitter_rms > 0.0:
+            field = self._propagate(self._pupil_field(self.check_command(command),
+                                                      self._entrance_phase + self._jitter()))
+        else:
+            field = self.field(command)
+        return self._detect(np.abs(field).astype(np.float64) ** 2)
 
     def images(self, commands: np.ndarray, entrance_phases: np.ndarray | None = None) -> np.ndarray:
         """Batched :meth:`image` (noise drawn independently for each frame)."""
-        intensity = np.abs(self.fields(commands, entrance_phases)).astype(np.float64) ** 2
-        return self._noise.apply(intensity, self._noise_rng).astype(np.float32)
+        if self.config.truth.jitter_rms > 0.0:
+            base = self._entrance_phase if entrance_phases is None else np.asarray(entrance_phases)
+            entrance_phases = base + np.stack([self._jitter() for _ in range(len(commands))])
+        return self._detect(np.abs(self.fields(commands, entrance_phases)).astype(np.float64) ** 2)
+
+    def _detect(self, intensity: np.ndarray) -> np.ndarray:
+        """Photon noise, then the true detector's read noise and dark-current noise [contrast]."""
+        image = self._noise.apply(intensity, self._noise_rng)
+        truth = self.config.truth
+        if truth.read_noise or truth.dark_current:
+            rng = self._detector_rng
+            electrons = rng.normal(0.0, truth.read_noise, image.shape) if truth.read_noise else 0.0
+            if truth.dark_current:  # dark-subtracted: its Poisson noise remains
+                electrons = electrons + rng.poisson(truth.dark_current, image.shape) - truth.dark_current
+            image = image + electrons / self._noise.photons_per_contrast
+        return image.astype(np.float32)
+
+    def _jitter(self) -> np.ndarray:
+        """Tip-tilt phase of one exposure: ``truth.jitter_rms`` lambda/D rms per axis [rad]."""
+        tilt = self._jitter_rng.normal(0.0, self.config.truth.jitter_rms, 2)
+        n = self.pupil.shape[0]
+        axis = (np.arange(n) - (n - 1) / 2) / self.config.pupil.diameter_px  # [D]
+        return 2 * np.pi * (tilt[0] * axis[None, :] + tilt[1] * axis[:, None])
 
     def contrast(self, image: np.ndarray) -> float | np.ndarray:
         """Dark-hole mean of an image ``(m, m)`` or of a stack ``(..., m, m)``."""

@@ -246,6 +246,18 @@ class TruthConfig:
     randomise : bool
         Domain randomisation: at each reset the shift, rotation, magnification error and
         coupling error are each multiplied by a factor drawn uniformly in [-1, 1].
+    coronagraph : str
+        The true coronagraph model (``fqpm``, ``ideal``, ``physical``); empty: the model's.
+    fqpm_phase_error : float
+        Error of the true mask's pi phase step [rad] (``fqpm``, ``physical``).
+    read_noise : float
+        Detector read noise [photo-electrons rms per pixel per exposure]; needs a finite
+        ``noise.snr`` (the photon budget that converts electrons to contrast).
+    dark_current : float
+        Dark signal [photo-electrons per pixel per exposure], dark-subtracted: it adds its
+        Poisson noise; needs a finite ``noise.snr``.
+    jitter_rms : float
+        Tip-tilt of each exposure [lambda/D rms per axis], drawn per image.
 
     Every draw comes from the reset seed (its own streams, so the aberration and the
     photon noise of a seed do not change): the same seed gives the same perturbed bench
@@ -260,6 +272,11 @@ class TruthConfig:
     dead_actuators: tuple[int, ...] = ()
     drift_rms: float = 0.0
     randomise: bool = False
+    coronagraph: str = ""
+    fqpm_phase_error: float = 0.0
+    read_noise: float = 0.0
+    dark_current: float = 0.0
+    jitter_rms: float = 0.0
 
     @property
     def moves_the_dm(self) -> bool:
@@ -282,6 +299,13 @@ class TruthConfig:
                  self.dead_actuators)
         require(0.0 <= self.drift_rms < math.inf, f"{prefix}.drift_rms", "must be finite and >= 0 [rad]",
                  self.drift_rms)
+        require(self.coronagraph in ("", *CORONAGRAPH_MODELS), f"{prefix}.coronagraph",
+                 f"must be empty (the model's) or one of {CORONAGRAPH_MODELS}", self.coronagraph)
+        require(abs(self.fqpm_phase_error) < math.pi, f"{prefix}.fqpm_phase_error",
+                 "must be in (-pi, pi) [rad]", self.fqpm_phase_error)
+        for name in ("read_noise", "dark_current", "jitter_rms"):
+            value = getattr(self, name)
+            require(0.0 <= value < math.inf, f"{prefix}.{name}", "must be finite and >= 0", value)
 
 
 PRECISIONS = ("single", "double")
@@ -326,6 +350,9 @@ class BenchConfig:
         require(self.dark_hole.outer_radius <= half_field, f"{prefix}.dark_hole.outer_radius",
                  f"must be <= {half_field:g} lambda/D, half the detector's field of view",
                  self.dark_hole.outer_radius)
+        require(math.isfinite(self.noise.snr) or not (self.truth.read_noise or self.truth.dark_current),
+                 f"{prefix}.truth.read_noise", "detector noise needs a finite noise.snr (the photon budget)",
+                 (self.truth.read_noise, self.truth.dark_current))
         band = self.pupil.diameter_px / 2
         require(self.coronagraph.fqpm_field_radius <= band, f"{prefix}.coronagraph.fqpm_field_radius",
                  f"must be <= {band:g} lambda/D, the band of a {self.pupil.diameter_px}-px pupil",

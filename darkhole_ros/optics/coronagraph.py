@@ -56,7 +56,7 @@ class PhysicalFQPM:
     """
 
     def __init__(self, config: CoronagraphConfig, n_pupil: int, pupil_diameter_px: float,
-                 lyot_stop: np.ndarray, dtype: np.dtype) -> None:
+                 lyot_stop: np.ndarray, dtype: np.dtype, phase_error: float = 0.0) -> None:
         n_focal = 2 * int(round(config.fqpm_field_radius * config.fqpm_sampling))
         u = centred_axis(n_focal, config.fqpm_sampling)
         x = centred_axis(n_pupil, pupil_diameter_px)
@@ -65,17 +65,26 @@ class PhysicalFQPM:
         self.transfer = (step * forward.conj().T @ (np.sign(u)[:, None] * forward)).astype(dtype)
         self._transfer_t = np.ascontiguousarray(self.transfer.T)
         self.lyot_stop = lyot_stop.astype(dtype)
+        # A phase step of pi + e: the mask is 1 and -exp(i e), i.e. a + b sign(u) sign(v) with
+        # a = (1 - exp(i e)) / 2 passing the field unmasked (the full-band identity).
+        leak = -np.exp(1j * phase_error)
+        self._unmasked, self._masked = (1 + leak) / 2, (1 - leak) / 2
 
     def lyot_field(self, field: np.ndarray) -> np.ndarray:
         """Lyot-plane field of pupil fields ``(..., n, n)``."""
+        if self._unmasked != 0:
+            return self.lyot_stop * (self._unmasked * field + self._masked * self._round_trip(field))
+        return self.lyot_stop * self._round_trip(field)
+
+    def _round_trip(self, field: np.ndarray) -> np.ndarray:
         if field.ndim == 2:
-            return self.lyot_stop * (self.transfer @ field @ self._transfer_t)
+            return self.transfer @ field @ self._transfer_t
         # A stack: each product as one large GEMM (K F_b = (F_b^T K^T)^T), which threads
         # better than a loop of small ones (1.1-1.15x faster end to end on 2 threads).
         n = field.shape[-1]
         right = (field.reshape(-1, n) @ self._transfer_t).reshape(field.shape)
         left = (np.swapaxes(right, -1, -2).reshape(-1, n) @ self._transfer_t).reshape(field.shape)
-        return self.lyot_stop * np.swapaxes(left, -1, -2)
+        return np.swapaxes(left, -1, -2)
 
 
 class SubtractedFQPM:
@@ -92,9 +101,9 @@ class SubtractedFQPM:
     """
 
     def __init__(self, config: CoronagraphConfig, pupil: np.ndarray, lyot_stop: np.ndarray,
-                 pupil_diameter_px: float, dtype: np.dtype) -> None:
+                 pupil_diameter_px: float, dtype: np.dtype, phase_error: float = 0.0) -> None:
         self.subtraction = IdealCoronagraph(pupil, np.ones_like(pupil), dtype)
-        self.fqpm = PhysicalFQPM(config, pupil.shape[0], pupil_diameter_px, lyot_stop, dtype)
+        self.fqpm = PhysicalFQPM(config, pupil.shape[0], pupil_diameter_px, lyot_stop, dtype, phase_error)
 
     def lyot_field(self, field: np.ndarray) -> np.ndarray:
         """Lyot-plane field of pupil fields ``(..., n, n)``."""
@@ -105,12 +114,13 @@ Coronagraph = IdealCoronagraph | PhysicalFQPM | SubtractedFQPM
 
 
 def make_coronagraph(config: CoronagraphConfig, pupil: np.ndarray, lyot_stop: np.ndarray,
-                     pupil_diameter_px: float, dtype: np.dtype) -> Coronagraph:
-    """Build the coronagraph model named by ``config.model``."""
+                     pupil_diameter_px: float, dtype: np.dtype, phase_error: float = 0.0) -> Coronagraph:
+    """Build the coronagraph model named by ``config.model`` (its mask's pi step off by
+    ``phase_error`` rad: a true bench's, ``bench.truth.fqpm_phase_error``)."""
     if config.model == "fqpm":
-        return SubtractedFQPM(config, pupil, lyot_stop, pupil_diameter_px, dtype)
+        return SubtractedFQPM(config, pupil, lyot_stop, pupil_diameter_px, dtype, phase_error)
     if config.model == "ideal":
         return IdealCoronagraph(pupil, lyot_stop, dtype)
     if config.model == "physical":
-        return PhysicalFQPM(config, pupil.shape[0], pupil_diameter_px, lyot_stop, dtype)
+        return PhysicalFQPM(config, pupil.shape[0], pupil_diameter_px, lyot_stop, dtype, phase_error)
     raise ValueError(f"bench.coronagraph.model: unknown coronagraph {config.model!r}")

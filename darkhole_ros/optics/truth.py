@@ -14,11 +14,12 @@ from .config import TruthConfig
 from .dm import DeformableMirror, _gaussian
 from .geometry import centred_axis
 
-__all__ = ["TruthDraw", "draw_truth", "true_influence_functions", "TRUTH_STREAM", "DRIFT_STREAM"]
+__all__ = ["TruthDraw", "draw_truth", "true_influence_functions", "TRUTH_STREAM", "DRIFT_STREAM",
+           "DETECTOR_STREAM", "JITTER_STREAM"]
 
 # SeedSequence spawn keys of the truth's random streams: a seed's aberration and photon
 # noise are drawn from other streams and stay those of the unperturbed bench.
-TRUTH_STREAM, DRIFT_STREAM = 13, 14
+TRUTH_STREAM, DRIFT_STREAM, DETECTOR_STREAM, JITTER_STREAM = 13, 14, 15, 16
 
 
 @dataclasses.dataclass(frozen=True)
