@@ -9,27 +9,29 @@ import numpy as np
 from darkhole_ros.optics import Bench
 from darkhole_ros.wfsc import EpisodeRecord
 
-__all__ = ["plot_comparison", "plot_state", "residual_phase", "FIGURE_SUFFIXES"]
+__all__ = ["plot_comparison", "plot_state", "residual_phase", "pyplot", "save_figure", "FIGURE_SUFFIXES"]
 
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
 
 
-def _pyplot():
+def pyplot():
+    """matplotlib.pyplot on the non-interactive Agg backend (figures go to files)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     return plt
 
 
-def _save(figure, path: Path, dpi: int) -> None:
+def save_figure(figure, path: Path, dpi: int) -> None:
+    """Write ``figure`` to ``path`` (folders made) and close it."""
     path.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path, dpi=dpi)
-    _pyplot().close(figure)
+    pyplot().close(figure)
 
 
 def plot_comparison(results: list[dict], path: Path) -> None:
     """The paper's comparison figure: median per step, bars from the 25 to the 75 % quantile."""
-    plt = _pyplot()
+    plt = pyplot()
     figure, axes = plt.subplots(figsize=(6, 4))
     width = 0.5 / max(len(results), 1)
     for index, result in enumerate(results):
@@ -46,7 +48,7 @@ def plot_comparison(results: list[dict], path: Path) -> None:
     axes.grid(True, which="major", alpha=0.3)
     axes.legend(fontsize=8)
     figure.tight_layout()
-    _save(figure, path, 100)
+    save_figure(figure, path, 100)
 
 
 def residual_phase(bench: Bench, record: EpisodeRecord) -> np.ndarray:
@@ -74,7 +76,7 @@ def plot_state(bench: Bench, record: EpisodeRecord, path: Path) -> None:
     (g, h) real and imaginary parts of the final field estimate, in lambda/D with the dark
     hole outlined.
     """
-    plt = _pyplot()
+    plt = pyplot()
     from matplotlib.colors import LogNorm
 
     final = record.final_estimate if record.final_estimate is not None else record.estimates[-1]
@@ -117,4 +119,4 @@ def plot_state(bench: Bench, record: EpisodeRecord, path: Path) -> None:
                     f"{bench.config.coronagraph.model} coronagraph: dark-hole contrast "
                     f"{record.contrast[0]:.2e} -> {record.contrast[-1]:.2e}", fontsize=10)
     figure.tight_layout()
-    _save(figure, path, 90)
+    save_figure(figure, path, 90)

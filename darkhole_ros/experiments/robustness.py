@@ -22,7 +22,7 @@ from darkhole_ros.optics import Bench, BenchConfig
 from darkhole_ros.wfsc import EFC, PairwiseProbing, WfscConfig, run_episode, synthetic_model
 from darkhole_ros.wfsc.calibration import calibration_exposures, measure_jacobian
 
-from .figures import _pyplot, _save
+from .figures import pyplot, save_figure
 
 __all__ = ["PERTURBATIONS", "BASELINES", "RobustnessRow", "robustness_study", "format_robustness_table",
            "plot_robustness", "robustness_main"]
@@ -113,7 +113,7 @@ def format_robustness_table(rows: Sequence[RobustnessRow], seeds: int) -> str:
 
 def plot_robustness(rows: Sequence[RobustnessRow], path: Path, seeds: int) -> None:
     """Final contrast against perturbation level, one curve per baseline."""
-    plt = _pyplot()
+    plt = pyplot()
     figure, axes = plt.subplots(figsize=(6, 4))
     for baseline in dict.fromkeys(row.baseline for row in rows):
         chosen = [row for row in rows if row.baseline == baseline]
@@ -124,7 +124,7 @@ def plot_robustness(rows: Sequence[RobustnessRow], path: Path, seeds: int) -> No
     axes.grid(True, alpha=0.3)
     axes.legend(fontsize=8)
     figure.tight_layout()
-    _save(figure, path, 100)
+    save_figure(figure, path, 100)
 
 
 def robustness_main(argv: list[str] | None = None) -> int:

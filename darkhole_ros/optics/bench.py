@@ -81,6 +81,7 @@ class Bench:
         self._noise_rng = np.random.default_rng()
         self._drift_rng = self._detector_rng = self._jitter_rng = np.random.default_rng()
         self._true_phase: np.ndarray | None = None  # (n_act, n*n) true DM phase per metre
+        self.truth_draw = None  # this episode's true DM (TruthDraw) when the truth moves it
         self._draw_truth(seed=None)
 
     # ------------------------------------------------------------------ state
