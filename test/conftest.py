@@ -4,6 +4,7 @@ loopback-only discovery, nodes as subprocesses that never outlive the test."""
 from __future__ import annotations
 
 import os
+import shlex
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -118,3 +119,14 @@ def set_parameter(client, node: str, name: str, value):
     client.wait_for(future.done, 30, f"{node}: {name} := {value!r}")
     client.destroy_client(service)
     return future.result().results[0]
+
+
+def readme_commands(script: str) -> list[list[str]]:
+    """The README's command lines that run ``scripts/<script>``, continuation lines joined."""
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text().replace("\\\n", " ")
+    commands = []
+    prefix = f".venv/bin/python scripts/{script} "
+    for line in text.splitlines():
+        if line.strip().startswith(prefix):
+            commands.append(shlex.split(line.split("  #")[0])[2:])
+    return commands

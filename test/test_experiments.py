@@ -3,13 +3,12 @@ line with status 2 and nothing written, tables and figures."""
 
 import json
 import os
-import shlex
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import readme_commands
 
 from darkhole_ros.experiments.cli import evaluate_main
 from darkhole_ros.experiments.evaluation import evaluate
@@ -98,17 +97,6 @@ def test_compare_writes_a_table_naming_the_coronagraph_and_a_figure(tmp_path):
     assert rows[2].split(" | ")[1:4] == ["ideal", "inf", "median"]
     for figure in ("c.png", "state.png"):
         assert (tmp_path / figure).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-
-
-def readme_commands(script: str) -> list[list[str]]:
-    """The README's command lines that run ``scripts/<script>``, continuation lines joined."""
-    text = (Path(__file__).resolve().parents[1] / "README.md").read_text().replace("\\\n", " ")
-    commands = []
-    prefix = f".venv/bin/python scripts/{script} "
-    for line in text.splitlines():
-        if line.strip().startswith(prefix):
-            commands.append(shlex.split(line.split("  #")[0])[2:])
-    return commands
 
 
 def test_the_readme_evaluate_commands_run_as_written_with_small_counts(tmp_path):

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
-from conftest import ROOT, bags, domain, domain_processes, params_args
+from conftest import ROOT, bags, domain, domain_processes, params_args, readme_commands
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
@@ -304,3 +304,14 @@ def test_estimator_drops_bad_input_ignores_a_state_before_any_episode_and_report
     publishers["bench/episode"].publish(joint_state(start, ["seed"], [1]))
     state(start)
     client.wait_for(lambda: probes, 30, "the first probe of the episode")
+
+
+def test_the_readme_run_loop_commands_run_as_written_with_small_counts(tmp_path):
+    commands = readme_commands("run_loop.py")
+    assert len(commands) >= 2
+    for index, arguments in enumerate(commands):
+        arguments = [a.replace("results/", f"{tmp_path}/") for a in arguments]
+        arguments[arguments.index("--episodes") + 1] = "1"
+        process = run_loop(tmp_path / f"run{index}", domain(27), *arguments[:-2], "--steps", "1")
+        output, _ = process.communicate(timeout=180)
+        assert process.returncode == 0, (arguments, output)
