@@ -6,13 +6,13 @@ Prints figures for 1 and 2 BLAS threads side by side; asserts nothing. Run with
 
 from __future__ import annotations
 
-import argparse
 import os
 import platform
 
 import numpy as np
 from threadpoolctl import threadpool_info, threadpool_limits
 
+from darkhole_ros.commandline import OneLineParser
 from darkhole_ros.optics import Bench, load_config
 from darkhole_ros.optics.config import CORONAGRAPH_MODELS
 from darkhole_ros.timing import wall_times
@@ -38,7 +38,7 @@ def time_model(config, model: str, threads: int) -> dict[str, float]:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = OneLineParser(prog="darkhole-benchmark-optics", description=__doc__.splitlines()[0])
     parser.add_argument("--config", help="default: the shipped config/bench.yaml")
     parser.add_argument("--models", nargs="+", choices=CORONAGRAPH_MODELS, default=list(CORONAGRAPH_MODELS))
     parser.add_argument("--precision", choices=("single", "double"), default=None)

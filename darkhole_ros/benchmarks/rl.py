@@ -8,7 +8,6 @@ torch/BLAS threads. Prints, asserts nothing.
 
 from __future__ import annotations
 
-import argparse
 import os
 import platform
 from pathlib import Path
@@ -17,6 +16,7 @@ import numpy as np
 import torch
 from threadpoolctl import threadpool_limits
 
+from darkhole_ros.commandline import OneLineParser
 from darkhole_ros.rl import DarkHoleEnv, PolicyController
 from darkhole_ros.timing import wall_times
 
@@ -48,7 +48,7 @@ def measure(controller: PolicyController, repeats: int) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = OneLineParser(prog="darkhole-benchmark-rl", description=__doc__.splitlines()[0])
     parser.add_argument("--policy", type=Path, help="SB3 SAC zip (default: the shipped policy)")
     parser.add_argument("--repeats", type=int, default=400)
     args = parser.parse_args(argv)

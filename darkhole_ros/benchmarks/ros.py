@@ -10,7 +10,6 @@ orchestrator's own overhead is not counted.
 
 from __future__ import annotations
 
-import argparse
 import os
 import platform
 import tempfile
@@ -21,6 +20,7 @@ import numpy as np
 import rclpy
 from threadpoolctl import threadpool_info
 
+from darkhole_ros.commandline import OneLineParser
 from darkhole_ros.config_schema import shipped_config
 from darkhole_ros.experiments.processes import ProcessGroup, ros_environment
 from darkhole_ros.experiments.ros_client import LoopClient
@@ -62,8 +62,7 @@ def ros_step(steps: int, domain_id: int) -> float:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = OneLineParser(prog="darkhole-benchmark-ros", description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=40)
     parser.add_argument("--domain-id", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "0")))
     args = parser.parse_args()

@@ -13,6 +13,7 @@ Three PWP+EFC variants a lab would run on the same perturbed bench and seeds:
 from __future__ import annotations
 
 import dataclasses
+import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -69,8 +70,8 @@ def _episode(bench: Bench, baseline: str, seed: int, steps: int, config: WfscCon
 
 
 def robustness_study(config: BenchConfig, wfsc: WfscConfig, perturbation: str, levels: Sequence[float],
-                     seeds: Sequence[int], steps: int = 5,
-                     baselines: Sequence[str] = BASELINES) -> list[RobustnessRow]:
+                     seeds: Sequence[int], steps: int = 5, baselines: Sequence[str] = BASELINES,
+                     progress: bool = False) -> list[RobustnessRow]:
     """Each baseline's median contrast per step at each level of ``perturbation``.
 
     Raises
@@ -86,7 +87,11 @@ def robustness_study(config: BenchConfig, wfsc: WfscConfig, perturbation: str, l
     fields = PERTURBATIONS[perturbation][1]
     reference = Bench(config.nominal())
     rows = []
-    for level in levels:
+    iterator = levels
+    if progress:
+        from tqdm import tqdm
+        iterator = tqdm(levels, desc=perturbation, unit="level", file=sys.stderr)
+    for level in iterator:
         bench = Bench(config.replace(**fields(level, reference)))
         for baseline in baselines:
             contrast = np.array([_episode(bench, baseline, seed, steps, wfsc) for seed in seeds])
@@ -153,7 +158,7 @@ def robustness_main(argv: list[str] | None = None) -> int:
         check_output_file(args.table, "--table", (".md",))
         check_output_file(args.plot, "--plot", FIGURE_SUFFIXES)
         rows = robustness_study(load_config(args.bench_config), load_wfsc_config(), args.perturbation,
-                                args.levels, range(args.seeds), args.steps, args.baselines)
+                                args.levels, range(args.seeds), args.steps, args.baselines, progress=True)
     except ValueError as error:
         parser.error(str(error))
     table = format_robustness_table(rows, args.seeds)
