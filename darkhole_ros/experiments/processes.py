@@ -129,9 +129,17 @@ class ProcessGroup:
                 raise RuntimeError(f"{name} {how}: {lines[-1].strip()} (log: {process.log})")
 
     def stop(self) -> None:
-        """Stop every node in start order: start the recorder last and it records to the end."""
-        for process in self.processes.values():
-            process.stop()
+        """Stop the recorder first, then every other node in start order.
+
+        The recorder drains what it has received while every publisher still exists. One
+        CI run (of five) recorded the whole run but the last episode's ``bench/episode``
+        marker, with the bench stopped before the recorder; not reproduced in four runs
+        under load. Stopping the recorder first closes the window in which a publisher's
+        exit could race the recorder's drain.
+        """
+        recorders = [name for name in self.processes if name == "episode_recorder"]
+        for name in [*recorders, *(name for name in self.processes if name not in recorders)]:
+            self.processes[name].stop()
 
     def __enter__(self) -> ProcessGroup:
         return self
