@@ -82,29 +82,53 @@ def ros(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator:
         rclpy.shutdown()
 
 
+def call_service(client, service_type, name: str, request, what: str, already_done=None):
+    """Call ``name`` and return its response, asking again when no reply comes in 10 s.
+
+    A server that has just started can answer before it has matched the client's reply
+    reader: the reply is then lost although the request was served. ``already_done()``
+    (when given) tells whether a lost reply's request took effect; a request is otherwise
+    sent again (the tests' requests give the same answer twice).
+    """
+    service = client.create_client(service_type, name)
+    try:
+        client.wait_for(service.service_is_ready, 30, name)
+        for _ in range(3):
+            future = service.call_async(request)
+            try:
+                client.wait_for(future.done, 10, what)
+                return future.result()
+            except TimeoutError:
+                if already_done is not None and already_done():
+                    return None
+        raise TimeoutError(f"no reply to {what} after 3 requests")
+    finally:
+        client.destroy_client(service)
+
+
+# lifecycle transition -> the state it reaches
+_GOALS = {1: "inactive", 2: "unconfigured", 3: "active", 4: "inactive", 5: "finalized", 6: "finalized",
+          7: "finalized"}
+
+
 def change_state(client, node: str, transition: int) -> bool:
     """Ask ``node`` for a lifecycle transition through its ``change_state`` service."""
     from lifecycle_msgs.msg import Transition
     from lifecycle_msgs.srv import ChangeState
 
-    service = client.create_client(ChangeState, f"{node}/change_state")
-    client.wait_for(service.service_is_ready, 30, f"{node}/change_state")
-    future = service.call_async(ChangeState.Request(transition=Transition(id=transition)))
-    client.wait_for(future.done, 30, f"transition {transition} of {node}")
-    client.destroy_client(service)
-    return future.result().success
+    request = ChangeState.Request(transition=Transition(id=transition))
+    response = call_service(client, ChangeState, f"{node}/change_state", request,
+                            f"transition {transition} of {node}",
+                            lambda: lifecycle_state(client, node) == _GOALS.get(transition))
+    return True if response is None else response.success
 
 
 def lifecycle_state(client, node: str) -> str:
     """Label of the lifecycle state of ``node`` (``get_state`` service)."""
     from lifecycle_msgs.srv import GetState
 
-    service = client.create_client(GetState, f"{node}/get_state")
-    client.wait_for(service.service_is_ready, 30, f"{node}/get_state")
-    future = service.call_async(GetState.Request())
-    client.wait_for(future.done, 30, f"state of {node}")
-    client.destroy_client(service)
-    return future.result().current_state.label
+    return call_service(client, GetState, f"{node}/get_state", GetState.Request(),
+                        f"state of {node}").current_state.label
 
 
 def set_parameter(client, node: str, name: str, value):
@@ -112,13 +136,9 @@ def set_parameter(client, node: str, name: str, value):
     from rcl_interfaces.srv import SetParameters
     from rclpy.parameter import Parameter
 
-    service = client.create_client(SetParameters, f"{node}/set_parameters")
-    client.wait_for(service.service_is_ready, 30, f"{node}/set_parameters")
     request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
-    future = service.call_async(request)
-    client.wait_for(future.done, 30, f"{node}: {name} := {value!r}")
-    client.destroy_client(service)
-    return future.result().results[0]
+    return call_service(client, SetParameters, f"{node}/set_parameters", request,
+                        f"{node}: {name} := {value!r}").results[0]
 
 
 def readme_commands(script: str) -> list[list[str]]:
