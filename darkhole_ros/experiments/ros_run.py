@@ -58,8 +58,8 @@ def _parser() -> OneLineParser:
     return parser
 
 
-def _checked(args: argparse.Namespace) -> int:
-    """Validate ``args`` before any work; return the number of steps per episode."""
+def _checked(args: argparse.Namespace) -> tuple[int, BenchConfig]:
+    """Validate ``args`` before any work; return the steps per episode and the bench configuration."""
     check_episodes(args.episodes, args.seed_start, args.steps)
     if not 0 <= args.domain_id <= 232:
         raise ValueError(f"--domain-id: must be in [0, 232], got {args.domain_id}")
@@ -83,8 +83,7 @@ def _checked(args: argparse.Namespace) -> int:
                 raise
     if wfsc is None:
         raise ValueError("--params: no file holds a 'wfsc' section (PWP+EFC settings)")
-    args.bench_config = _bench_config(args.params)
-    return wfsc.steps if args.steps is None else args.steps
+    return (wfsc.steps if args.steps is None else args.steps), _bench_config(args.params)
 
 
 def _bench_config(params: list[Path]) -> BenchConfig:
@@ -134,7 +133,7 @@ class InterruptedRunError(RuntimeError):
         self.status = 128 + number
 
 
-def _run(args: argparse.Namespace, steps: int, finished: list[int]) -> dict:
+def _run(args: argparse.Namespace, steps: int, bench_config: BenchConfig, finished: list[int]) -> dict:
     """Start the nodes, run the episodes, return the results (nodes stopped on return).
 
     The seed of every finished episode is appended to ``finished`` as its results are
@@ -169,7 +168,7 @@ def _run(args: argparse.Namespace, steps: int, finished: list[int]) -> dict:
                 contrast.append(client.run_episode(seed, steps, args.timeout))
                 finished_seeds = seeds[:len(contrast)]
                 write_json(args.out / "results.json",
-                           loop_results(args.controller, finished_seeds, steps, contrast, args.bench_config))
+                           loop_results(args.controller, finished_seeds, steps, contrast, bench_config))
                 finished.append(seed)
                 values = " ".join(f"{c:.2e}" for c in contrast[-1])
                 print(f"seed {seed}: dark-hole contrast per step {values} "
@@ -177,7 +176,7 @@ def _run(args: argparse.Namespace, steps: int, finished: list[int]) -> dict:
         finally:
             client.destroy_node()
             rclpy.try_shutdown()
-    return loop_results(args.controller, seeds, steps, contrast, args.bench_config)
+    return loop_results(args.controller, seeds, steps, contrast, bench_config)
 
 
 def _terminate(number: int, frame: object) -> None:
@@ -221,7 +220,7 @@ def run_loop_main(argv: list[str] | None = None) -> int:
     if args.params is None:
         args.params = [shipped_config("bench.yaml"), shipped_config("wfsc.yaml")]
     try:
-        steps = _checked(args)
+        steps, bench_config = _checked(args)
         if args.hosts != "one":
             return _across_hosts(argv)
     except ValueError as error:
@@ -230,7 +229,7 @@ def run_loop_main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, _terminate)
     finished: list[int] = []
     try:
-        summary = _run(args, steps, finished)
+        summary = _run(args, steps, bench_config, finished)
     except (RuntimeError, TimeoutError) as error:
         kept = f"{len(finished)} finished episode(s) in {args.out / 'results.json'}" if finished else \
             "no episode finished"

@@ -14,6 +14,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt32
 
 from darkhole_ros.optics import Bench
+from darkhole_ros.optics.dm import clamp_to_stroke
 
 from .contract import TOPICS, actuator_names, array_to_image, joint_state, reader_qos
 from .params import bench_config, declare_section, declare_value, guard_parameters, section_names
@@ -72,7 +73,7 @@ class DMChannels:
     def applied(self) -> tuple[np.ndarray, np.ndarray]:
         """Applied surface [m] and the indices of the actuators clamped to the stroke limit."""
         total = self.values["correction"] + self.values["probe"]
-        surface = np.clip(total, -self.max_stroke, self.max_stroke)
+        surface = clamp_to_stroke(total, self.max_stroke)
         return surface, np.flatnonzero(surface != total)
 
 

@@ -7,7 +7,7 @@ import numpy as np
 from .config import DMConfig
 from .geometry import centred_axis
 
-__all__ = ["DeformableMirror"]
+__all__ = ["DeformableMirror", "clamp_to_stroke"]
 
 
 class DeformableMirror:
@@ -69,6 +69,11 @@ class DeformableMirror:
         """``(n_actuators, n_pupil, n_pupil)`` unit influence maps of the active actuators."""
         rows, cols = np.nonzero(self.active)
         return self.gy[:, rows].T[:, :, None] * self.gx[:, cols].T[:, None, :]
+
+
+def clamp_to_stroke(command: np.ndarray, max_stroke: float) -> np.ndarray:
+    """The DM state a command reaches: each actuator held within ``+-max_stroke`` [m]."""
+    return np.clip(command, -max_stroke, max_stroke)
 
 
 # Influence below this is set to zero (Asterix cuts at 1e-4): the far Gaussian tails

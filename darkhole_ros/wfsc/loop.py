@@ -29,6 +29,7 @@ from collections.abc import Callable
 import numpy as np
 
 from darkhole_ros.optics import Bench, BenchConfig
+from darkhole_ros.optics.dm import clamp_to_stroke
 
 from .config import WfscConfig
 from .control import EFC
@@ -101,8 +102,7 @@ def controllers_for(bench_config: BenchConfig, config: WfscConfig) -> tuple[Pair
 def within_stroke(bench: Bench, command: np.ndarray) -> np.ndarray:
     """The DM state a command reaches: each actuator clamped to ``+-dm.max_stroke``, as the
     DM driver (``bench_sim``, a real DM's) does."""
-    limit = bench.config.dm.max_stroke
-    return np.clip(command, -limit, limit)
+    return clamp_to_stroke(command, bench.config.dm.max_stroke)
 
 
 def estimate_at(bench: Bench, estimator: str, pwp: PairwiseProbing, command: np.ndarray) -> FieldEstimate:
