@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 # DDS must never multicast off this machine (see msg_docs/README.md).
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 
-.PHONY: demo test lint benchmark wfsc-results venv clean
+.PHONY: demo test lint benchmark wfsc-results policy rl-results venv clean
 
 venv: $(STAMP)
 
@@ -35,6 +35,34 @@ benchmark: $(STAMP)
 	$(BIN)/python scripts/benchmark_wfsc.py
 	$(BIN)/python scripts/benchmark_ros.py
 	$(BIN)/python scripts/benchmark_rl.py
+
+# The shipped RL policy, from nothing but the repository: SAC from the reward with
+# config/sac.yaml on the default bench (about 70 min on one core of a 2-core VM), exported
+# to the package data. Resumable: rerun after an interruption.
+policy: $(STAMP)
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python scripts/train.py --run-dir runs/policy --no-progress \
+		--export darkhole_ros/data/sac_policy.zip
+
+# The README's RL tables and figures: the shipped policy against PWP+EFC on the default bench
+# (100 seeds, noiseless, SNR 30, SNR 10; about 10 min), docs/rl_results.md, docs/rl_targets.md,
+# docs/rl_comparison.png, and the training curves of runs/policy and runs/plain.
+RL := results/rl
+rl-results: $(STAMP)
+	for snr in inf 30 10; do \
+		$(EVALUATE) --controller efc --snr $$snr --label "PWP+EFC, SNR $$snr" --out $(RL)/efc_snr$$snr.json; \
+		$(EVALUATE) --controller rl --snr $$snr --label "RL (shipped), SNR $$snr" --out $(RL)/rl_snr$$snr.json; \
+	done
+	$(EVALUATE) --controller perfect --label "perfect-estimation EFC" --out $(RL)/perfect_snrinf.json
+	$(BIN)/python scripts/evaluate.py --compare $(RL)/efc_snrinf.json $(RL)/rl_snrinf.json $(RL)/efc_snr30.json \
+		$(RL)/rl_snr30.json $(RL)/efc_snr10.json $(RL)/rl_snr10.json $(RL)/perfect_snrinf.json \
+		--table $(RL)/table.md --plot docs/rl_comparison.png
+	{ echo "# RL: 100-seed tables (make rl-results; see README, \"RL results\")"; echo; \
+		cat $(RL)/table.md; } > docs/rl_results.md
+	$(BIN)/python scripts/rl_targets.py --floor $(RL)/perfect_snrinf.json \
+		--pair inf $(RL)/rl_snrinf.json $(RL)/efc_snrinf.json --pair 30 $(RL)/rl_snr30.json $(RL)/efc_snr30.json \
+		--pair 10 $(RL)/rl_snr10.json $(RL)/efc_snr10.json --out docs/rl_targets.md
+	cp runs/policy/curve.png docs/rl_training_curve.png
+	cp runs/plain/curve.png docs/rl_training_curve_plain.png
 
 # The README's PWP + EFC tables and figures (100 seeds each, about a minute): JSONs in
 # results/wfsc, docs/wfsc_results.md, docs/wfsc_comparison.png, docs/wfsc_state.png.

@@ -9,8 +9,11 @@
       #           zero-output policy is exactly PWP+EFC)
       # plain:    increment = stroke * action (the paper's formulation)
       formulation: residual
+      # paper:   science image, estimate, estimate change, EFC proposal, 2 scalars (2944 entries)
+      # compact: EFC proposal and the 2 scalars (64 entries; ~10x cheaper SAC updates)
+      observation: compact
       kappa: 2.0                  # residual action scale, in units of the EFC proposal's rms
-      stroke: 1.0e-8              # [m] plain action scale per actuator
+      stroke: 3.0e-8              # [m] plain action scale per actuator (10 nm clips step-1 EFC: 1.9)
       min_scale: 1.0e-13          # [m] floor of the residual action scale (EFC proposal ~ 0)
       episode_steps: 5            # paper: 5 correction steps
       divergence_factor: 10.0     # early termination: true contrast above factor * initial

@@ -1,31 +1,24 @@
 # SAC hyperparameters in the rl-baselines3-zoo layout (hyperparams/sac.yml: one entry per
 # environment id, SB3 SAC keyword arguments plus n_timesteps and policy), with this
-# project's training extras in their own sections. Read by scripts/train.py.
+# project's extras in two typed sections (darkhole_ros.rl.config: BehaviourCloningConfig,
+# TrainingConfig). Read by scripts/train.py; `make policy` trains the shipped policy with it.
 DarkHole-v0:
-  n_timesteps: 30000              # SAC fine-tuning interactions after the warm start
-  policy: MlpPolicy
-  learning_rate: 1.0e-4
-  buffer_size: 50000              # x 2944 float32 observations: 0.6 GB with the option below
-  optimize_memory_usage: true     # next observations not stored twice
-  replay_buffer_kwargs:
-    # Required by optimize_memory_usage; the 5th step ends the task, so it is terminal anyway.
-    handle_timeout_termination: false
-  batch_size: 256
-  learning_starts: 1000           # uniform random actions before (SB3), teaching the critic
+  n_timesteps: 200000             # SAC interactions (after the warm start, if any)
+  policy: ContrastPolicy          # SB3 SAC with the physics-shaped critic (rl/critic.py)
+  learning_rate: 3.0e-4
+  buffer_size: 200000             # x 64 float32 (observation: compact), twice: 0.1 GB in memory
+  batch_size: 128
+  learning_starts: 2000           # uniform random actions before (SB3), teaching the critic
   gamma: 0.95                     # 5-step episodes
   tau: 0.005
   train_freq: 1
   gradient_steps: 1
   ent_coef: 0.001                 # fixed: the automatic target (-62) would widen the noise
   policy_kwargs:
-    net_arch: [256, 256]
-    log_std_init: -3.0            # pre-tanh std 0.05 action units at the start
-    share_features_extractor: true
-    features_extractor_class: LinearFeatures
-    features_extractor_kwargs: {features_dim: 128}
+    net_arch: {pi: [128, 128], qf: [64, 64]}  # qf: the critic's value head g (3 inputs)
   # --- darkhole_ros extras (not SAC arguments) ---
-  behaviour_cloning:
-    episodes: 4000                # labelled episodes of 5 steps (20000 interactions)
+  behaviour_cloning:              # warm start from simulator labels (rl/bc.py); 0 episodes: none
+    episodes: 0
     epochs: 150
     batch_size: 256
     learning_rate: 1.0e-3
@@ -33,18 +26,10 @@ DarkHole-v0:
     excess_floor: 1.0             # contrast loss denominators floored at this x their median
   training:
     n_envs: 1
+    exploration_log_std: -3.5     # initial pre-tanh std 0.03 action units in every state
     actor_warmup_steps: 5000      # critic-only updates after learning_starts (actor frozen)
-    actor_learning_rate_factor: 0.01  # actor lr = this x learning_rate (rl/training.py FineTuneSAC)
-    eval_freq: 2500               # interactions between evaluations
-    eval_seeds: 20                # held-out seeds 0..N-1 (training draws others)
-    checkpoint_freq: 2500         # interactions between resumable checkpoints
-  ensemble:                       # scripts/build_ensemble.py (rl/ensemble.py): the shipped policy
-    # members: the SAC zips given on the command line, then the noise-gated linear experts
-    gated:                        # rl/gated.py: one closed-form ridge fit of the first-step labels per SNR
-      snrs: [.inf, 300.0, 100.0, 30.0, 10.0]  # noiseless first, then decreasing
-      fade_out_snr: 3.0           # the member's output has faded to 0 (= EFC) at this SNR
-      band_margin: 1.2            # noise band: above band_margin / sampling cycles per pixel
-      regularisation: 1.0e-7      # ridge: x tr(Gram)/(n+1)
-    first_step: [0, 1, 2, 2]      # members averaged (pre-tanh) at the first step; repeats weigh
-    later_steps: [0]              # members averaged at later steps
-    critic_net_arch: [64, 64]     # unused (no SAC fine-tuning of the ensemble), kept small
+    actor_learning_rate_factor: 0.1  # actor lr = this x learning_rate (rl/training.py FineTuneSAC)
+    eval_freq: 10000              # interactions between evaluations (SB3 EvalCallback)
+    eval_seeds: 20                # held-out seeds 0..N-1 (training draws 63-bit seeds)
+    checkpoint_freq: 10000        # interactions between checkpoints (SB3 CheckpointCallback)
+    save_replay_buffer: false     # true: checkpoints also write the replay buffer

@@ -119,3 +119,32 @@ def test_the_demo_figure_replays_the_run_it_draws(tmp_path):
     line = demo_figure(tmp_path)
     assert line.startswith("seed 3:") and "largest difference to the ROS run 0.0e+00" in line
     assert (tmp_path / "state.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_rl_targets_compare_seed_by_seed_above_each_floor(tmp_path, capsys):
+    from darkhole_ros.experiments.rl_targets import rl_targets_main
+
+    def result(label, seeds, contrast):
+        return {"label": label, "controller": "x", "seeds": seeds, "steps": [0, 1, 2],
+                "contrast": contrast, "median": [0, 0, 0], "q25": [0, 0, 0], "q75": [0, 0, 0]}
+
+    # seeds listed in another order in each file; the floor is 1e-11 for both seeds
+    efc = result("efc", [1, 2], [[1e-4, 1.1e-8, 2.0e-11], [1e-4, 1.1e-8, 2.0e-11]])
+    rl = result("rl", [2, 1], [[1e-4, 1.1e-9, 1.1e-11], [1e-4, 1.4e-8, 1.1e-11]])  # seed 1: 1.27x at step 1
+    perfect = result("perfect", [1, 2], [[1e-4, 1e-9, 1e-11], [1e-4, 1e-9, 1e-11]])
+    paths = {}
+    for name, data in {"efc": efc, "rl": rl, "perfect": perfect}.items():
+        paths[name] = tmp_path / f"{name}.json"
+        paths[name].write_text(json.dumps(data))
+    out = tmp_path / "targets.md"
+    assert rl_targets_main(["--floor", str(paths["perfect"]), "--pair", "inf", str(paths["rl"]),
+                            str(paths["efc"]), "--out", str(out)]) == 0
+    rows = {line.split("|")[2].strip(): [c.strip() for c in line.split("|")[3:-1]]
+            for line in out.read_text().splitlines()[2:]}
+    assert rows["episodes RL > 1.2x PWP+EFC"] == ["0", "1", "0"]
+    # step 2: excess above the floor 1e-11 vs 1e-12 for both seeds: 10x
+    assert float(rows["PWP+EFC / RL above the floor"][2]) == pytest.approx(10.0)
+    with pytest.raises(SystemExit):
+        rl_targets_main(["--floor", str(tmp_path / "missing.json"), "--pair", "inf", str(paths["rl"]),
+                         str(paths["efc"])])
+    assert "no such file" in capsys.readouterr().err

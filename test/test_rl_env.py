@@ -32,7 +32,18 @@ def test_check_env_passes_and_id_is_registered():
     check_env(DarkHoleEnv(), warn=True, skip_render_check=True)
     made = gymnasium.make(ENV_ID)
     assert made.unwrapped.action_space.shape == (62,)
-    assert made.unwrapped.observation_space.shape == (5 * 576 + 62 + 2,)
+    assert made.unwrapped.observation_space.shape == (62 + 2,)  # compact, the default
+    paper = DarkHoleEnv(rl_config=RLConfig(observation="paper"))
+    assert paper.observation_space.shape == (5 * 576 + 62 + 2,)
+
+
+def test_compact_observation_is_the_tail_of_the_paper_observation():
+    # the EFC proposal in action units and the two scale scalars, identical in both
+    for formulation in ("residual", "plain"):
+        compact = DarkHoleEnv(rl_config=RLConfig(formulation=formulation)).reset(seed=4)[0]
+        paper = DarkHoleEnv(rl_config=RLConfig(formulation=formulation, observation="paper")).reset(seed=4)[0]
+        np.testing.assert_array_equal(compact, paper[-64:])
+    assert np.sqrt(np.mean(compact[:62] ** 2)) > 0.05  # the proposal is there
 
 
 def test_reset_with_seed_is_reproducible_and_seeds_differ(env):
@@ -118,6 +129,8 @@ def test_bad_input_raises_clear_value_errors(env):
         RLConfig(formulation="hybrid").validate()
     with pytest.raises(ValueError, match="rl.kappa"):
         RLConfig().replace(kappa=-1.0)
+    with pytest.raises(ValueError, match="rl.observation"):
+        RLConfig(observation="pixels").validate()
     with pytest.raises(ValueError, match="n_envs"):
         make_vec_env(0)
 
@@ -131,7 +144,7 @@ def test_vectorised_env_steps_several_copies():
     vec = make_vec_env(2, seed=0)
     obs = vec.reset()
     obs, rewards, dones, _ = vec.step(np.zeros((2, 62), np.float32))
-    assert obs.shape == (2, 2944) and rewards.shape == (2,)
+    assert obs.shape == (2, 64) and rewards.shape == (2,)
     assert not np.allclose(obs[0], obs[1])
 
 

@@ -1,5 +1,6 @@
-"""PolicyController: zero-initialised residual policy = PWP+EFC, same maps as the env,
-save/load, a short training run end to end, and the shipped policy."""
+"""PolicyController and the training pipeline: the zero-initialised residual policy is
+PWP+EFC, the controller uses the env's maps, save/load, the physics-shaped critic, a short
+run of each formulation end to end, argument and configuration errors, and the shipped policy."""
 
 import math
 from pathlib import Path
@@ -8,34 +9,41 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from stable_baselines3 import SAC
 
 from darkhole_ros.optics import Bench, BenchConfig
 from darkhole_ros.rl import DarkHoleEnv, PolicyController, RLConfig
+from darkhole_ros.rl.config import load_sac_config, sac_config_from_dict
+from darkhole_ros.rl.critic import ContrastCritic, PredictedContrast
 from darkhole_ros.rl.episode import run_policy_episode
 from darkhole_ros.rl.pipeline import train_main
 from darkhole_ros.rl.policy import attach_metadata
-from darkhole_ros.rl.training import deterministic_actor, evaluate_contrast, load_sac_config, make_sac
+from darkhole_ros.rl.training import deterministic_actor, evaluate_contrast, make_sac
 from darkhole_ros.wfsc import WfscConfig, run_episode
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = {"buffer_size": 400, "learning_starts": 60, "batch_size": 32}
 
 
+def small_config(path: Path = ROOT / "config" / "sac.yaml", **changes):
+    data = load_sac_config(path).to_dict()
+    data.update(SMALL, **changes)
+    return sac_config_from_dict(data)
+
+
 def small_sac(env, **changes):
-    config = load_sac_config("config/sac.yaml")
-    config.update(SMALL, **changes)
-    return make_sac(env, config, seed=0)
+    return make_sac(env, small_config(**changes), env.rl_config, seed=0)
 
 
 def controller_of(model) -> PolicyController:
     return PolicyController(model, RLConfig(), Bench(BenchConfig()).dark_hole)
 
 
-def test_untrained_residual_policy_is_exactly_pwp_efc():
-    env = DarkHoleEnv()
-    model = small_sac(env)
-    bench = Bench(BenchConfig())
-    record = run_policy_episode(bench, controller_of(model), seed=5, steps=5, config=WfscConfig())
+@pytest.mark.parametrize("policy", ["ContrastPolicy", "MlpPolicy"])
+def test_untrained_residual_policy_is_exactly_pwp_efc(policy):
+    model = small_sac(DarkHoleEnv(), policy=policy)
+    record = run_policy_episode(Bench(BenchConfig()), controller_of(model), seed=5, steps=5,
+                                config=WfscConfig())
     reference = run_episode(Bench(BenchConfig()), "pwp", seed=5, steps=5, config=WfscConfig())
     np.testing.assert_array_equal(record.contrast, reference.contrast)
 
@@ -63,6 +71,7 @@ def test_save_load_round_trip_and_bad_files(tmp_path):
     obs, _ = env.reset(seed=0)
     np.testing.assert_allclose(loaded.action(obs), controller_of(model).action(obs), rtol=1e-6)
     assert repr(loaded.rl_config) == repr(RLConfig()) and loaded.wfsc_config == WfscConfig()
+    assert isinstance(loaded.model.critic, ContrastCritic)
     with pytest.raises(ValueError, match="no such file"):
         PolicyController.load(tmp_path / "missing.zip")
     bare = small_sac(env)
@@ -74,88 +83,77 @@ def test_save_load_round_trip_and_bad_files(tmp_path):
                          np.zeros(61))
 
 
-def test_short_training_run_saves_resumes_reloads_and_evaluates(tmp_path):
-    main = train_main
-    config = load_sac_config("config/sac.yaml")
-    config.update(SMALL, n_timesteps=150)
-    config["behaviour_cloning"].update(episodes=4, epochs=2)
-    config["training"].update(actor_warmup_steps=30, eval_freq=75, checkpoint_freq=75, eval_seeds=2)
-    (tmp_path / "sac.yaml").write_text(yaml.safe_dump({"DarkHole-v0": config}))
+def test_predicted_contrast_is_a_floor_plus_a_quadratic_form_of_the_action():
+    # log10 C = log10(10^floor + 10^scale |A (a - mu)|^2), floor and scale relative to the
+    # measured contrast in the residual formulation
+    n_obs, n_act = 8, 6
+    model = PredictedContrast(n_obs, n_act, action_scale_follows_contrast=True).requires_grad_(False)
+    generator = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        model.best_action.bias.copy_(torch.randn(n_act, generator=generator))
+        model.metric.copy_(torch.randn(n_act, n_act, generator=generator))
+    obs = torch.zeros(3, n_obs)
+    obs[:, -2] = torch.tensor([1.0, 0.0, -1.0])  # measured 1e-4, 1e-7, 1e-10
+    actions = torch.randn(3, n_act, generator=generator)
+    measured = -7.0 + 3.0 * obs[:, -2]
+    error = (actions - model.best_action.bias) @ model.metric.T
+    expected = torch.log10(10 ** (measured - 1.5) + 10 ** (measured - math.log10(n_act)) * (error**2).sum(1))
+    np.testing.assert_allclose(model(obs, actions)[:, 0], expected, rtol=1e-5)
+    at_best = model(obs, model.best_action.bias.expand(3, n_act))[:, 0]
+    np.testing.assert_allclose(at_best.detach(), measured - 1.5, atol=1e-5)  # the floor alone
+    plain = PredictedContrast(n_obs, n_act, action_scale_follows_contrast=False).requires_grad_(False)
+    ones = torch.ones(3, n_act)
+    values = plain(obs, ones)[:, 0]
+    # residual: one action unit costs contrast in proportion to the measured one; plain: the same
+    np.testing.assert_allclose(np.diff(model(obs, ones)[:, 0]), -3.0, atol=1e-4)
+    np.testing.assert_allclose(values, torch.log10(10 ** (measured - 1.5) + 10**-4.3 * n_act), rtol=1e-5)
+
+
+@pytest.mark.parametrize("formulation, config", [("residual", "sac.yaml"), ("plain", "sac_plain.yaml")])
+def test_short_run_of_each_formulation_trains_checkpoints_resumes_and_exports(tmp_path, formulation, config):
+    data = small_config(ROOT / "config" / config, n_timesteps=150).to_dict()
+    data["behaviour_cloning"].update(episodes=4 if formulation == "residual" else 0, epochs=2)
+    data["training"].update(actor_warmup_steps=30, eval_freq=75, checkpoint_freq=75, eval_seeds=2)
+    (tmp_path / "sac.yaml").write_text(yaml.safe_dump({"DarkHole-v0": data}))
     run = tmp_path / "run"
-    common = ["--run-dir", str(run), "--sac-config", str(tmp_path / "sac.yaml"), "--no-progress"]
-    assert main(common) == 0
-    for name in ("best_model.zip", "checkpoint.zip", "checkpoint_replay_buffer.pkl", "eval.csv", "curve.png"):
+    common = ["--run-dir", str(run), "--sac-config", str(tmp_path / "sac.yaml"), "--formulation", formulation,
+              "--no-progress"]
+    assert train_main(common) == 0
+    for name in ("best_model.zip", "evaluations.npz", "eval.csv", "curve.png",
+                 "checkpoints/sac_150_steps.zip"):
         assert (run / name).is_file(), name
-    assert main(common + ["--timesteps", "225"]) == 0       # resumes from the checkpoint
+    assert not list((run / "checkpoints").glob("*replay_buffer*"))  # only when asked
+    assert train_main(common + ["--timesteps", "225", "--export", str(tmp_path / "policy.zip")]) == 0
     record = yaml.safe_load((run / "run.yaml").read_text())["record"]
-    assert record["sac_interactions"] == 225 and record["bc_interactions"] == 20
+    labels = 20 if formulation == "residual" else 0  # 4 labelled episodes of 5 steps
+    assert record["sac_interactions"] == 225 and record["bc_interactions"] == labels
     rows = (run / "eval.csv").read_text().splitlines()
-    assert [int(r.split(",")[0]) for r in rows[1:]] == [0, 75, 150, 225]
-    controller = PolicyController.load(run / "best_model.zip")
+    assert [int(r.split(",")[1]) for r in rows[1:]] == [labels, 75 + labels, 150 + labels, 225 + labels]
+    with np.load(run / "evaluations.npz") as evaluations:  # SB3's record spans both sessions
+        assert list(evaluations["timesteps"]) == [0, 75, 150, 225]
+    model = SAC.load(tmp_path / "policy.zip", device="cpu")
+    assert isinstance(model.critic, ContrastCritic) and not model.critic.optimizer.state_dict()["state"]
+    controller = PolicyController.load(tmp_path / "policy.zip")
+    assert controller.rl_config.formulation == formulation
+    assert controller.metadata["training"]["sac_interactions"] == 225
     contrast = run_policy_episode(Bench(BenchConfig()), controller, seed=0, steps=5,
                                   config=controller.wfsc_config).contrast
     assert np.all(np.isfinite(contrast)) and contrast.shape == (6,)
 
 
-def test_shipped_policy_digs_orders_of_magnitude_in_five_steps():
-    controller = PolicyController.load()
-    assert controller.metadata["training"]["sac_interactions"] >= 0
-    for seed in (1000, 1001, 1002):
-        contrast = run_policy_episode(Bench(controller.bench_config), controller, seed=seed, steps=5,
-                                      config=controller.wfsc_config).contrast
-        assert contrast[-1] < 1e-4 * contrast[0]
-        assert math.isfinite(contrast[-1])
-
-
-@pytest.mark.parametrize("snr", [math.inf, 30.0])
-def test_shipped_policy_first_step_beats_pwp_efc_noiseless_and_under_photon_noise(snr):
-    # Noiseless the first step is where the learned correction gains most (about 10x in the
-    # median); at SNR 30 the noise-gated experts must not apply the noiseless fit, whose
-    # noise amplification would leave the dark hole brighter than the aberration alone.
-    controller = PolicyController.load()
-    config = controller.bench_config.replace(**{"noise.snr": snr})
-    seeds = range(2000, 2006)
-    policy = [run_policy_episode(Bench(config), controller, seed=seed, steps=1,
-                                 config=controller.wfsc_config).contrast[1] for seed in seeds]
-    efc = [run_episode(Bench(config), "pwp", seed=seed, steps=1, config=controller.wfsc_config).contrast[1]
-           for seed in seeds]
-    assert np.median(policy) < (0.3 if math.isinf(snr) else 1.0) * np.median(efc)
-
-
-def test_configuration_differences_name_what_the_policy_was_not_trained_on():
-    controller = PolicyController.load()
-    bench, wfsc = controller.bench_config, controller.wfsc_config
-    assert controller.configuration_differences(bench.replace(**{"noise.snr": 10.0}), wfsc) == []
-    # the default bench (fqpm) differs in its coronagraph; the ideal model has no mask plane
-    default = BenchConfig()
-    assert [line.split(":")[0] for line in controller.configuration_differences(default, wfsc)] == [
-        "bench.coronagraph.fqpm_sampling", "bench.coronagraph.model"]
-    assert controller.configuration_differences(default.replace(**{"coronagraph.model": "ideal"}), wfsc) == []
-    lines = controller.configuration_differences(bench.replace(**{"coronagraph.model": "physical"}),
-                                                 wfsc.replace(**{"pwp.probe_actuators": (27, 36)}))
-    assert len(lines) == 2
-    assert lines[0].startswith("bench.coronagraph.model: 'ideal' (policy) != 'physical'")
-    assert lines[1].startswith("wfsc.pwp.probe_actuators: [27, 35] (policy) != [27, 36]")
-
-
-def test_shipped_policy_is_not_much_worse_than_pwp_efc_on_a_coronagraph_it_was_not_trained_on():
-    # On the physical FQPM model the gated experts alone leave the first step ~20x brighter
-    # than PWP+EFC; their trust region must fade them (the shipped policy: 1.14x in the median).
-    controller = PolicyController.load()
-    config = controller.bench_config.replace(**{"coronagraph.model": "physical"})
-    seeds = range(3000, 3006)
-    policy = [run_policy_episode(Bench(config), controller, seed=seed, steps=1,
-                                 config=controller.wfsc_config).contrast[1] for seed in seeds]
-    efc = [run_episode(Bench(config), "pwp", seed=seed, steps=1, config=controller.wfsc_config).contrast[1]
-           for seed in seeds]
-    assert np.median(policy) < 2.0 * np.median(efc)
+def test_checkpoints_write_the_replay_buffer_only_when_asked(tmp_path):
+    data = small_config(n_timesteps=80).to_dict()
+    data["training"].update(checkpoint_freq=80, eval_freq=80, eval_seeds=1, save_replay_buffer=True)
+    (tmp_path / "sac.yaml").write_text(yaml.safe_dump({"DarkHole-v0": data}))
+    assert train_main(["--run-dir", str(tmp_path / "run"), "--sac-config", str(tmp_path / "sac.yaml"),
+                       "--no-progress"]) == 0
+    assert (tmp_path / "run" / "checkpoints" / "sac_replay_buffer_80_steps.pkl").is_file()
 
 
 @pytest.mark.parametrize("arguments, message", [
     (["--eval-freq", "0"], "--eval-freq: must be >= 1"),
     (["--eval-seeds", "0"], "--eval-seeds: must be >= 1"),
-    (["--collect", "x.npz", "--collect-episodes", "0"], "--collect-episodes: must be >= 1"),
-    (["--bc-data", "missing.npz"], "--bc-data: no such file"),
+    (["--timesteps", "-1"], "--timesteps: must be >= 0"),
     (["--export", "policy.pt"], "--export: policy.pt must end with .zip"),
 ])
 def test_training_arguments_are_checked_before_any_work(tmp_path, capsys, arguments, message):
@@ -164,6 +162,24 @@ def test_training_arguments_are_checked_before_any_work(tmp_path, capsys, argume
     assert exit_info.value.code == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("extra, message", [
+    ({"training": {"eval_freq": "often"}}, "DarkHole-v0.training.eval_freq: must be an integer"),
+    ({"training": {"eval_frequency": 5}}, "DarkHole-v0.training.eval_frequency: unknown configuration field"),
+    ({"behaviour_cloning": {"loss": "huber"}}, "DarkHole-v0.behaviour_cloning.loss: must be one of"),
+    ({"n_timesteps": -5}, "DarkHole-v0.n_timesteps: must be an integer >= 0"),
+    ({"policy": "CnnPolicy2"}, "Policy CnnPolicy2 unknown"),
+    ({"learning_rat": 1e-3}, "sac config:"),
+])
+def test_a_bad_sac_configuration_is_one_line_before_any_training(tmp_path, capsys, extra, message):
+    data = load_sac_config().to_dict()
+    data.update(extra)
+    (tmp_path / "sac.yaml").write_text(yaml.safe_dump({"DarkHole-v0": data}))
+    assert train_main(["--run-dir", str(tmp_path / "run"), "--sac-config", str(tmp_path / "sac.yaml"),
+                       "--no-progress"]) == 2
+    error = capsys.readouterr().err
+    assert message in error and len(error.strip().splitlines()) == 1
 
 
 def test_a_run_that_never_checkpointed_does_not_impose_its_settings(tmp_path, capsys):
@@ -175,3 +191,42 @@ def test_a_run_that_never_checkpointed_does_not_impose_its_settings(tmp_path, ca
     # the stale run.yaml is not reused: this command's (invalid) rl file is read and refused
     assert train_main(["--run-dir", str(run), "--rl-config", str(bad), "--no-progress"]) == 2
     assert "never checkpointed" in capsys.readouterr().out
+
+
+def test_shipped_policy_digs_orders_of_magnitude_in_five_steps():
+    controller = PolicyController.load()
+    assert controller.metadata["training"]["sac_interactions"] > 0
+    assert controller.configuration_differences(BenchConfig(), WfscConfig()) == []  # the default bench
+    for seed in (1000, 1001, 1002):
+        contrast = run_policy_episode(Bench(controller.bench_config), controller, seed=seed, steps=5,
+                                      config=controller.wfsc_config).contrast
+        assert contrast[-1] < 1e-5 * contrast[0]
+        assert math.isfinite(contrast[-1])
+
+
+def test_shipped_policy_critic_is_trained_it_ranks_its_actor_above_perturbed_actions():
+    # an untrained critic has no preference; the shipped one, opened by SAC.load, values the
+    # deterministic action of held-out first steps above the same action plus noise
+    controller = PolicyController.load()
+    model = controller.model
+    env = DarkHoleEnv(controller.bench_config, controller.wfsc_config, controller.rl_config)
+    observations = torch.as_tensor(np.array([env.reset(seed=seed)[0] for seed in range(4000, 4008)]))
+    generator = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        actions = torch.as_tensor(np.array([controller.action(o) for o in observations.numpy()]),
+                                  dtype=torch.float32)
+        noisy = torch.clamp(actions + 0.3 * torch.randn(actions.shape, generator=generator), -1, 1)
+        q_policy = model.critic.q1_forward(observations, actions)
+        q_noisy = model.critic.q1_forward(observations, noisy)
+    assert torch.all(q_policy > q_noisy)
+
+
+def test_configuration_differences_name_what_the_policy_was_not_trained_on():
+    controller = PolicyController.load()
+    bench, wfsc = controller.bench_config, controller.wfsc_config
+    assert controller.configuration_differences(bench.replace(**{"noise.snr": 10.0}), wfsc) == []
+    lines = controller.configuration_differences(bench.replace(**{"coronagraph.model": "physical"}),
+                                                 wfsc.replace(**{"pwp.probe_actuators": (27, 36)}))
+    assert len(lines) == 2
+    assert lines[0].startswith("bench.coronagraph.model: 'fqpm' (policy) != 'physical'")
+    assert lines[1].startswith("wfsc.pwp.probe_actuators: [27, 35] (policy) != [27, 36]")

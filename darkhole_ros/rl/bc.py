@@ -24,8 +24,7 @@ from darkhole_ros.wfsc import dark_hole_jacobian
 from .env import DarkHoleEnv
 from .observation import action_from_increment
 
-__all__ = ["behaviour_clone", "collect_dataset", "contrast_metric", "optimal_increment",
-           "relabel_first_steps"]
+__all__ = ["behaviour_clone", "collect_dataset", "contrast_metric", "optimal_increment"]
 
 
 def optimal_increment(bench: Bench, command: np.ndarray, iterations: int = 2,
@@ -53,8 +52,7 @@ def collect_dataset(env: DarkHoleEnv, episodes: int, seed: int = 0,
         ``observations`` ``(N, obs)`` float32 and ``actions`` ``(N, n_act)`` float32, the
         labels mapped to action space and clipped to [-1, 1]; ``increments`` ``(N, n_act)``
         the labels [m] (unclipped), ``seeds`` ``(N,)`` the episode's reset seed and ``steps``
-        ``(N,)`` the step index (0 = flat DM), so that a sample's state can be measured again
-        under other conditions (:func:`relabel_first_steps`).
+        ``(N,)`` the step index (0 = flat DM), so that a sample's state can be measured again.
     """
     rng = np.random.default_rng(seed)
     columns: dict[str, list] = {"observations": [], "actions": [], "increments": [], "seeds": [], "steps": []}
@@ -75,29 +73,6 @@ def collect_dataset(env: DarkHoleEnv, episodes: int, seed: int = 0,
             "actions": np.array(columns["actions"], np.float32),
             "increments": np.array(columns["increments"], np.float64),
             "seeds": np.array(columns["seeds"], np.int64), "steps": np.array(columns["steps"], np.int64)}
-
-
-def relabel_first_steps(env: DarkHoleEnv, seeds: np.ndarray,
-                        increments: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """First-step observations of ``env`` (e.g. with photon noise) for labelled episodes.
-
-    The label of a first step depends on the aberration only (the seed), not on the
-    measurement, so one labelled state serves every noise level: ``env.reset(seed)`` measures
-    it again and the label is mapped to action space against that measurement's EFC proposal.
-
-    Returns
-    -------
-    tuple of ndarray
-        ``observations`` ``(N, obs)`` float32 and ``actions`` ``(N, n_act)`` float32 (clipped).
-    """
-    if len(seeds) != len(increments):
-        raise ValueError(f"relabel_first_steps: {len(seeds)} seeds for {len(increments)} increments")
-    observations, actions = [], []
-    for episode_seed, increment in zip(seeds, increments, strict=True):
-        obs, _ = env.reset(seed=int(episode_seed))
-        observations.append(obs)
-        actions.append(action_from_increment(increment, env.efc_proposal, env.rl_config))
-    return np.array(observations, np.float32), np.array(actions, np.float32)
 
 
 def contrast_metric(env: DarkHoleEnv, actions: np.ndarray,

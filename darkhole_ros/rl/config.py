@@ -12,11 +12,23 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from darkhole_ros.config_schema import build_section, read_parameter_file, replace_fields
+import yaml
 
-__all__ = ["FORMULATIONS", "RLConfig", "load_rl_config", "rl_config_from_dict"]
+from darkhole_ros.config_schema import (
+    build_section,
+    read_parameter_file,
+    replace_fields,
+    section_to_dict,
+    shipped_config,
+)
+
+__all__ = ["BC_LOSSES", "ENV_ID", "FORMULATIONS", "OBSERVATIONS", "BehaviourCloningConfig", "RLConfig",
+           "SacConfig", "TrainingConfig", "load_rl_config", "load_sac_config", "rl_config_from_dict",
+           "sac_config_from_dict"]
 
 FORMULATIONS = ("residual", "plain")
+OBSERVATIONS = ("paper", "compact")
+ENV_ID = "DarkHole-v0"
 
 
 def _positive(value: float) -> bool:
@@ -32,6 +44,10 @@ class RLConfig:
     formulation : str
         ``residual``: increment = EFC proposal + ``kappa * max(rms(EFC), min_scale) * action``;
         ``plain``: increment = ``stroke * action`` (the paper).
+    observation : str
+        ``paper``: science image, estimate, estimate change, EFC proposal and two scale
+        scalars (``5 n_dh + n_act + 2`` entries); ``compact``: the EFC proposal and the
+        scalars only (``n_act + 2``). See :mod:`darkhole_ros.rl.observation`.
     kappa : float
         Residual action scale in units of the rms of the EFC proposal.
     stroke : float
@@ -50,8 +66,9 @@ class RLConfig:
     """
 
     formulation: str = "residual"
+    observation: str = "compact"
     kappa: float = 2.0
-    stroke: float = 1.0e-8
+    stroke: float = 3.0e-8
     min_scale: float = 1.0e-13
     episode_steps: int = 5
     divergence_factor: float = 10.0
@@ -62,6 +79,7 @@ class RLConfig:
         """Raise ``ValueError`` naming the first out-of-range field."""
         checks = [
             ("formulation", self.formulation in FORMULATIONS, f"must be one of {FORMULATIONS}"),
+            ("observation", self.observation in OBSERVATIONS, f"must be one of {OBSERVATIONS}"),
             ("kappa", _positive(self.kappa), "must be positive and finite"),
             ("stroke", _positive(self.stroke), "must be a positive finite OPD in metres"),
             ("min_scale", _positive(self.min_scale), "must be a positive finite OPD in metres"),
@@ -105,3 +123,168 @@ def load_rl_config(path: str | Path | None = None) -> RLConfig:
     RLConfig
     """
     return rl_config_from_dict(read_parameter_file(path, "rl"))
+
+
+BC_LOSSES = ("contrast", "mse")
+
+
+@dataclasses.dataclass(frozen=True)
+class BehaviourCloningConfig:
+    """Optional warm start of the SAC actor from simulator labels (``rl/bc.py``).
+
+    Attributes
+    ----------
+    episodes : int
+        Labelled episodes (``episode_steps`` labels each); 0: no warm start.
+    epochs, batch_size : int
+        Passes over the labels and samples per Adam step.
+    learning_rate : float
+        Initial Adam learning rate (decayed linearly to 0).
+    loss : str
+        ``contrast``: first-order contrast left by the action error (``bc.contrast_metric``);
+        ``mse``: squared action error.
+    excess_floor : float
+        Contrast-loss denominators are floored at this times their median.
+    """
+
+    episodes: int = 0
+    epochs: int = 150
+    batch_size: int = 256
+    learning_rate: float = 1.0e-3
+    loss: str = "contrast"
+    excess_floor: float = 1.0
+
+    def validate(self, prefix: str = "behaviour_cloning") -> None:
+        """Raise ``ValueError`` naming the first out-of-range field."""
+        checks = [("episodes", self.episodes >= 0, "must be >= 0"),
+                  ("epochs", self.epochs >= 1, "must be >= 1"),
+                  ("batch_size", self.batch_size >= 1, "must be >= 1"),
+                  ("learning_rate", _positive(self.learning_rate), "must be positive and finite"),
+                  ("loss", self.loss in BC_LOSSES, f"must be one of {BC_LOSSES}"),
+                  ("excess_floor", _positive(self.excess_floor), "must be positive and finite")]
+        _check(self, checks, prefix)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainingConfig:
+    """How a SAC run explores, evaluates and checkpoints (``rl/training.py``).
+
+    Attributes
+    ----------
+    n_envs : int
+        Environment copies stepped per SAC update.
+    exploration_log_std : float
+        Initial pre-tanh log standard deviation of the actor at a measured contrast of 1e-4.
+    exploration_contrast_power : float
+        The initial standard deviation scales like ``C_m ** power`` (0: the same in every
+        state; needs a linear actor otherwise, see ``policy.initialise_actor``).
+    actor_warmup_steps : int
+        Critic-only updates after ``learning_starts`` (the actor is frozen).
+    actor_learning_rate_factor : float
+        Actor learning rate = this times the SAC ``learning_rate``.
+    eval_freq, checkpoint_freq : int
+        Interactions between held-out evaluations and between checkpoints.
+    eval_seeds : int
+        Held-out aberration seeds ``0 .. eval_seeds - 1`` (training draws 63-bit seeds).
+    save_replay_buffer : bool
+        Checkpoints also write the replay buffer (as large as ``buffer_size`` observations
+        twice); without it a resumed run refills its buffer.
+    """
+
+    n_envs: int = 1
+    exploration_log_std: float = -3.5
+    exploration_contrast_power: float = 0.0
+    actor_warmup_steps: int = 5000
+    actor_learning_rate_factor: float = 0.1
+    eval_freq: int = 10000
+    eval_seeds: int = 20
+    checkpoint_freq: int = 10000
+    save_replay_buffer: bool = False
+
+    def validate(self, prefix: str = "training") -> None:
+        """Raise ``ValueError`` naming the first out-of-range field."""
+        checks = [("n_envs", self.n_envs >= 1, "must be >= 1"),
+                  ("exploration_log_std", -20.0 <= self.exploration_log_std <= 2.0,
+                   "must be in [-20, 2] (SB3's clamp)"),
+                  ("exploration_contrast_power", 0.0 <= self.exploration_contrast_power <= 1.0,
+                   "must be in [0, 1]"),
+                  ("actor_warmup_steps", self.actor_warmup_steps >= 0, "must be >= 0"),
+                  ("actor_learning_rate_factor", _positive(self.actor_learning_rate_factor),
+                   "must be positive and finite"),
+                  ("eval_freq", self.eval_freq >= 1, "must be >= 1"),
+                  ("eval_seeds", self.eval_seeds >= 1, "must be >= 1"),
+                  ("checkpoint_freq", self.checkpoint_freq >= 1, "must be >= 1")]
+        _check(self, checks, prefix)
+
+
+def _check(config: Any, checks: list[tuple[str, bool, str]], prefix: str) -> None:
+    for name, ok, message in checks:
+        if not ok:
+            raise ValueError(f"{prefix}.{name}: {message}, got {getattr(config, name)!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class SacConfig:
+    """One entry of ``config/sac.yaml``: SB3 SAC's own arguments and this project's extras.
+
+    Attributes
+    ----------
+    sac : dict
+        ``n_timesteps``, ``policy`` and SB3 ``SAC`` keyword arguments, as rl-baselines3-zoo
+        writes them (SB3 checks them).
+    behaviour_cloning : BehaviourCloningConfig
+    training : TrainingConfig
+    """
+
+    sac: dict[str, Any]
+    behaviour_cloning: BehaviourCloningConfig
+    training: TrainingConfig
+
+    def to_dict(self) -> dict[str, Any]:
+        """The zoo-layout mapping this configuration was read from."""
+        return {**self.sac, "behaviour_cloning": section_to_dict(self.behaviour_cloning),
+                "training": section_to_dict(self.training)}
+
+
+_EXTRAS = {"behaviour_cloning": BehaviourCloningConfig, "training": TrainingConfig}
+
+
+def sac_config_from_dict(data: Mapping[str, Any], prefix: str = ENV_ID) -> SacConfig:
+    """Split and validate a zoo-layout entry.
+
+    Raises
+    ------
+    ValueError
+        On a missing ``n_timesteps``, an unknown or mistyped extra field, or an
+        out-of-range value.
+    """
+    if not isinstance(data, Mapping):
+        raise ValueError(f"{prefix}: must be a mapping, got {data!r}")
+    sac = {key: value for key, value in data.items() if key not in _EXTRAS}
+    n_timesteps = sac.get("n_timesteps")
+    if isinstance(n_timesteps, bool) or not isinstance(n_timesteps, int) or n_timesteps < 0:
+        raise ValueError(f"{prefix}.n_timesteps: must be an integer >= 0, got {n_timesteps!r}")
+    extras = {}
+    for name, cls in _EXTRAS.items():
+        extras[name] = build_section(cls, data.get(name, {}), f"{prefix}.{name}")
+        extras[name].validate(f"{prefix}.{name}")
+    return SacConfig(sac=sac, **extras)
+
+
+def load_sac_config(path: str | Path | None = None, env_id: str = ENV_ID) -> SacConfig:
+    """The ``env_id`` entry of a zoo-style hyperparameter file (the shipped ``sac.yaml``
+    when ``path`` is omitted).
+
+    Raises
+    ------
+    ValueError
+        If the file or the entry is missing or a field is malformed.
+    """
+    path = shipped_config("sac.yaml") if path is None else Path(path)
+    try:
+        document = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as error:
+        raise ValueError(f"sac config: cannot read {path} ({type(error).__name__})") from None
+    if not isinstance(document, dict) or env_id not in document:
+        raise ValueError(f"{path}: no '{env_id}' entry")
+    return sac_config_from_dict(document[env_id], env_id)

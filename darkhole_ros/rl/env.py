@@ -34,12 +34,10 @@ from darkhole_ros.optics import Bench, BenchConfig
 from darkhole_ros.wfsc import FieldEstimate, WfscConfig, controllers_for
 from darkhole_ros.wfsc.loop import apply_increment, measure_step
 
-from .config import RLConfig
+from .config import ENV_ID, RLConfig
 from .observation import increment_from_action, observation, observation_size
 
 __all__ = ["DarkHoleEnv", "ENV_ID", "make_vec_env", "reward"]
-
-ENV_ID = "DarkHole-v0"
 
 
 def reward(previous_contrast: float, contrast: float) -> float:
@@ -94,7 +92,8 @@ class DarkHoleEnv(gym.Env):
         n_act, n_dh = self.bench.n_actuators, int(self.bench.dark_hole.sum())
         self.action_space = gym.spaces.Box(-1.0, 1.0, (n_act,), np.float32)
         bound = self.rl_config.observation_clip
-        self.observation_space = gym.spaces.Box(-bound, bound, (observation_size(n_dh, n_act),), np.float32)
+        size = observation_size(n_dh, n_act, self.rl_config)
+        self.observation_space = gym.spaces.Box(-bound, bound, (size,), np.float32)
         self.command = np.zeros(n_act)
         self.efc_proposal = np.zeros(n_act)
         self.contrast = self.initial_contrast = self.science_contrast = math.nan
@@ -144,7 +143,8 @@ class DarkHoleEnv(gym.Env):
                            self.bench.dark_hole, self.rl_config)
 
     def _info(self) -> dict[str, Any]:
-        return {"contrast": self.contrast, "measured_contrast": self.science_contrast, "step": self._step}
+        return {"contrast": self.contrast, "initial_contrast": self.initial_contrast,
+                "measured_contrast": self.science_contrast, "step": self._step}
 
 
 def make_vec_env(n_envs: int = 1, bench_config: BenchConfig | None = None,

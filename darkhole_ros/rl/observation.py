@@ -16,6 +16,11 @@ Observation (float32 vector, in this order, every entry clipped to +-``observati
 Dividing by the measured contrast makes the entries O(1) at every depth (from 1e-4 to
 1e-11), so one network serves every step; with the residual action scaled by the EFC
 proposal's rms the whole map is invariant to the overall field amplitude.
+
+``observation: compact`` keeps only blocks 4 and 5 (``n_act + 2`` entries): the pixels are
+summarised by the EFC proposal, which PWP and the model Jacobian already compute from them.
+The paper "evaluated different observation representations"; this one makes a SAC update
+about ten times cheaper on this CPU (issue 11's table: 13 vs 100-190 interactions/s).
 """
 
 from __future__ import annotations
@@ -35,9 +40,10 @@ LOG_SPAN = 3.0
 _TINY_CONTRAST = 1e-30
 
 
-def observation_size(n_dark_hole: int, n_actuators: int) -> int:
+def observation_size(n_dark_hole: int, n_actuators: int, config: RLConfig) -> int:
     """Length of the observation vector."""
-    return 5 * n_dark_hole + n_actuators + 2
+    pixel_blocks = 5 * n_dark_hole if config.observation == "paper" else 0
+    return pixel_blocks + n_actuators + 2
 
 
 def _rms(vector: np.ndarray) -> float:
@@ -100,7 +106,9 @@ def observation(science: np.ndarray, estimate: FieldEstimate, previous: FieldEst
     efc_rms = max(_rms(efc_proposal), config.min_scale)
     scalars = [(np.log10(contrast) - LOG_CONTRAST_CENTRE) / LOG_SPAN,
                (np.log10(amplitude / efc_rms) - LOG_GAIN_CENTRE) / LOG_SPAN]
-    vector = np.concatenate([pixels / contrast, field.real, field.imag, change.real, change.imag,
-                             efc_proposal / action_scale(efc_proposal, config), scalars])
+    blocks = [efc_proposal / action_scale(efc_proposal, config), scalars]
+    if config.observation == "paper":
+        blocks = [pixels / contrast, field.real, field.imag, change.real, change.imag] + blocks
+    vector = np.concatenate(blocks)
     return np.clip(vector, -config.observation_clip, config.observation_clip).astype(np.float32)
 

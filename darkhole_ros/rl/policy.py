@@ -9,6 +9,7 @@ action to a DM increment with the environment's own map.
 from __future__ import annotations
 
 import importlib.resources
+import math
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -25,10 +26,10 @@ from darkhole_ros.optics.geometry import dark_hole_mask
 from darkhole_ros.wfsc import FieldEstimate, WfscConfig, wfsc_config_from_dict
 
 from .config import RLConfig, rl_config_from_dict
-from .observation import increment_from_action, observation
+from .observation import LOG_CONTRAST_CENTRE, LOG_SPAN, increment_from_action, observation
 
 __all__ = ["DEFAULT_POLICY", "LinearFeatures", "PolicyController", "actor_action", "attach_metadata",
-           "standardise_inputs", "zero_init_actor_mean"]
+           "initialise_actor", "standardise_inputs"]
 
 DEFAULT_POLICY = "sac_policy.zip"
 _METADATA = "darkhole_ros_metadata"
@@ -68,14 +69,37 @@ def standardise_inputs(model: SAC, observations: np.ndarray) -> None:
             module.scale.copy_(scale)
 
 
-def zero_init_actor_mean(model: SAC) -> None:
-    """Zero the actor's mean layer so the deterministic action is exactly 0.
+def initialise_actor(model: SAC, log_std: float, contrast_power: float = 0.0) -> None:
+    """Zero the actor's mean layer and give its exploration a chosen initial width.
 
-    In the residual formulation the untrained policy is then exactly PWP+EFC.
+    The deterministic action is then exactly 0: in the residual formulation the untrained
+    policy is PWP+EFC. SB3 initialises the (state-dependent) log-std layer at random, which
+    here gives pre-tanh standard deviations between 0.4 and 3 action units depending on the
+    observation (``log_std_init`` in ``policy_kwargs`` applies to gSDE only). Instead the
+    standard deviation is ``exp(log_std)`` at a measured contrast of 1e-4 (the aberrated
+    bench) and scales like ``C_m ** contrast_power``: 0.5 keeps the exploration of plain
+    actions proportional to the field amplitude, which falls by 1e3 over an episode.
+
+    Raises
+    ------
+    ValueError
+        If ``contrast_power`` is not 0 and the actor's log-std layer does not read the
+        observation directly (``net_arch: {pi: []}``).
     """
+    actor = model.actor
+    n_obs = int(np.prod(model.observation_space.shape))
+    if contrast_power != 0.0 and actor.log_std.in_features != n_obs:
+        raise ValueError("training.exploration_contrast_power: needs a linear actor (policy_kwargs "
+                         "net_arch: {pi: []}) whose log-std reads the contrast-level scalar")
+    slope = contrast_power * math.log(10.0) * LOG_SPAN
+    reference = (-4.0 - LOG_CONTRAST_CENTRE) / LOG_SPAN  # the level scalar at C_m = 1e-4
     with torch.no_grad():
-        model.actor.mu.weight.zero_()
-        model.actor.mu.bias.zero_()
+        for layer in (actor.mu, actor.log_std):
+            layer.weight.zero_()
+            layer.bias.zero_()
+        actor.log_std.bias.fill_(log_std - slope * reference)
+        if slope:
+            actor.log_std.weight[:, -2] = slope
 
 
 def actor_action(model: SAC, obs: np.ndarray) -> np.ndarray:

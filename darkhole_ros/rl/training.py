@@ -1,61 +1,47 @@
-"""SAC construction, evaluation and training callbacks used by ``scripts/train.py``."""
+"""SAC construction, held-out evaluation and checkpoints for :mod:`darkhole_ros.rl.pipeline`.
+
+Evaluation and checkpoints are SB3's own callbacks: :class:`ContrastEvalCallback` is an
+``EvalCallback`` (mean episode reward, ``best_model.zip``, ``evaluations.npz``) that also
+records the true dark-hole contrast of every held-out step (``eval.csv``, ``curve.png``);
+checkpoints are ``CheckpointCallback``'s ``checkpoints/sac_<N>_steps.zip``.
+"""
 
 from __future__ import annotations
 
 import csv
 import functools
+import re
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
-import yaml
 from stable_baselines3 import SAC
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
+from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import VecEnv
 
-from darkhole_ros.config_schema import shipped_config
+from .config import RLConfig, SacConfig
+from .critic import ContrastPolicy
+from .env import DarkHoleEnv
+from .policy import LinearFeatures, actor_action, initialise_actor
 
-from .ensemble import EnsembleFeatures
-from .env import ENV_ID, DarkHoleEnv
-from .policy import LinearFeatures, actor_action, zero_init_actor_mean
+__all__ = ["ActorWarmup", "ContrastEvalCallback", "FineTuneSAC", "HeldOutSeeds", "checkpoint_callback",
+           "deterministic_actor", "evaluate_contrast", "export_policy", "latest_checkpoint", "make_sac",
+           "plot_curve"]
 
-__all__ = ["ActorWarmup", "EvalCheckpoint", "FineTuneSAC", "evaluate_contrast", "export_policy",
-           "load_sac_config", "make_sac", "score"]
-
-_EXTRAS = ("behaviour_cloning", "training")
-_FEATURE_EXTRACTORS = {"LinearFeatures": LinearFeatures, "EnsembleFeatures": EnsembleFeatures}
-
-
-def load_sac_config(path: str | Path | None = None, env_id: str = ENV_ID) -> dict[str, Any]:
-    """The ``env_id`` entry of a zoo-style hyperparameter file (the shipped ``sac.yaml``
-    when ``path`` is omitted), extras included.
-
-    Raises
-    ------
-    ValueError
-        If the file or the entry is missing or a section is malformed.
-    """
-    path = shipped_config("sac.yaml") if path is None else Path(path)
-    if not path.is_file():
-        raise ValueError(f"sac config: no such file {path}")
-    document = yaml.safe_load(path.read_text())
-    if not isinstance(document, dict) or not isinstance(document.get(env_id), dict):
-        raise ValueError(f"{path}: no '{env_id}' entry")
-    config = dict(document[env_id])
-    for section in _EXTRAS:
-        if not isinstance(config.get(section), dict):
-            raise ValueError(f"{path}: '{env_id}.{section}' must be a mapping")
-    return config
+_FEATURE_EXTRACTORS = {"LinearFeatures": LinearFeatures}
+_CHECKPOINT_PREFIX = "sac"
 
 
 class FineTuneSAC(SAC):
     """SAC whose actor learns ``actor_learning_rate_factor`` times slower than its critic.
 
-    Measured here: with one learning rate, the first actor updates after the warm start
-    followed a critic that had not yet learnt the warm-started policy's values and undid
-    the cloned correction within ~1500 interactions (runs/sac_residual/eval.csv).
+    Measured here: with one learning rate, the first actor updates after a behaviour-cloned
+    warm start followed a critic that had not yet learnt the warm-started policy's values
+    and undid the cloned correction within ~1500 interactions.
     """
 
     actor_learning_rate_factor: float = 1.0
@@ -66,32 +52,48 @@ class FineTuneSAC(SAC):
             group["lr"] *= self.actor_learning_rate_factor
 
 
-def make_sac(env: VecEnv | DarkHoleEnv, config: dict[str, Any], seed: int | None = None) -> SAC:
-    """SAC from the hyperparameters, its actor mean layer zeroed (action 0 = PWP+EFC)."""
-    kwargs = {k: v for k, v in config.items() if k not in _EXTRAS + ("n_timesteps", "policy", "ensemble")}
+def make_sac(env: VecEnv | gym.Env, config: SacConfig, rl_config: RLConfig,
+             seed: int | None = None) -> FineTuneSAC:
+    """SAC from the hyperparameters, its actor initialised by :func:`initialise_actor`
+    (deterministic action 0: PWP+EFC in the residual formulation).
+
+    ``policy`` is an SB3 name (``MlpPolicy``) or ``ContrastPolicy``
+    (:mod:`darkhole_ros.rl.critic`), told the formulation's action units.
+    """
+    kwargs = {key: value for key, value in config.sac.items() if key not in ("n_timesteps", "policy")}
     policy_kwargs = dict(kwargs.pop("policy_kwargs", {}))
+    policy = config.sac.get("policy", "MlpPolicy")
+    if policy == "ContrastPolicy":
+        policy = ContrastPolicy
+        policy_kwargs["action_scale_follows_contrast"] = rl_config.formulation == "residual"
     name = policy_kwargs.get("features_extractor_class")
     if name is not None:
         if name not in _FEATURE_EXTRACTORS:
             raise ValueError(f"policy_kwargs.features_extractor_class: unknown {name!r}, "
                              f"expected one of {sorted(_FEATURE_EXTRACTORS)}")
         policy_kwargs["features_extractor_class"] = _FEATURE_EXTRACTORS[name]
-    model = FineTuneSAC(config.get("policy", "MlpPolicy"), env, policy_kwargs=policy_kwargs, seed=seed,
-                        device="cpu", verbose=0, **kwargs)
-    model.actor_learning_rate_factor = float(config["training"].get("actor_learning_rate_factor", 1.0))
-    zero_init_actor_mean(model)
+    try:
+        model = FineTuneSAC(policy, env, policy_kwargs=policy_kwargs, seed=seed, device="cpu", verbose=0,
+                            **kwargs)
+    except (TypeError, KeyError) as error:  # an unknown SAC keyword or policy name in sac.yaml
+        raise ValueError(f"sac config: {error}") from None
+    model.actor_learning_rate_factor = config.training.actor_learning_rate_factor
+    initialise_actor(model, config.training.exploration_log_std, config.training.exploration_contrast_power)
     return model
 
 
-def export_policy(source: Path, destination: Path) -> None:
+def export_policy(source: Path, destination: Path, metadata: Callable[[SAC], None] | None = None) -> None:
     """Copy a saved SAC model without its optimizers' moments (half its size).
 
-    The result loads and acts like the source (networks, metadata) but a resumed training
-    would restart Adam; resume from the run's ``checkpoint.zip`` instead.
+    The result loads with ``SAC.load`` and acts like the source (actor, trained critics,
+    metadata); ``metadata`` may update the stored record first. A resumed training would
+    restart Adam: resume from the run's checkpoints instead.
     """
     model = SAC.load(source, device="cpu")
     for optimizer in (model.actor.optimizer, model.critic.optimizer):
         optimizer.state.clear()
+    if metadata is not None:
+        metadata(model)
     destination.parent.mkdir(parents=True, exist_ok=True)
     model.save(destination)
 
@@ -113,11 +115,6 @@ def evaluate_contrast(env: DarkHoleEnv, act: Callable[[np.ndarray], np.ndarray],
             if terminated:
                 break
     return contrasts
-
-
-def score(contrasts: np.ndarray) -> float:
-    """Model-selection score: mean over steps 1..N of the median log10 contrast (lower is better)."""
-    return float(np.mean(np.median(np.log10(contrasts[:, 1:]), axis=0)))
 
 
 def deterministic_actor(model: SAC) -> Callable[[np.ndarray], np.ndarray]:
@@ -145,102 +142,153 @@ class ActorWarmup(BaseCallback):
         self._set(self.num_timesteps >= self.until)
 
     def _on_step(self) -> bool:
-        if self.num_timesteps == self.until:
+        if self.num_timesteps >= self.until:
             self._set(True)
         return True
 
 
-class EvalCheckpoint(BaseCallback):
-    """Periodic held-out evaluation (CSV, curve PNG, best model) and resumable checkpoints.
+class HeldOutSeeds(gym.Wrapper):
+    """Resets without a seed take ``seeds`` in turn (``restart`` goes back to the first)."""
+
+    def __init__(self, env: gym.Env, seeds: list[int]) -> None:
+        super().__init__(env)
+        self.seeds, self._next = list(seeds), 0
+
+    def restart(self) -> None:
+        self._next = 0
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict]:
+        if seed is None:
+            seed, self._next = self.seeds[self._next % len(self.seeds)], self._next + 1
+        return self.env.reset(seed=seed, options=options)
+
+
+class ContrastEvalCallback(EvalCallback):
+    """SB3's ``EvalCallback`` on fixed held-out seeds that also records the contrasts.
+
+    Every evaluation runs ``len(seeds)`` deterministic episodes, one per seed, saves
+    ``best_model.zip`` on a new best mean reward and ``evaluations.npz`` (SB3), then appends
+    a row to ``eval.csv`` (interactions, wall time, mean reward, median true contrast per
+    step) and redraws ``curve.png``. A resumed run keeps the earlier rows and best reward.
 
     Parameters
     ----------
-    run_dir : Path
-        Output folder: ``eval.csv``, ``curve.png``, ``best_model.zip``, ``checkpoint.zip``
-        and ``checkpoint_replay_buffer.pkl``.
     eval_env : DarkHoleEnv
     seeds : list of int
         Held-out aberration seeds.
-    eval_freq, checkpoint_freq : int
-        Interactions between evaluations and between checkpoints.
-    on_save : callable
-        Called with the model before every save (attaches the metadata).
-    offset : int
-        Interactions spent before SAC (the behaviour-cloning labels), added to the logged count.
+    eval_freq : int
+        Calls of the callback (vectorised steps) between evaluations.
+    run_dir : Path
+    interactions_offset : int
+        Interactions spent before SAC (behaviour-cloning labels), added to the logged count.
+    wall_offset : float
+        SAC wall time [s] of earlier sessions of the run.
     """
 
-    def __init__(self, run_dir: Path, eval_env: DarkHoleEnv, seeds: list[int], eval_freq: int,
-                 checkpoint_freq: int, on_save: Callable[[SAC], None], offset: int = 0) -> None:
-        super().__init__()
-        self.run_dir, self.eval_env, self.seeds = run_dir, eval_env, seeds
-        self.eval_freq, self.checkpoint_freq, self.on_save, self.offset = (
-            eval_freq, checkpoint_freq, on_save, offset)
-        self.start = time.time()
-        self.last_evaluation = -1
+    def __init__(self, eval_env: DarkHoleEnv, seeds: list[int], eval_freq: int, run_dir: Path,
+                 interactions_offset: int = 0, wall_offset: float = 0.0) -> None:
+        self.held_out = HeldOutSeeds(eval_env, seeds)
+        super().__init__(Monitor(self.held_out), n_eval_episodes=len(seeds), eval_freq=eval_freq,
+                         best_model_save_path=str(run_dir), log_path=str(run_dir), deterministic=True,
+                         verbose=0, warn=False)
+        self.run_dir, self.steps = Path(run_dir), eval_env.rl_config.episode_steps
+        self.interactions_offset, self.wall_offset = interactions_offset, wall_offset
+        self.session_start = time.time()
+        self._episodes: list[list[float]] = []
+        self._current: list[float] = []
+        self._restore()
 
     @property
     def csv_path(self) -> Path:
         return self.run_dir / "eval.csv"
 
-    def best_score(self) -> float:
-        """Best score recorded so far in ``eval.csv`` (inf when none)."""
-        if not self.csv_path.is_file():
-            return float("inf")
-        with self.csv_path.open() as handle:
-            return min((float(row["score"]) for row in csv.DictReader(handle)), default=float("inf"))
+    def wall_s(self) -> float:
+        """SAC wall time of the run so far (earlier sessions included) [s]."""
+        return self.wall_offset + time.time() - self.session_start
 
-    def evaluate(self) -> float:
-        """Evaluate, log a CSV row, redraw the curve, save the best model; return the score."""
-        self.last_evaluation = self.model.num_timesteps
-        contrasts = evaluate_contrast(self.eval_env, deterministic_actor(self.model), self.seeds)
-        value, best = score(contrasts), self.best_score()
-        medians = np.median(contrasts, axis=0)
+    def _restore(self) -> None:
+        """Earlier sessions' evaluations (``evaluations.npz``), so none is lost or beaten by a worse one."""
+        path = self.run_dir / "evaluations.npz"
+        if path.is_file():
+            with np.load(path) as previous:
+                self.evaluations_timesteps = [int(t) for t in previous["timesteps"]]
+                self.evaluations_results = [list(r) for r in previous["results"]]
+                self.evaluations_length = [list(n) for n in previous["ep_lengths"]]
+            self.best_mean_reward = max(float(np.mean(r)) for r in self.evaluations_results)
+
+    def _log_success_callback(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
+        super()._log_success_callback(locals_, globals_)
+        info = locals_["info"]
+        self._current.append(float(info["contrast"]))
+        if locals_["done"]:
+            row = [float(info["initial_contrast"])] + self._current
+            self._episodes.append(row + row[-1:] * (self.steps + 1 - len(row)))
+            self._current = []
+
+    def evaluate(self) -> bool:
+        """Evaluate now (whatever the call count); ``False`` asks SB3 to stop."""
+        calls, self.n_calls = self.n_calls, 0
+        try:
+            return self._on_step()
+        finally:
+            self.n_calls = calls
+
+    def _on_step(self) -> bool:
+        if self.eval_freq <= 0 or self.n_calls % self.eval_freq != 0:
+            return True
+        self.held_out.restart()
+        self._episodes, self._current = [], []
+        continue_training = super()._on_step()
+        self._write_row(np.median(np.array(self._episodes), axis=0))
+        return continue_training
+
+    def _write_row(self, medians: np.ndarray) -> None:
         new_file = not self.csv_path.is_file()
         with self.csv_path.open("a", newline="") as handle:
             writer = csv.writer(handle)
             if new_file:
-                writer.writerow(["sac_interactions", "interactions", "wall_s", "score"]
+                writer.writerow(["sac_interactions", "interactions", "wall_s", "mean_reward"]
                                 + [f"median_c{t}" for t in range(len(medians))])
-            writer.writerow([self.num_timesteps, self.num_timesteps + self.offset,
-                             round(time.time() - self.start, 1), value] + list(medians))
+            writer.writerow([self.num_timesteps, self.num_timesteps + self.interactions_offset,
+                             round(self.wall_s(), 1), round(self.last_mean_reward, 4)]
+                            + [f"{value:.4g}" for value in medians])
         plot_curve(self.csv_path, self.run_dir / "curve.png")
-        if value < best:
-            self.on_save(self.model)
-            self.model.save(self.run_dir / "best_model.zip")
-        return value
 
-    def checkpoint(self) -> None:
-        """Model and replay buffer, enough to resume."""
-        self.on_save(self.model)
-        self.model.save(self.run_dir / "checkpoint.zip")
-        self.model.save_replay_buffer(self.run_dir / "checkpoint_replay_buffer.pkl")
 
-    def _on_step(self) -> bool:
-        if self.num_timesteps % self.eval_freq == 0:
-            self.evaluate()
-        if self.num_timesteps % self.checkpoint_freq == 0:
-            self.checkpoint()
-        return True
+def checkpoint_callback(run_dir: Path, checkpoint_freq: int, save_replay_buffer: bool) -> CheckpointCallback:
+    """SB3's ``CheckpointCallback`` writing ``run_dir/checkpoints/sac_<N>_steps.zip``."""
+    return CheckpointCallback(checkpoint_freq, str(run_dir / "checkpoints"), name_prefix=_CHECKPOINT_PREFIX,
+                              save_replay_buffer=save_replay_buffer)
+
+
+def latest_checkpoint(run_dir: Path) -> tuple[Path, Path | None] | None:
+    """The newest ``CheckpointCallback`` model of a run and its replay buffer (``None``
+    when it was not saved), or ``None`` when the run has no checkpoint."""
+    pattern = re.compile(rf"{_CHECKPOINT_PREFIX}_(\d+)_steps\.zip")
+    found = [(int(match.group(1)), path) for path in (run_dir / "checkpoints").glob("*.zip")
+             if (match := pattern.fullmatch(path.name))]
+    if not found:
+        return None
+    steps, path = max(found)
+    buffer = path.with_name(f"{_CHECKPOINT_PREFIX}_replay_buffer_{steps}_steps.pkl")
+    return path, buffer if buffer.is_file() else None
 
 
 def plot_curve(csv_path: Path, png_path: Path) -> None:
     """Median held-out dark-hole contrast against interactions (paper's training figure)."""
-    import matplotlib
+    from darkhole_ros.experiments.figures import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     with csv_path.open() as handle:
         rows = list(csv.DictReader(handle))
     x = [int(row["interactions"]) for row in rows]
     steps = [key for key in rows[0] if key.startswith("median_c")][1:]
-    figure, axes = plt.subplots(figsize=(5, 3.4), dpi=100)
+    figure, axes = plt.subplots(figsize=(5, 3.4))
     for key in steps:
         axes.semilogy(x, [float(row[key]) for row in rows], marker=".", label=f"step {key[len('median_c'):]}")
     axes.set_xlabel("environment interactions (labels + SAC)")
-    axes.set_ylabel("median dark-hole contrast")
+    axes.set_ylabel(f"median dark-hole contrast ({len(rows)} evaluations)")
     axes.legend(fontsize=7)
     axes.grid(alpha=0.3)
     figure.tight_layout()
-    figure.savefig(png_path)
-    plt.close(figure)
+    save_figure(figure, png_path, dpi=100)

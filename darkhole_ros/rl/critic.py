@@ -1,0 +1,143 @@
+"""A SAC critic shaped like the dark-hole physics (``policy: ContrastPolicy`` in ``sac.yaml``).
+
+To first order the dark-hole field after an increment is linear in it, so the contrast it
+leaves is a quadratic form of the action around a best action, above a floor (EFC's own
+model; Groff et al. 2016, Eq. 9-11):
+
+    C(s, a) = C_floor(s) + 10^m(s) |A (a - mu(s))|^2 .
+
+The reward is a function of ``log10 C`` and of the contrast before the step (the paper's
+``R_t = -log10 C_t log10(C_{t-1}/C_t)``), and the value of the next state depends on how
+dark it is, so each critic is
+
+    Q(s, a) = g(log10 C(s, a), observation scalars),
+
+with ``mu`` and the two log-scales linear in the observation, ``A`` a learnt ``n_act x
+n_act`` matrix and ``g`` a small MLP. The action enters only through ``log10 C``: the sharp
+valley around the best action (a few hundredths of an action unit wide at 1e-8 contrast) is
+in the form of the critic instead of having to be resolved by a generic MLP of 64 + 62
+inputs, which here let the actor's first updates undo PWP+EFC (4.4e-8 -> 5e-5 after 1e4
+interactions) and, from scratch, never learnt to follow the EFC proposal.
+
+Initialised with ``mu = 0``: in the residual formulation the untrained critic already
+holds PWP+EFC for best, so the actor moves only once the rewards say otherwise.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch
+from stable_baselines3.common.policies import ContinuousCritic
+from stable_baselines3.common.torch_layers import create_mlp
+from stable_baselines3.sac.policies import SACPolicy
+from torch import nn
+
+from .observation import LOG_CONTRAST_CENTRE, LOG_SPAN
+
+__all__ = ["ContrastCritic", "ContrastPolicy", "PredictedContrast"]
+
+_LN10 = math.log(10.0)
+_LEVEL = -2  # index of (log10 C_m - LOG_CONTRAST_CENTRE) / LOG_SPAN in every observation
+
+
+class PredictedContrast(nn.Module):
+    """``log10 C(s, a)`` of the module docstring, from the observation and the action.
+
+    Parameters
+    ----------
+    n_obs, n_act : int
+    action_scale_follows_contrast : bool
+        The contrast one action unit makes scales like the measured contrast (residual
+        actions, in units of the EFC proposal) rather than being fixed (plain actions, in
+        metres); only the initial value of ``m(s)`` differs.
+    """
+
+    def __init__(self, n_obs: int, n_act: int, action_scale_follows_contrast: bool) -> None:
+        super().__init__()
+        self.best_action = nn.Linear(n_obs, n_act)
+        self.metric = nn.Parameter(torch.eye(n_act))
+        self.log_scale = nn.Linear(n_obs, 1)
+        self.log_floor = nn.Linear(n_obs, 1)
+        with torch.no_grad():
+            for layer in (self.best_action, self.log_scale, self.log_floor):
+                layer.weight.zero_()
+                layer.bias.zero_()
+            # floor: 1/30 of the measured contrast; unit action: the measured contrast / n_act
+            # (residual) or a 30 nm rms DM error, ~3e-3 contrast in all (plain)
+            self.log_floor.bias.fill_(-1.5)
+            self.log_scale.bias.fill_(-math.log10(n_act) if action_scale_follows_contrast else -4.3)
+        self.follows_contrast = 1.0 if action_scale_follows_contrast else 0.0
+
+    def forward(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        measured = LOG_CONTRAST_CENTRE + LOG_SPAN * obs[:, _LEVEL:_LEVEL + 1]  # log10 C_m
+        error = (actions - self.best_action(obs)) @ self.metric.T
+        log_quadratic = (torch.log(torch.sum(error * error, dim=1, keepdim=True) + 1e-30)
+                         + _LN10 * (self.follows_contrast * measured + self.log_scale(obs)))
+        log_floor = _LN10 * (measured + self.log_floor(obs))
+        return torch.logaddexp(log_quadratic, log_floor) / _LN10
+
+
+class _ContrastQ(nn.Module):
+    """One critic: ``g(log10 C(s, a), scalars)``."""
+
+    def __init__(self, n_obs: int, n_act: int, net_arch: list[int], activation_fn: type[nn.Module],
+                 action_scale_follows_contrast: bool) -> None:
+        super().__init__()
+        self.contrast = PredictedContrast(n_obs, n_act, action_scale_follows_contrast)
+        self.value = nn.Sequential(*create_mlp(3, 1, net_arch, activation_fn))
+
+    def forward(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        level = (self.contrast(obs, actions) - LOG_CONTRAST_CENTRE) / LOG_SPAN
+        return self.value(torch.cat([level, obs[:, -2:]], dim=1))
+
+
+class ContrastCritic(ContinuousCritic):
+    """SB3 ``ContinuousCritic`` whose Q-networks are :class:`_ContrastQ` (same interface)."""
+
+    def __init__(self, observation_space: Any, action_space: Any, net_arch: list[int],
+                 features_extractor: nn.Module, features_dim: int, activation_fn: type[nn.Module] = nn.ReLU,
+                 normalize_images: bool = True, n_critics: int = 2, share_features_extractor: bool = True,
+                 action_scale_follows_contrast: bool = True) -> None:
+        super().__init__(observation_space, action_space, net_arch, features_extractor, features_dim,
+                         activation_fn, normalize_images, 0, share_features_extractor)
+        self.n_critics = n_critics
+        n_act = action_space.shape[0]
+        for index in range(n_critics):
+            q_net = _ContrastQ(features_dim, n_act, net_arch, activation_fn, action_scale_follows_contrast)
+            self.add_module(f"qf{index}", q_net)
+            self.q_networks.append(q_net)
+
+    def forward(self, obs: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        with torch.set_grad_enabled(not self.share_features_extractor):
+            features = self.extract_features(obs, self.features_extractor)
+        return tuple(q_net(features, actions) for q_net in self.q_networks)
+
+    def q1_forward(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            features = self.extract_features(obs, self.features_extractor)
+        return self.q_networks[0](features, actions)
+
+
+class ContrastPolicy(SACPolicy):
+    """SB3's SAC policy (same actor) with :class:`ContrastCritic` critics.
+
+    The critic needs the observation's last two entries to be the contrast-level and gain
+    scalars of :func:`darkhole_ros.rl.observation.observation`; use it with the default
+    ``FlattenExtractor`` (the features are the observation itself).
+    """
+
+    def __init__(self, *args: Any, action_scale_follows_contrast: bool = True, **kwargs: Any) -> None:
+        self.action_scale_follows_contrast = action_scale_follows_contrast
+        super().__init__(*args, **kwargs)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data["action_scale_follows_contrast"] = self.action_scale_follows_contrast
+        return data
+
+    def make_critic(self, features_extractor: nn.Module | None = None) -> ContrastCritic:
+        kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)
+        critic = ContrastCritic(**kwargs, action_scale_follows_contrast=self.action_scale_follows_contrast)
+        return critic.to(self.device)
