@@ -20,6 +20,7 @@ DarkHole-v0:
     exploration_contrast_power: 0.5   # ... falling with the field amplitude
     actor_warmup_steps: 2000
     actor_learning_rate_factor: 1.0
+    final_learning_rate_factor: 0.01  # exponential decay: coarse first, precise at the end
     eval_freq: 10000
     eval_seeds: 20
     checkpoint_freq: 10000

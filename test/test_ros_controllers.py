@@ -23,9 +23,10 @@ from darkhole_ros.nodes.contract import (
 )
 from darkhole_ros.optics import Bench, BenchConfig, load_config
 from darkhole_ros.rl import DarkHoleEnv, PolicyController, RLConfig
+from darkhole_ros.rl.config import load_sac_config, sac_config_from_dict
 from darkhole_ros.rl.episode import run_policy_episode
 from darkhole_ros.rl.policy import attach_metadata
-from darkhole_ros.rl.training import load_sac_config, make_sac
+from darkhole_ros.rl.training import make_sac
 from darkhole_ros.wfsc import WfscConfig, load_wfsc_config, run_episode, synthetic_model
 
 STEPS = 3
@@ -42,9 +43,9 @@ def in_process(controller=None, seed=0):
 @pytest.fixture
 def policy_file(tmp_path):
     """A small SAC policy whose actor is nudged away from 'exactly EFC'."""
-    config = load_sac_config("config/sac.yaml")
-    config.update(buffer_size=400, learning_starts=60, batch_size=32)
-    model = make_sac(DarkHoleEnv(), config, seed=0)
+    data = load_sac_config("config/sac.yaml").to_dict()
+    data.update(buffer_size=400, learning_starts=60, batch_size=32)
+    model = make_sac(DarkHoleEnv(), sac_config_from_dict(data), RLConfig(), seed=0)
     with torch.no_grad():
         model.actor.mu.bias.fill_(0.05)
     attach_metadata(model, BenchConfig(), WfscConfig(), RLConfig())

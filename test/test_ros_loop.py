@@ -83,9 +83,9 @@ def test_a_perturbed_bench_sim_equals_the_in_process_perturbed_bench(tmp_path):
 
 
 def test_ros_loop_with_the_shipped_policy_matches_the_in_process_policy(tmp_path):
-    # --controller rl without --policy: the rl_policy node's default, the shipped ensemble
-    # (its noise gate reads the 32FC1 science image that crossed ROS), on the coronagraph
-    # model it was trained on
+    # --controller rl without --policy: the rl_policy node's default, the shipped policy (its
+    # observation's contrast scalar reads the 32FC1 science image that crossed ROS), on the
+    # coronagraph model it was trained on
     controller = PolicyController.load()
     model = controller.bench_config.coronagraph.model
     (tmp_path / "config").mkdir()

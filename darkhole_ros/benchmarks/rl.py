@@ -1,5 +1,5 @@
 """Timing of the shipped RL policy beside one PWP+EFC step: the actor's forward pass on a
-first-step and a later-step observation (the ensemble runs different members at each), the
+first-step and a later-step observation, the
 whole ``PolicyController.increment`` (observation + forward pass + action map), with 1 and 2
 torch/BLAS threads. Prints, asserts nothing.
 

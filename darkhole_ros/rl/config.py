@@ -182,6 +182,9 @@ class TrainingConfig:
         Critic-only updates after ``learning_starts`` (the actor is frozen).
     actor_learning_rate_factor : float
         Actor learning rate = this times the SAC ``learning_rate``.
+    final_learning_rate_factor : float
+        The learning rates fall exponentially to this times their initial value at
+        ``n_timesteps`` (1: constant).
     eval_freq, checkpoint_freq : int
         Interactions between held-out evaluations and between checkpoints.
     eval_seeds : int
@@ -196,6 +199,7 @@ class TrainingConfig:
     exploration_contrast_power: float = 0.0
     actor_warmup_steps: int = 5000
     actor_learning_rate_factor: float = 0.1
+    final_learning_rate_factor: float = 1.0
     eval_freq: int = 10000
     eval_seeds: int = 20
     checkpoint_freq: int = 10000
@@ -211,6 +215,8 @@ class TrainingConfig:
                   ("actor_warmup_steps", self.actor_warmup_steps >= 0, "must be >= 0"),
                   ("actor_learning_rate_factor", _positive(self.actor_learning_rate_factor),
                    "must be positive and finite"),
+                  ("final_learning_rate_factor", 0.0 < self.final_learning_rate_factor <= 1.0,
+                   "must be in (0, 1]"),
                   ("eval_freq", self.eval_freq >= 1, "must be >= 1"),
                   ("eval_seeds", self.eval_seeds >= 1, "must be >= 1"),
                   ("checkpoint_freq", self.checkpoint_freq >= 1, "must be >= 1")]

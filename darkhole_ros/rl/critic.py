@@ -30,7 +30,7 @@ from typing import Any
 
 import torch
 from stable_baselines3.common.policies import ContinuousCritic
-from stable_baselines3.common.torch_layers import create_mlp
+from stable_baselines3.common.torch_layers import FlattenExtractor, create_mlp
 from stable_baselines3.sac.policies import SACPolicy
 from torch import nn
 
@@ -129,6 +129,10 @@ class ContrastPolicy(SACPolicy):
     """
 
     def __init__(self, *args: Any, action_scale_follows_contrast: bool = True, **kwargs: Any) -> None:
+        extractor = kwargs.get("features_extractor_class", FlattenExtractor)
+        if extractor is not FlattenExtractor:
+            raise ValueError(f"ContrastPolicy: reads the observation's scalars, so it needs the default "
+                             f"FlattenExtractor, got {extractor.__name__}")
         self.action_scale_follows_contrast = action_scale_follows_contrast
         super().__init__(*args, **kwargs)
 

@@ -179,7 +179,8 @@ class PolicyController:
             raise ValueError(f"policy: no such file {path}")
         try:
             model = SAC.load(path, device="cpu")
-        except (ValueError, KeyError, OSError, zipfile.BadZipFile) as error:  # JSON, archive, pickle errors
+        # JSON, archive and pickle errors; ImportError: a class the file names no longer exists
+        except (ValueError, KeyError, OSError, zipfile.BadZipFile, ImportError, AttributeError) as error:
             reason = f"{type(error).__name__}: {error}"
             raise ValueError(f"policy: {path} is not an SB3 SAC policy ({reason})") from None
         metadata = getattr(model, _METADATA, None)
@@ -209,8 +210,8 @@ class PolicyController:
         """Settings in which a bench and loop differ from those the policy was trained on.
 
         A learned policy is only as good as the match of its inputs to its training: measured
-        here, the shipped policy (trained on the ``ideal`` coronagraph) leaves the first step
-        20x brighter than PWP+EFC on the ``physical`` FQPM model. ``noise.snr`` is not
+        here, an earlier shipped policy trained on the ``ideal`` coronagraph left the first
+        step 3.8x brighter than PWP+EFC on ``fqpm``. ``noise.snr`` is not
         compared (the policy is meant to run at any noise level), nor the mask-plane
         sampling when both run the ``ideal`` coronagraph, which has no mask plane.
 

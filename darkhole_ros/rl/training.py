@@ -29,11 +29,22 @@ from .env import DarkHoleEnv
 from .policy import LinearFeatures, actor_action, initialise_actor
 
 __all__ = ["ActorWarmup", "ContrastEvalCallback", "FineTuneSAC", "HeldOutSeeds", "checkpoint_callback",
-           "deterministic_actor", "evaluate_contrast", "export_policy", "latest_checkpoint", "make_sac",
-           "plot_curve"]
+           "deterministic_actor", "evaluate_contrast", "exponential_schedule", "export_policy",
+           "latest_checkpoint", "make_sac", "plot_curve"]
 
 _FEATURE_EXTRACTORS = {"LinearFeatures": LinearFeatures}
 _CHECKPOINT_PREFIX = "sac"
+
+
+def exponential_schedule(initial: float, final_factor: float) -> Callable[[float], float]:
+    """SB3 learning-rate schedule falling from ``initial`` to ``final_factor * initial``.
+
+    The argument is SB3's ``progress_remaining`` (1 at the start, 0 at ``n_timesteps``).
+    """
+    def schedule(progress_remaining: float) -> float:
+        return initial * final_factor ** (1.0 - progress_remaining)
+
+    return schedule
 
 
 class FineTuneSAC(SAC):
@@ -63,6 +74,9 @@ def make_sac(env: VecEnv | gym.Env, config: SacConfig, rl_config: RLConfig,
     kwargs = {key: value for key, value in config.sac.items() if key not in ("n_timesteps", "policy")}
     policy_kwargs = dict(kwargs.pop("policy_kwargs", {}))
     policy = config.sac.get("policy", "MlpPolicy")
+    if config.training.final_learning_rate_factor != 1.0:
+        kwargs["learning_rate"] = exponential_schedule(float(kwargs.get("learning_rate", 3e-4)),
+                                                       config.training.final_learning_rate_factor)
     if policy == "ContrastPolicy":
         policy = ContrastPolicy
         policy_kwargs["action_scale_follows_contrast"] = rl_config.formulation == "residual"
@@ -167,7 +181,8 @@ class ContrastEvalCallback(EvalCallback):
     """SB3's ``EvalCallback`` on fixed held-out seeds that also records the contrasts.
 
     Every evaluation runs ``len(seeds)`` deterministic episodes, one per seed, saves
-    ``best_model.zip`` on a new best mean reward and ``evaluations.npz`` (SB3), then appends
+    ``best_model.zip`` on a new best mean reward (a tie counts as new: with the actor frozen
+    the later model has the more trained critic) and ``evaluations.npz`` (SB3), then appends
     a row to ``eval.csv`` (interactions, wall time, mean reward, median true contrast per
     step) and redraws ``curve.png``. A resumed run keeps the earlier rows and best reward.
 
@@ -238,6 +253,8 @@ class ContrastEvalCallback(EvalCallback):
             return True
         self.held_out.restart()
         self._episodes, self._current = [], []
+        if np.isfinite(self.best_mean_reward):  # a tie goes to the later model (its critic trained longer)
+            self.best_mean_reward = float(np.nextafter(self.best_mean_reward, -np.inf))
         continue_training = super()._on_step()
         self._write_row(np.median(np.array(self._episodes), axis=0))
         return continue_training
