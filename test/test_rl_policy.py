@@ -11,6 +11,7 @@ import torch
 import yaml
 from stable_baselines3 import SAC
 
+from darkhole_ros.experiments.cli import evaluate_main
 from darkhole_ros.optics import Bench, BenchConfig
 from darkhole_ros.rl import DarkHoleEnv, PolicyController, RLConfig
 from darkhole_ros.rl.config import load_sac_config, sac_config_from_dict
@@ -136,9 +137,15 @@ def test_short_run_of_each_formulation_trains_checkpoints_resumes_and_exports(tm
     controller = PolicyController.load(tmp_path / "policy.zip")
     assert controller.rl_config.formulation == formulation
     assert controller.metadata["training"]["sac_interactions"] == 225
+    with np.load(run / "evaluations.npz") as evaluations:  # the exported model's own evaluation
+        means = np.mean(evaluations["results"], axis=1)
+        best = controller.metadata["training"]["best_model_sac_interactions"]
+        assert means[list(evaluations["timesteps"]).index(best)] == means.max()
     contrast = run_policy_episode(Bench(BenchConfig()), controller, seed=0, steps=5,
                                   config=controller.wfsc_config).contrast
     assert np.all(np.isfinite(contrast)) and contrast.shape == (6,)
+    assert evaluate_main(["--controller", "rl", "--policy", str(tmp_path / "policy.zip"), "--episodes", "1",
+                          "--steps", "2", "--out", str(tmp_path / "rl.json"), "--no-progress"]) == 0
 
 
 def test_checkpoints_write_the_replay_buffer_only_when_asked(tmp_path):

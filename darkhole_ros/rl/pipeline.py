@@ -197,10 +197,15 @@ def train_sac(run: dict[str, Any], run_dir: Path, progress: bool = True) -> SAC:
             model.load_replay_buffer(buffer)
         print(f"resumed {checkpoint.name} ({'with' if buffer else 'without'} replay buffer)", flush=True)
     model.set_logger(configure(str(run_dir / "logs" / time.strftime("%Y%m%d-%H%M%S")), ["csv"]))
+
+    def on_row(interactions: int, wall_s: float) -> None:  # an interrupted run keeps its record
+        record["sac_interactions"], record["sac_wall_s"] = interactions, wall_s
+        _save_record(run, run_dir)
+
     evaluation = ContrastEvalCallback(DarkHoleEnv(bench, wfsc, rl), list(range(training.eval_seeds)),
                                       max(training.eval_freq // training.n_envs, 1), run_dir,
                                       interactions_offset=record["bc_interactions"],
-                                      wall_offset=record["sac_wall_s"])
+                                      wall_offset=record["sac_wall_s"], on_row=on_row)
     checkpoints = checkpoint_callback(run_dir, max(training.checkpoint_freq // training.n_envs, 1),
                                       training.save_replay_buffer)
     if resumed is None:
@@ -224,12 +229,20 @@ def train_sac(run: dict[str, Any], run_dir: Path, progress: bool = True) -> SAC:
 
 
 def export(run: dict[str, Any], run_dir: Path, destination: Path) -> None:
-    """Write the run's best model, without optimizer state, with its record, to ``destination``."""
+    """Write the run's best model, without optimizer state, with its record, to ``destination``.
+
+    The record adds ``best_model_sac_interactions``: when that model was evaluated (the run's
+    ``sac_interactions`` counts the whole run).
+    """
     bench, wfsc = config_from_dict(run["bench"]), wfsc_config_from_dict(run["wfsc"])
     rl = rl_config_from_dict(run["rl"])
+    with np.load(run_dir / "evaluations.npz") as evaluations:
+        means = np.mean(evaluations["results"], axis=1)
+        best = int(evaluations["timesteps"][len(means) - 1 - int(np.argmax(means[::-1]))])  # ties: the later
 
     def with_record(model: SAC) -> None:
-        attach_metadata(model, bench, wfsc, rl, sac=run["sac"], training=run["record"])
+        record = {**run["record"], "best_model_sac_interactions": best}
+        attach_metadata(model, bench, wfsc, rl, sac=run["sac"], training=record)
 
     export_policy(run_dir / "best_model.zip", destination, with_record)
 

@@ -198,16 +198,19 @@ class ContrastEvalCallback(EvalCallback):
         Interactions spent before SAC (behaviour-cloning labels), added to the logged count.
     wall_offset : float
         SAC wall time [s] of earlier sessions of the run.
+    on_row : callable, optional
+        Called with ``(sac_interactions, wall_s)`` after each row (the run's record).
     """
 
     def __init__(self, eval_env: DarkHoleEnv, seeds: list[int], eval_freq: int, run_dir: Path,
-                 interactions_offset: int = 0, wall_offset: float = 0.0) -> None:
+                 interactions_offset: int = 0, wall_offset: float = 0.0,
+                 on_row: Callable[[int, float], None] | None = None) -> None:
         self.held_out = HeldOutSeeds(eval_env, seeds)
         super().__init__(Monitor(self.held_out), n_eval_episodes=len(seeds), eval_freq=eval_freq,
                          best_model_save_path=str(run_dir), log_path=str(run_dir), deterministic=True,
                          verbose=0, warn=False)
         self.run_dir, self.steps = Path(run_dir), eval_env.rl_config.episode_steps
-        self.interactions_offset, self.wall_offset = interactions_offset, wall_offset
+        self.interactions_offset, self.wall_offset, self.on_row = interactions_offset, wall_offset, on_row
         self.session_start = time.time()
         self._episodes: list[list[float]] = []
         self._current: list[float] = []
@@ -270,6 +273,8 @@ class ContrastEvalCallback(EvalCallback):
                              round(self.wall_s(), 1), round(self.last_mean_reward, 4)]
                             + [f"{value:.4g}" for value in medians])
         plot_curve(self.csv_path, self.run_dir / "curve.png")
+        if self.on_row is not None:
+            self.on_row(int(self.num_timesteps), round(self.wall_s(), 1))
 
 
 def checkpoint_callback(run_dir: Path, checkpoint_freq: int, save_replay_buffer: bool) -> CheckpointCallback:
@@ -304,7 +309,7 @@ def plot_curve(csv_path: Path, png_path: Path) -> None:
     for key in steps:
         axes.semilogy(x, [float(row[key]) for row in rows], marker=".", label=f"step {key[len('median_c'):]}")
     axes.set_xlabel("environment interactions (labels + SAC)")
-    axes.set_ylabel(f"median dark-hole contrast ({len(rows)} evaluations)")
+    axes.set_ylabel("held-out median dark-hole contrast")
     axes.legend(fontsize=7)
     axes.grid(alpha=0.3)
     figure.tight_layout()
