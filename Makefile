@@ -44,7 +44,7 @@ policy: $(STAMP)
 		--export darkhole_ros/data/sac_policy.zip
 
 # The README's RL tables and figures: the shipped policy against PWP+EFC on the default bench
-# (100 seeds, noiseless, SNR 30, SNR 10; about 10 min), docs/rl_results.md, docs/rl_targets.md,
+# (100 seeds, noiseless, SNR 30, SNR 10; about 1 min), docs/rl_results.md, docs/rl_targets.md,
 # docs/rl_comparison.png, and the training curves of runs/policy and runs/plain.
 RL := results/rl
 rl-results: $(STAMP)

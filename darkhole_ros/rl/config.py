@@ -18,6 +18,7 @@ from darkhole_ros.config_schema import (
     build_section,
     read_parameter_file,
     replace_fields,
+    require,
     section_to_dict,
     shipped_config,
 )
@@ -88,9 +89,7 @@ class RLConfig:
             ("observation_clip", _positive(self.observation_clip), "must be positive and finite"),
             ("snr", math.isnan(self.snr) or self.snr > 0.0, "must be > 0, .inf or .nan"),
         ]
-        for name, ok, message in checks:
-            if not ok:
-                raise ValueError(f"{prefix}.{name}: {message}, got {getattr(self, name)!r}")
+        _check(self, checks, prefix)
 
     def replace(self, **changes: Any) -> RLConfig:
         """Validated copy with some fields changed."""
@@ -224,9 +223,9 @@ class TrainingConfig:
 
 
 def _check(config: Any, checks: list[tuple[str, bool, str]], prefix: str) -> None:
+    """``config_schema.require`` for each ``(field, ok, message)``, in order."""
     for name, ok, message in checks:
-        if not ok:
-            raise ValueError(f"{prefix}.{name}: {message}, got {getattr(config, name)!r}")
+        require(ok, f"{prefix}.{name}", message, getattr(config, name))
 
 
 @dataclasses.dataclass(frozen=True)

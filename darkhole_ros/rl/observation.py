@@ -101,13 +101,13 @@ def observation(science: np.ndarray, estimate: FieldEstimate, previous: FieldEst
     pixels = science[dark_hole]
     contrast = max(float(pixels.mean()), _TINY_CONTRAST)
     amplitude = np.sqrt(contrast)
-    field = np.asarray(estimate.field)[dark_hole] / amplitude
-    change = field - np.asarray(previous.field)[dark_hole] / amplitude if previous is not None else 0 * field
     efc_rms = max(_rms(efc_proposal), config.min_scale)
     scalars = [(np.log10(contrast) - LOG_CONTRAST_CENTRE) / LOG_SPAN,
                (np.log10(amplitude / efc_rms) - LOG_GAIN_CENTRE) / LOG_SPAN]
     blocks = [efc_proposal / action_scale(efc_proposal, config), scalars]
-    if config.observation == "paper":
+    if config.observation == "paper":  # the pixel blocks, only when observed
+        field = np.asarray(estimate.field)[dark_hole] / amplitude
+        change = 0 * field if previous is None else field - np.asarray(previous.field)[dark_hole] / amplitude
         blocks = [pixels / contrast, field.real, field.imag, change.real, change.imag] + blocks
     vector = np.concatenate(blocks)
     return np.clip(vector, -config.observation_clip, config.observation_clip).astype(np.float32)
