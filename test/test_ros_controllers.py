@@ -98,6 +98,31 @@ def test_killing_the_active_controller_mid_episode(ros, tmp_path):
     assert counts["/wfsc/step"] >= steps + 1 and counts["/dm/correction"] >= 1
 
 
+@pytest.mark.parametrize("ros", [domain(23)], indirect=True)
+def test_a_correction_waits_for_the_dm_driver_not_for_any_listener(ros):
+    """A restarted controller's writer may match the recorder seconds before the bench: a
+    command published then would reach the recorder only and the loop would stall."""
+    group, client = ros
+    model = synthetic_model(load_config("config/bench.yaml"))
+    shape, n = model.dark_hole.shape, model.n_actuators
+    efc = client.start("efc_controller", params_args())
+    topics = ("wfsc/estimate", "wfsc/valid", "wfsc/conditioning", "wfsc/science", "efc/proposal", "wfsc/step")
+    publishers = {topic: client.create_publisher(TOPICS[topic][0], topic, TOPICS[topic][1])
+                  for topic in topics}
+    corrections, proposals = [], []
+    client.create_subscription(JointState, "dm/correction", corrections.append, reader_qos("dm/correction"))
+    client.create_subscription(JointState, "efc/proposal", proposals.append, reader_qos("efc/proposal"))
+    client.wait_matched()
+    step_names = ["step", "contrast", *actuator_names(n)]
+    estimate_set(client, publishers, shape, step_names, [0, 1e-6, *np.zeros(n)], np.zeros(n))
+    client.wait_for(lambda: len(proposals) == 1, 30, "the controller's proposal")
+    client.wait_for(lambda: "no DM driver" in efc.output(), 30, "the held command's warning")
+    assert corrections == []  # a listener, not the driver: the command is held
+    client.create_publisher(JointState, "dm/surface", TOPICS["dm/surface"][1])  # the driver appears
+    client.wait_for(lambda: len(corrections) == 1, 30, "the held correction")
+    assert efc.alive
+
+
 def estimate_set(client, publishers, shape, step_names, step_values, proposal):
     """Publish one stamp's estimate, valid map, conditioning, science image, step record and
     EFC proposal (what pwp_estimator and efc_controller publish) and return the stamp."""
@@ -125,6 +150,7 @@ def test_controllers_drop_malformed_inputs_even_latched_after_a_restart(ros):
     corrections, proposals = [], []
     client.create_subscription(JointState, "dm/correction", corrections.append, reader_qos("dm/correction"))
     client.create_subscription(JointState, "efc/proposal", proposals.append, reader_qos("efc/proposal"))
+    client.create_publisher(JointState, "dm/surface", TOPICS["dm/surface"][1])  # the client is the DM driver
     client.wait_matched()
     bad = [((10, 10), step_names, [0, 1e-6, *np.zeros(n)], np.zeros(n)),  # a 10x10 estimate
            (shape, step_names, [float("nan"), 1e-6, *np.zeros(n)], np.zeros(n)),  # a NaN step

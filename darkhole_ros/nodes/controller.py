@@ -27,7 +27,7 @@ from .contract import (
     stamp_key,
 )
 from .params import declare_value
-from .runtime import publish_when_matched
+from .runtime import CommandSender
 
 __all__ = ["ControllerNode", "StepRecord", "estimate_from_parts", "step_record"]
 
@@ -105,7 +105,8 @@ class ControllerNode(Node):
         declare_value(self, "active", active, "command dm/correction (false: compute and publish only)")
         images = {**ESTIMATE_PARTS, **(extra_images or {})}
         self._join = StampJoin((*images, "wfsc/step", *extra_records), self._on_step)
-        self._correction = self.create_publisher(JointState, "dm/correction", TOPICS["dm/correction"][1])
+        self._correction = CommandSender(
+            self, self.create_publisher(JointState, "dm/correction", TOPICS["dm/correction"][1]))
         for topic, encodings in images.items():
             self.create_subscription(Image, topic, self._image_callback(topic, encodings), reader_qos(topic))
         for topic in ("wfsc/step", *extra_records):
@@ -147,7 +148,7 @@ class ControllerNode(Node):
             return
         if delta is not None and self.active:
             message = joint_state(self.get_clock().now().to_msg(), [], record.command + delta)
-            publish_when_matched(self, self._correction, message)
+            self._correction.send(message)
 
     def increment(self, step: int, command: np.ndarray, estimate: FieldEstimate, parts: dict[str, Any],
                   stamp: Any) -> np.ndarray | None:

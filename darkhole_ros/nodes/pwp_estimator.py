@@ -26,7 +26,7 @@ from .contract import (
     stamp_key,
 )
 from .params import bench_config, declare_section, guard_parameters, wfsc_config
-from .runtime import publish_when_matched, run_node
+from .runtime import CommandSender, run_node
 
 __all__ = ["PwpEstimator", "main"]
 
@@ -50,6 +50,7 @@ class PwpEstimator(Node):
         self._names = actuator_names(self._model.n_actuators)
         self._pubs = {topic: self.create_publisher(TOPICS[topic][0], topic, TOPICS[topic][1])
                       for topic in OUTPUTS}
+        self._probe = CommandSender(self, self._pubs["dm/probe"])
         self._join = StampJoin(("image", "surface"), self._on_state)
         self._episodes: set[tuple[int, int]] = set()
         self._step = -1
@@ -115,7 +116,7 @@ class PwpEstimator(Node):
             probe = self._pwp.probe_commands[len(self._probes)]
             request = self.get_clock().now().to_msg()
             self._waiting = stamp_key(request)
-            publish_when_matched(self, self._pubs["dm/probe"], joint_state(request, [], probe))
+            self._probe.send(joint_state(request, [], probe))
             return
         self._waiting = None
         try:

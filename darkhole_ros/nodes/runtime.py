@@ -7,6 +7,7 @@ import os
 import signal
 import sys
 import time
+from collections import deque
 from collections.abc import Callable
 
 import rclpy
@@ -16,12 +17,13 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.node import Node
 from rclpy.publisher import Publisher
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from std_srvs.srv import Trigger
 
 from .params import check_overrides, check_parameter_files
 
-__all__ = ["run_node", "later_stamp", "publish_when_matched", "add_ready_service"]
+__all__ = ["CommandSender", "add_ready_service", "later_stamp", "run_node"]
 
 _RCLError = rclpy_implementation.RCLError  # what rclpy.init raises on a params file rcl cannot parse
 _DRAIN_QUIET = 0.2  # [s] a node with ``drain_on_shutdown`` stops once it records nothing for this long
@@ -117,20 +119,91 @@ def later_stamp(requested: Time, previous: Time, now: Time) -> Time:
     return Time(sec=value // 1_000_000_000, nanosec=value % 1_000_000_000)
 
 
-def publish_when_matched(node: Node, publisher: Publisher, message: object, period: float = 0.01) -> None:
-    """Publish ``message`` now if ``publisher`` has a matched subscriber, else as soon as it has.
+class CommandSender:
+    """Publish DM commands in order, each only once the DM driver can receive it.
 
-    A volatile command sent before discovery has matched the bench would be lost and the
-    loop would wait forever for its exposure; waiting for the match costs nothing after it.
+    Commands are volatile: a reader that the writer has not yet matched never gets them.
+    Discovery completes pair by pair, so after a restart a command writer may match the
+    recorder (or any other listener) seconds before the DM driver, and a command sent then
+    would be lost and the loop would wait forever. A command is therefore held until the
+    writer has matched every compatible subscription the ROS graph lists for its topic and
+    one of them belongs to the DM driver, the node that publishes ``driver_topic``.
+
+    Parameters
+    ----------
+    node : Node
+    publisher : Publisher
+        The command writer (``dm/correction`` or ``dm/probe``).
+    driver_topic : str
+        The topic only the DM driver publishes (the contract: ``dm/surface``).
+    warn_after : float
+        [s] a held command logs one WARN line after this long.
     """
-    if publisher.get_subscription_count() > 0:
-        publisher.publish(message)
-        return
 
-    def retry() -> None:
-        if publisher.get_subscription_count() > 0:
-            timer.cancel()
-            node.destroy_timer(timer)
-            publisher.publish(message)
+    def __init__(self, node: Node, publisher: Publisher, driver_topic: str = "dm/surface",
+                 warn_after: float = 5.0) -> None:
+        self._node, self._publisher, self._warn_after = node, publisher, warn_after
+        self._driver_topic = node.resolve_topic_name(driver_topic)
+        self._held: deque = deque()
+        self._held_since: float | None = None
+        self._warned = False
+        self._verified_count: int | None = None
+        self._timer = node.create_timer(0.01, self._flush)
+        self._timer.cancel()
 
-    timer = node.create_timer(period, retry)
+    def send(self, message: object) -> None:
+        """Publish ``message`` now if the DM driver is matched, else as soon as it is."""
+        self._held.append(message)
+        self._flush()
+
+    def driver_matched(self) -> bool:
+        """Whether the writer has matched the DM driver (see the class docstring).
+
+        The graph is read (0.2 ms here, five times a loop step) only when the writer's
+        matched count differs from the one last found to include the driver (so a reader
+        swapped for another between two commands, the count unchanged, goes unnoticed).
+        """
+        node, publisher = self._node, self._publisher
+        count = publisher.get_subscription_count()
+        if count == self._verified_count:
+            return True
+        drivers = {(info.node_namespace, info.node_name)
+                   for info in node.get_publishers_info_by_topic(self._driver_topic)}
+        readers = [info for info in node.get_subscriptions_info_by_topic(publisher.topic_name)
+                   if _may_match(publisher.qos_profile, info.qos_profile)]
+        driver_listed = any((info.node_namespace, info.node_name) in drivers for info in readers)
+        if driver_listed and count >= len(readers):
+            self._verified_count = count
+            return True
+        self._verified_count = None
+        return False
+
+    def _flush(self) -> None:
+        if self._held and not self.driver_matched():
+            self._hold()
+            return
+        while self._held:
+            self._publisher.publish(self._held.popleft())
+        self._timer.cancel()
+        self._held_since, self._warned = None, False
+
+    def _hold(self) -> None:
+        now = time.monotonic()
+        if self._held_since is None:
+            self._held_since = now
+            self._timer.reset()
+        elif not self._warned and now - self._held_since > self._warn_after:
+            self._warned = True
+            self._node.get_logger().warning(
+                f"{self._publisher.topic_name}: {len(self._held)} command(s) held for "
+                f"{self._warn_after:.0f} s: no DM driver (the publisher of {self._driver_topic}) matched yet")
+
+
+def _may_match(writer: QoSProfile, reader: QoSProfile) -> bool:
+    """Whether a reader with QoS ``reader`` can match a writer with ``writer``, on the two
+    policies the contract sets (rclpy's ``qos_check_compatible`` reads the unset deadline and
+    liveliness of a graph endpoint as set and calls every pair incompatible)."""
+    reliable_asked = reader.reliability == ReliabilityPolicy.RELIABLE
+    latched_asked = reader.durability == DurabilityPolicy.TRANSIENT_LOCAL
+    return not ((reliable_asked and writer.reliability == ReliabilityPolicy.BEST_EFFORT)
+                or (latched_asked and writer.durability == DurabilityPolicy.VOLATILE))
