@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 # DDS must never multicast off this machine (see msg_docs/README.md).
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 
-.PHONY: demo test lint benchmark wfsc-results policy rl-results venv clean
+.PHONY: demo test lint benchmark wfsc-results policy rl-results rl-critic venv clean
 
 venv: $(STAMP)
 
@@ -63,6 +63,11 @@ rl-results: $(STAMP)
 		--pair 10 $(RL)/rl_snr10.json $(RL)/efc_snr10.json --out docs/rl_targets.md
 	cp runs/policy/curve.png docs/rl_training_curve.png
 	cp runs/plain/curve.png docs/rl_training_curve_plain.png
+
+# Why the residual critics diverged: offline policy evaluation of PWP+EFC's transitions,
+# bootstrapped past the fifth step or not (docs/rl_critic.md; about 20 min on one core).
+rl-critic: $(STAMP)
+	OPENBLAS_NUM_THREADS=1 $(BIN)/python scripts/critic_divergence.py --out docs/rl_critic.md
 
 # The README's PWP + EFC tables and figures (100 seeds each, about a minute): JSONs in
 # results/wfsc, docs/wfsc_results.md, docs/wfsc_comparison.png, docs/wfsc_state.png.

@@ -42,6 +42,7 @@ setup(
         f"darkhole-coronagraph-sampling = {PACKAGE}.experiments.coronagraph_sampling:sampling_main",
         f"darkhole-demo = {PACKAGE}.experiments.demo:demo_main",
         f"darkhole-rl-targets = {PACKAGE}.experiments.rl_targets:rl_targets_main",
+        f"darkhole-critic-divergence = {PACKAGE}.experiments.critic_divergence:critic_divergence_main",
         *(f"darkhole-benchmark-{part} = {PACKAGE}.benchmarks.{part}:main"
           for part in ("optics", "wfsc", "ros", "rl")),
     ]},

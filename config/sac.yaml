@@ -3,10 +3,10 @@
 # project's extras in two typed sections (darkhole_ros.rl.config: BehaviourCloningConfig,
 # TrainingConfig). Read by scripts/train.py; `make policy` trains the shipped policy with it.
 DarkHole-v0:
-  n_timesteps: 120000             # SAC interactions (after the warm start, if any)
+  n_timesteps: 80000              # SAC interactions (after the warm start, if any)
   policy: ContrastPolicy          # SB3 SAC with the physics-shaped critic (rl/critic.py)
   learning_rate: 3.0e-4
-  buffer_size: 120000             # x 64 float32 (observation: compact), twice: 60 MB in memory
+  buffer_size: 80000              # every interaction; x 64 float32 (observation: compact), twice: 41 MB
   batch_size: 128
   learning_starts: 2000           # uniform random actions before (SB3), teaching the critic
   gamma: 0.95                     # 5-step episodes
@@ -14,6 +14,9 @@ DarkHole-v0:
   train_freq: 1
   gradient_steps: 1
   ent_coef: 0.001                 # fixed: the automatic target (-62) would widen the noise
+  replay_buffer_kwargs:           # the 5-step episode is the task: its end is terminal. SB3's
+    handle_timeout_termination: false  # default bootstraps past it from Q(s_5), a state never
+                                  # acted in, and the critic diverged (docs/rl_critic.md)
   policy_kwargs:
     net_arch: {pi: [], qf: [64, 64]}  # a linear actor; qf: the critic's value head g (3 inputs)
   # --- darkhole_ros extras (not SAC arguments) ---
@@ -27,7 +30,7 @@ DarkHole-v0:
   training:
     n_envs: 1
     exploration_log_std: -3.5     # initial pre-tanh std 0.03 action units in every state
-    actor_warmup_steps: 60000     # critic-only updates after learning_starts (actor frozen): the
+    actor_warmup_steps: 20000     # critic-only updates after learning_starts (actor frozen): the
                                   # critic learns PWP+EFC's values before it may move the actor
     actor_learning_rate_factor: 0.01  # actor lr = this x learning_rate (rl/training.py FineTuneSAC)
     final_learning_rate_factor: 0.01  # both rates fall exponentially to 1 % at n_timesteps

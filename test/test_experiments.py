@@ -148,3 +148,32 @@ def test_rl_targets_compare_seed_by_seed_above_each_floor(tmp_path, capsys):
         rl_targets_main(["--floor", str(tmp_path / "missing.json"), "--pair", "inf", str(paths["rl"]),
                          str(paths["efc"])])
     assert "no such file" in capsys.readouterr().err
+
+
+def test_the_critic_divergence_study_replays_one_dataset_to_each_variant(tmp_path):
+    from darkhole_ros.experiments.critic_divergence import (
+        VARIANTS,
+        collect_transitions,
+        evaluate_critic,
+        report,
+        variant_config,
+    )
+    from darkhole_ros.rl.config import load_sac_config, sac_config_from_dict
+
+    data = load_sac_config("config/sac.yaml").to_dict()
+    data.update(buffer_size=200, learning_starts=10, batch_size=16)
+    base = sac_config_from_dict(data)
+    transitions = collect_transitions(base, n_random=10, n_policy=20, held_out=2)
+    episodes = int(np.sum(transitions.truncated | transitions.terminated))
+    # an episode ends at its fifth step unless it diverged: the random actions make some diverge
+    assert transitions.truncated.sum() == episodes - transitions.terminated.sum()
+    assert len(transitions.rewards) >= 30 and np.all(np.isfinite(transitions.rewards))
+    # deterministic residual actor = PWP+EFC, whose five rewards are large and positive
+    assert transitions.returns.shape == (2,) and np.all(transitions.returns > 10)
+    results = {}
+    for name, (policy, critic, terminal) in list(VARIANTS.items())[1:3]:
+        rows = evaluate_critic(transitions, variant_config(base, policy, critic), terminal, updates=4, every=2)
+        assert [row["updates"] for row in rows] == [0, 2, 4] and np.isfinite(rows[-1]["critic_loss"])
+        results[name] = rows
+    table = report(results, transitions, 1.0)
+    assert "ContrastPolicy, terminal: TD loss" in table and table.count("\n| 4 |") == 1
