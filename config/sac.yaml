@@ -3,10 +3,10 @@
 # project's extras in two typed sections (darkhole_ros.rl.config: BehaviourCloningConfig,
 # TrainingConfig). Read by scripts/train.py; `make policy` trains the shipped policy with it.
 DarkHole-v0:
-  n_timesteps: 80000              # SAC interactions (after the warm start, if any)
+  n_timesteps: 30000              # SAC interactions (after the warm start, if any)
   policy: ContrastPolicy          # SB3 SAC with the physics-shaped critic (rl/critic.py)
   learning_rate: 3.0e-4
-  buffer_size: 80000              # every interaction; x 64 float32 (observation: compact), twice: 41 MB
+  buffer_size: 30000              # every interaction; x 64 float32 (observation: compact), twice: 15 MB
   batch_size: 128
   learning_starts: 2000           # uniform random actions before (SB3), teaching the critic
   gamma: 0.95                     # 5-step episodes

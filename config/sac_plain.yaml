@@ -13,6 +13,8 @@ DarkHole-v0:
   train_freq: 1
   gradient_steps: 1
   ent_coef: 0.001
+  replay_buffer_kwargs:           # the episode's end is terminal, as in sac.yaml (runs/plain's
+    handle_timeout_termination: false  # 6e4 interactions were made before, bootstrapping past it)
   policy_kwargs:
     net_arch: {pi: [], qf: [64, 64]}  # a linear actor: its error stays relative at every depth
   training:
