@@ -172,8 +172,12 @@ def test_the_critic_divergence_study_replays_one_dataset_to_each_variant(tmp_pat
     assert transitions.returns.shape == (2,) and np.all(transitions.returns > 10)
     results = {}
     for name, (policy, critic, terminal) in list(VARIANTS.items())[1:3]:
-        rows = evaluate_critic(transitions, variant_config(base, policy, critic), terminal, updates=4, every=2)
+        config = variant_config(base, policy, critic)
+        rows = evaluate_critic(transitions, config, terminal, updates=4, every=2)
         assert [row["updates"] for row in rows] == [0, 2, 4] and np.isfinite(rows[-1]["critic_loss"])
+        # the physics-shaped critic starts with PWP+EFC (action 0) as its best action
+        assert (rows[0]["best_action_rms"] == 0.0) == (policy == "ContrastPolicy")
         results[name] = rows
     table = report(results, transitions, 1.0)
     assert "ContrastPolicy, terminal: TD loss" in table and table.count("\n| 4 |") == 1
+    assert "ContrastPolicy, terminal: rms mu(s_0)" in table and "MLP critic, bootstrapped: rms" not in table

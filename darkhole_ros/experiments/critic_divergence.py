@@ -87,8 +87,11 @@ def evaluate_critic(data: Transitions, sac_config: SacConfig, terminal_at_trunca
     -------
     list of dict
         ``updates``, ``critic_loss`` (SAC's TD loss of the last update), ``value`` (median
-        ``min(Q1, Q2)`` of the held-out first states at the deterministic action) and
-        ``value_error`` (median of value minus Monte-Carlo return).
+        ``min(Q1, Q2)`` of the held-out first states at the deterministic action),
+        ``value_error`` (median of value minus Monte-Carlo return) and, for
+        ``ContrastPolicy``, ``best_action_rms`` (median rms of the first critic's best
+        action ``mu(s)`` over those states, in action units; PWP+EFC's optimum is near 0,
+        so this is the pull an actor following the critic would feel; NaN otherwise).
     """
     env = DarkHoleEnv()
     model = make_sac(env, sac_config, RLConfig(), seed=seed)
@@ -111,24 +114,32 @@ def evaluate_critic(data: Transitions, sac_config: SacConfig, terminal_at_trunca
             model.train(gradient_steps=every, batch_size=model.batch_size)
         with torch.no_grad():
             value = torch.min(*model.critic(starts, actions)).numpy().ravel()
+            first = model.critic.q_networks[0]
+            best = (first.contrast.best_action(starts).numpy() if hasattr(first, "contrast")
+                    else np.full(actions.shape, np.nan))
         rows.append({"updates": done_updates,
                      "critic_loss": float(model.logger.name_to_value.get("train/critic_loss", np.nan)),
                      "value": float(np.median(value)),
-                     "value_error": float(np.median(value - data.returns))})
+                     "value_error": float(np.median(value - data.returns)),
+                     "best_action_rms": float(np.median(np.sqrt(np.mean(best ** 2, axis=1))))})
     return rows
 
 
 def report(results: dict[str, list[dict[str, float]]], data: Transitions, seconds: float) -> str:
-    """Markdown table: one column pair (TD loss, median value) per variant."""
+    """Markdown table: TD loss, median value and (``ContrastPolicy``) best-action rms per variant."""
     names = list(results)
-    header = ["updates", *(f"{name}: {what}" for name in names for what in ("TD loss", "Q(s_0)"))]
+    shaped = [name for name in names if np.isfinite(results[name][-1]["best_action_rms"])]
+    header = ["updates", *(f"{name}: {what}" for name in names for what in ("TD loss", "Q(s_0)")),
+              *(f"{name}: rms mu(s_0)" for name in shaped)]
     lines = ["# Residual SAC critics: offline policy evaluation (`make rl-critic`)", "",
              "One set of transitions of the untrained residual policy (PWP+EFC with SAC's "
              "exploration noise, after SB3's uniform-random `learning_starts` actions), replayed to "
              "SAC's critic update with the actor frozen. *bootstrapped*: SB3's default, the fifth "
              "step's truncation bootstraps from Q(s_5, pi(s_5)); *terminal*: the episode's end is "
              "terminal. Q(s_0): median min(Q1, Q2) of held-out first states at the deterministic "
-             "action (PWP+EFC), to compare with their median discounted return.", "",
+             "action (PWP+EFC), to compare with their median discounted return. rms mu(s_0): "
+             "median rms of the physics-shaped critic's best action on those states, in action "
+             "units (PWP+EFC's optimum is near 0).", "",
              f"Held-out first states: {len(data.returns)}, median discounted return "
              f"{np.median(data.returns):.1f}; {len(data.rewards)} transitions; {seconds:.0f} s.", "",
              "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -137,6 +148,7 @@ def report(results: dict[str, list[dict[str, float]]], data: Transitions, second
         for name in names:
             other = results[name][i]
             cells += [f"{other['critic_loss']:.3g}", f"{other['value']:.1f}"]
+        cells += [f"{results[name][i]['best_action_rms']:.2f}" for name in shaped]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
