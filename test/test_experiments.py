@@ -151,14 +151,19 @@ def test_rl_targets_compare_seed_by_seed_above_each_floor(tmp_path, capsys):
 
 
 def test_the_critic_divergence_study_replays_one_dataset_to_each_variant(tmp_path):
+    import torch
+
     from darkhole_ros.experiments.critic_divergence import (
         VARIANTS,
+        best_action_ratio,
         collect_transitions,
         evaluate_critic,
+        fit_contrast_model,
         report,
         variant_config,
     )
     from darkhole_ros.rl.config import load_sac_config, sac_config_from_dict
+    from darkhole_ros.rl.critic import PredictedContrast
 
     data = load_sac_config("config/sac.yaml").to_dict()
     data.update(buffer_size=200, learning_starts=10, batch_size=16)
@@ -178,6 +183,15 @@ def test_the_critic_divergence_study_replays_one_dataset_to_each_variant(tmp_pat
         # the physics-shaped critic starts with PWP+EFC (action 0) as its best action
         assert (rows[0]["best_action_rms"] == 0.0) == (policy == "ContrastPolicy")
         results[name] = rows
-    table = report(results, transitions, 1.0)
-    assert "ContrastPolicy, terminal: TD loss" in table and table.count("\n| 4 |") == 1
+    fitted = fit_contrast_model(transitions, updates=4, every=2, batch_size=8)
+    assert [row["updates"] for row in fitted] == [0, 2, 4] and fitted[0]["best_action_rms"] == 0.0
+    assert results["ContrastPolicy, terminal"][-1]["best_action_ratio"] > 0 < fitted[-1]["best_action_ratio"]
+    # an untrained contrast model's best action is 0, i.e. PWP+EFC itself; a random one is worse
+    untrained = PredictedContrast(64, 62, action_scale_follows_contrast=True)
+    assert best_action_ratio(untrained.best_action, [0, 1]) == 1.0
+    with torch.no_grad():
+        untrained.best_action.bias.normal_(0.0, 0.3, generator=torch.Generator().manual_seed(0))
+    assert best_action_ratio(untrained.best_action, [0, 1]) > 10
+    table = report(results, fitted, transitions, 1.0)
+    assert "ContrastPolicy, terminal: TD loss" in table and table.count("\n| 4 |") == 2  # both tables
     assert "ContrastPolicy, terminal: rms mu(s_0)" in table and "MLP critic, bootstrapped: rms" not in table

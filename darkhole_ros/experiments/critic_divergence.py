@@ -7,6 +7,12 @@ data. Each variant differs in one thing, the critic and whether the fifth step's
 truncation is terminal or bootstrapped from ``Q(s_5, pi(s_5))`` (SB3's default,
 ``handle_timeout_termination``). The critic's value of held-out first states under the
 deterministic actor is compared with their discounted Monte-Carlo return.
+
+Then the physics-shaped critic's contrast model alone (:class:`PredictedContrast`) is fitted
+by regression to the *measured* next contrast of the same transitions (the level scalar of
+the next observation: a camera measurement, no oracle), and each critic's best action
+``mu(s_0)`` is applied to the held-out first states: its true step-1 contrast over PWP+EFC's
+says whether a critic ranks actions well enough for an actor to climb it.
 """
 
 from __future__ import annotations
@@ -24,10 +30,13 @@ from stable_baselines3.common.logger import configure
 from darkhole_ros.commandline import OneLineParser
 
 from ..rl.config import RLConfig, SacConfig, load_sac_config, sac_config_from_dict
+from ..rl.critic import PredictedContrast
 from ..rl.env import DarkHoleEnv
+from ..rl.observation import LOG_CONTRAST_CENTRE, LOG_SPAN
 from ..rl.training import make_sac
 
-__all__ = ["Transitions", "collect_transitions", "critic_divergence_main", "evaluate_critic", "report"]
+__all__ = ["Transitions", "best_action_ratio", "collect_transitions", "critic_divergence_main",
+           "evaluate_critic", "fit_contrast_model", "report"]
 
 
 @dataclass
@@ -79,6 +88,61 @@ def collect_transitions(sac_config: SacConfig, n_random: int, n_policy: int, hel
     return Transitions(*columns, starts=np.array(starts), returns=np.array(returns))
 
 
+def best_action_ratio(best_action: torch.nn.Module, seeds: Sequence[int]) -> float:
+    """Median over ``seeds`` of the true step-1 contrast after the action ``best_action(s_0)``
+    (clipped to [-1, 1]) over the step-1 contrast of PWP+EFC (action 0)."""
+    env = DarkHoleEnv()
+    ratios = []
+    for seed in seeds:
+        contrasts = []
+        for use_critic in (False, True):
+            obs, _ = env.reset(seed=seed)
+            action = np.zeros(env.action_space.shape, np.float32)
+            if use_critic:
+                with torch.no_grad():
+                    action = best_action(torch.as_tensor(obs[None]))[0].clamp(-1.0, 1.0).numpy()
+            contrasts.append(env.step(action)[4]["contrast"])
+        ratios.append(contrasts[1] / contrasts[0])
+    return float(np.median(ratios))
+
+
+def fit_contrast_model(data: Transitions, updates: int, every: int = 1000, batch_size: int = 128,
+                       learning_rate: float = 1e-3, seed: int = 1) -> list[dict[str, float]]:
+    """Fit :class:`PredictedContrast` to the measured next ``log10 C`` of 90 % of ``data``.
+
+    Returns
+    -------
+    list of dict
+        A row every ``every`` updates: ``updates``, ``error`` (median absolute error on the
+        other 10 %, dex) and ``best_action_rms`` (as in :func:`evaluate_critic`); the last
+        row also has ``best_action_ratio`` (:func:`best_action_ratio` on the held-out seeds).
+    """
+    generator = torch.Generator().manual_seed(seed)
+    obs, actions = torch.as_tensor(data.obs), torch.as_tensor(data.actions)
+    measured = LOG_CONTRAST_CENTRE + LOG_SPAN * torch.as_tensor(data.next_obs[:, -2:-1])
+    order = torch.randperm(len(obs), generator=generator)
+    split = int(0.9 * len(obs))
+    train, test = order[:split], order[split:]
+    model = PredictedContrast(obs.shape[1], actions.shape[1], action_scale_follows_contrast=True)
+    optimizer = torch.optim.Adam(model.parameters(), lr=learning_rate)
+    starts = torch.as_tensor(data.starts)
+    rows = []
+    for done_updates in range(0, updates + 1, every):
+        for _ in range(every if done_updates else 0):
+            batch = train[torch.randint(len(train), (batch_size,), generator=generator)]
+            loss = torch.mean((model(obs[batch], actions[batch]) - measured[batch]) ** 2)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+        with torch.no_grad():
+            error = torch.abs(model(obs[test], actions[test]) - measured[test]).median()
+            best = model.best_action(starts)
+        rows.append({"updates": done_updates, "error": float(error),
+                     "best_action_rms": float(best.pow(2).mean(dim=1).sqrt().median())})
+    rows[-1]["best_action_ratio"] = best_action_ratio(model.best_action, range(len(data.starts)))
+    return rows
+
+
 def evaluate_critic(data: Transitions, sac_config: SacConfig, terminal_at_truncation: bool,
                     updates: int, every: int = 1000, seed: int = 1) -> list[dict[str, float]]:
     """Critic-only SAC updates on ``data``; a row every ``every`` updates.
@@ -91,7 +155,8 @@ def evaluate_critic(data: Transitions, sac_config: SacConfig, terminal_at_trunca
         ``value_error`` (median of value minus Monte-Carlo return) and, for
         ``ContrastPolicy``, ``best_action_rms`` (median rms of the first critic's best
         action ``mu(s)`` over those states, in action units; PWP+EFC's optimum is near 0,
-        so this is the pull an actor following the critic would feel; NaN otherwise).
+        so this is the pull an actor following the critic would feel; NaN otherwise); the
+        last row of a ``ContrastPolicy`` also has ``best_action_ratio``.
     """
     env = DarkHoleEnv()
     model = make_sac(env, sac_config, RLConfig(), seed=seed)
@@ -122,10 +187,13 @@ def evaluate_critic(data: Transitions, sac_config: SacConfig, terminal_at_trunca
                      "value": float(np.median(value)),
                      "value_error": float(np.median(value - data.returns)),
                      "best_action_rms": float(np.median(np.sqrt(np.mean(best ** 2, axis=1))))})
+    if hasattr(first, "contrast"):
+        rows[-1]["best_action_ratio"] = best_action_ratio(first.contrast.best_action, range(len(data.starts)))
     return rows
 
 
-def report(results: dict[str, list[dict[str, float]]], data: Transitions, seconds: float) -> str:
+def report(results: dict[str, list[dict[str, float]]], fitted: list[dict[str, float]], data: Transitions,
+           seconds: float) -> str:
     """Markdown table: TD loss, median value and (``ContrastPolicy``) best-action rms per variant."""
     names = list(results)
     shaped = [name for name in names if np.isfinite(results[name][-1]["best_action_rms"])]
@@ -150,6 +218,16 @@ def report(results: dict[str, list[dict[str, float]]], data: Transitions, second
             cells += [f"{other['critic_loss']:.3g}", f"{other['value']:.1f}"]
         cells += [f"{results[name][i]['best_action_rms']:.2f}" for name in shaped]
         lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "The contrast model alone, fitted to the measured next contrast (regression, "
+              "batch 128, Adam 1e-3; error: median absolute, on 10 % of the transitions held out):", "",
+              "| updates | error [dex] | rms mu(s_0) |", "|---|---|---|"]
+    lines += [f"| {row['updates']} | {row['error']:.3f} | {row['best_action_rms']:.3f} |" for row in fitted]
+    lines += ["", "Each critic's best action mu(s_0) applied at the held-out first states: median "
+              "true step-1 contrast over PWP+EFC's (1 = as good as PWP+EFC):", ""]
+    ratios = {name: rows[-1]["best_action_ratio"] for name, rows in results.items()
+              if "best_action_ratio" in rows[-1]}
+    ratios["contrast model fitted to the measured contrast"] = fitted[-1]["best_action_ratio"]
+    lines += [f"- {name}: {ratio:.2f}" for name, ratio in ratios.items()]
     return "\n".join(lines) + "\n"
 
 
@@ -178,6 +256,7 @@ def critic_divergence_main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--transitions", type=int, default=20000, help="stochastic-actor transitions")
     parser.add_argument("--held-out", type=int, default=40)
     parser.add_argument("--updates", type=int, default=10000)
+    parser.add_argument("--fit-updates", type=int, default=20000, help="contrast-model regression steps")
     parser.add_argument("--every", type=int, default=1000)
     parser.add_argument("--out", type=Path, required=True, help="markdown table")
     args = parser.parse_args(argv)
@@ -193,7 +272,9 @@ def critic_divergence_main(argv: Sequence[str] | None = None) -> int:
         results[name] = evaluate_critic(data, variant_config(base, policy, critic), terminal,
                                         args.updates, args.every)
         print(f"{name}: final TD loss {results[name][-1]['critic_loss']:.3g}", flush=True)
+    fitted = fit_contrast_model(data, args.fit_updates, args.every)
+    print(f"contrast model: held-out error {fitted[-1]['error']:.3f} dex", flush=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(report(results, data, time.perf_counter() - start))
+    args.out.write_text(report(results, fitted, data, time.perf_counter() - start))
     print(f"wrote {args.out}")
     return 0
