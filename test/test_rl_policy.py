@@ -211,8 +211,29 @@ def test_shipped_policy_digs_orders_of_magnitude_in_five_steps():
         assert math.isfinite(contrast[-1])
 
 
-@pytest.mark.xfail(strict=True, reason="the shipped run's critics diverged (TD loss 34 -> 2e4; issue 11 "
-                   "open): they do not yet rank the policy's action above perturbed ones")
+def test_shipped_policy_critic_values_held_out_first_states_near_their_returns():
+    # measured: 0.55-0.84 of the discounted return (SAC's minimum of two critics under-
+    # estimates); the previous shipped run's critics, bootstrapped past the fifth step and
+    # diverged, gave -5 to -23 times it on the same seeds
+    controller = PolicyController.load()
+    model = controller.model
+    env = DarkHoleEnv(controller.bench_config, controller.wfsc_config, controller.rl_config)
+    for seed in range(4000, 4008):
+        obs, _ = env.reset(seed=seed)
+        with torch.no_grad():
+            action = torch.as_tensor(controller.action(obs)[None], dtype=torch.float32)
+            value = torch.min(*model.critic(torch.as_tensor(obs[None]), action)).item()
+        discounted, step, done = 0.0, 0, False
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(controller.action(obs))
+            discounted += model.gamma ** step * reward
+            step, done = step + 1, terminated or truncated
+        assert 0.4 * discounted < value < 1.25 * discounted, (seed, value, discounted)
+
+
+@pytest.mark.xfail(strict=True, reason="issue 11 open: the shipped critic's best action mu(s) is 0.2-0.3 "
+                   "action units from PWP+EFC's optimum (docs/rl_critic.md): a 0.3 perturbation can rank "
+                   "above it")
 def test_shipped_policy_critic_is_trained_it_ranks_its_actor_above_perturbed_actions():
     # an untrained critic has no preference; the shipped one, opened by SAC.load, values the
     # deterministic action of held-out first steps above the same action plus noise
