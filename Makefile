@@ -37,7 +37,7 @@ benchmark: $(STAMP)
 	$(BIN)/python scripts/benchmark_rl.py
 
 # The shipped RL policy, from nothing but the repository: SAC from the reward with
-# config/sac.yaml on the default bench (about 70 min on one core of a 2-core VM), exported
+# config/sac.yaml on the default bench (about 20 min on one core of a 2-core VM), exported
 # to the package data. Resumable: rerun after an interruption.
 policy: $(STAMP)
 	OPENBLAS_NUM_THREADS=1 $(BIN)/python scripts/train.py --run-dir runs/policy --no-progress \
