@@ -106,12 +106,7 @@ def test_a_correction_waits_for_the_dm_driver_not_for_any_listener(ros):
     model = synthetic_model(load_config("config/bench.yaml"))
     shape, n = model.dark_hole.shape, model.n_actuators
     efc = client.start("efc_controller", params_args())
-    topics = ("wfsc/estimate", "wfsc/valid", "wfsc/conditioning", "wfsc/science", "efc/proposal", "wfsc/step")
-    publishers = {topic: client.create_publisher(TOPICS[topic][0], topic, TOPICS[topic][1])
-                  for topic in topics}
-    corrections, proposals = [], []
-    client.create_subscription(JointState, "dm/correction", corrections.append, reader_qos("dm/correction"))
-    client.create_subscription(JointState, "efc/proposal", proposals.append, reader_qos("efc/proposal"))
+    publishers, corrections, proposals = upstream(client)
     client.wait_matched()
     step_names = ["step", "contrast", *actuator_names(n)]
     estimate_set(client, publishers, shape, step_names, [0, 1e-6, *np.zeros(n)], np.zeros(n))
@@ -121,6 +116,18 @@ def test_a_correction_waits_for_the_dm_driver_not_for_any_listener(ros):
     client.create_publisher(JointState, "dm/surface", TOPICS["dm/surface"][1])  # the driver appears
     client.wait_for(lambda: len(corrections) == 1, 30, "the held correction")
     assert efc.alive
+
+
+def upstream(client):
+    """The client in the estimator's place: publishers of what pwp_estimator and efc_controller
+    publish, and the lists the controllers' corrections and proposals arrive in."""
+    topics = ("wfsc/estimate", "wfsc/valid", "wfsc/conditioning", "wfsc/science", "efc/proposal", "wfsc/step")
+    publishers = {topic: client.create_publisher(TOPICS[topic][0], topic, TOPICS[topic][1])
+                  for topic in topics}
+    corrections, proposals = [], []
+    client.create_subscription(JointState, "dm/correction", corrections.append, reader_qos("dm/correction"))
+    client.create_subscription(JointState, "efc/proposal", proposals.append, reader_qos("efc/proposal"))
+    return publishers, corrections, proposals
 
 
 def estimate_set(client, publishers, shape, step_names, step_values, proposal):
@@ -144,12 +151,7 @@ def test_controllers_drop_malformed_inputs_even_latched_after_a_restart(ros):
     step_names = ["step", "contrast", *actuator_names(n)]
     efc = client.start("efc_controller", params_args())
     rl = client.start("rl_policy", params_args("active:=true"))
-    topics = ("wfsc/estimate", "wfsc/valid", "wfsc/conditioning", "wfsc/science", "efc/proposal", "wfsc/step")
-    publishers = {topic: client.create_publisher(TOPICS[topic][0], topic, TOPICS[topic][1])
-                  for topic in topics}
-    corrections, proposals = [], []
-    client.create_subscription(JointState, "dm/correction", corrections.append, reader_qos("dm/correction"))
-    client.create_subscription(JointState, "efc/proposal", proposals.append, reader_qos("efc/proposal"))
+    publishers, corrections, proposals = upstream(client)
     client.create_publisher(JointState, "dm/surface", TOPICS["dm/surface"][1])  # the client is the DM driver
     client.wait_matched()
     bad = [((10, 10), step_names, [0, 1e-6, *np.zeros(n)], np.zeros(n)),  # a 10x10 estimate
