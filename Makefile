@@ -65,7 +65,7 @@ rl-results: $(STAMP)
 	cp runs/plain/curve.png docs/rl_training_curve_plain.png
 
 # Why the residual critics diverged: offline policy evaluation of PWP+EFC's transitions,
-# bootstrapped past the fifth step or not (docs/rl_critic.md; about 20 min on one core).
+# bootstrapped past the fifth step or not (docs/rl_critic.md; 21 min on one core, 35 min with the other busy).
 rl-critic: $(STAMP)
 	OPENBLAS_NUM_THREADS=1 $(BIN)/python scripts/critic_divergence.py --out docs/rl_critic.md
 
