@@ -1,5 +1,7 @@
 # The paper's formulation from scratch (rl.formulation: plain; increment = rl.stroke x action),
-# learnt from the reward alone: issue 11's first target. Same layout as sac.yaml.
+# learnt from the reward alone, with the fix measured on the learning ladder (issue 19): a
+# greedy critic (gamma 0: the paper's reward already credits each step's own improvement) and a
+# constant learning rate (the decay to 1 % starved the critic). Same layout as sac.yaml.
 #   scripts/train.py --formulation plain --sac-config config/sac_plain.yaml --run-dir runs/plain
 DarkHole-v0:
   n_timesteps: 300000
@@ -8,7 +10,7 @@ DarkHole-v0:
   buffer_size: 300000             # x 64 float32 (observation: compact), twice: 0.15 GB in memory
   batch_size: 128
   learning_starts: 1000
-  gamma: 0.95
+  gamma: 0.0                      # 0.95 (the last run): 2.5e-5 at 6e4; 0.5: 8.8e-7; 0: 6.4e-8
   tau: 0.005
   train_freq: 1
   gradient_steps: 1
@@ -22,7 +24,8 @@ DarkHole-v0:
     exploration_contrast_power: 0.5   # ... falling with the field amplitude
     actor_warmup_steps: 2000
     actor_learning_rate_factor: 1.0
-    final_learning_rate_factor: 0.01  # exponential decay: coarse first, precise at the end
-    eval_freq: 10000
+    final_learning_rate_factor: 1.0   # constant (a decay to 1 % starved the critic on rung (a))
+    eval_freq: 20000
     eval_seeds: 20
-    checkpoint_freq: 10000
+    checkpoint_freq: 20000
+    save_replay_buffer: true      # 0.15 GB per checkpoint: a resumed run keeps its buffer

@@ -8,7 +8,14 @@ import shlex
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
+from threadpoolctl import threadpool_limits
+
+# The node processes run BLAS on one thread (experiments.processes.ros_environment), so the
+# in-process references computed here do too: with two threads OpenBLAS sums in another order,
+# and a perturbed, slowly converging loop carries that to 4e-6 relative after 3 steps.
+threadpool_limits(1, user_api="blas")
 
 ROOT = Path(__file__).resolve().parents[1]
 PARAMS = [str(ROOT / "config" / "bench.yaml"), str(ROOT / "config" / "wfsc.yaml")]
@@ -139,6 +146,45 @@ def set_parameter(client, node: str, name: str, value):
     request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
     return call_service(client, SetParameters, f"{node}/set_parameters", request,
                         f"{node}: {name} := {value!r}").results[0]
+
+
+def rounding_bound(bench_config, seed: int, steps: int, wfsc_config, draws: int = 2) -> float:
+    """Largest relative change of a PWP + EFC episode's contrast when every image the loop
+    reads is moved by one float32 ulp, in random directions (largest of ``draws`` draws).
+
+    Two processes running the same kernels can still differ by where a 32FC1 pixel's
+    rounding falls (a float64 sum whose order depends on memory alignment); this is how
+    far one such ulp per pixel travels through this episode's loop, measured, not guessed.
+    """
+    from darkhole_ros.optics import Bench
+    from darkhole_ros.wfsc import run_episode
+
+    reference = run_episode(Bench(bench_config), "pwp", seed, steps, wfsc_config).contrast
+    largest = 0.0
+    for draw in range(draws):
+        rng, bench = np.random.default_rng(draw), Bench(bench_config)
+        exact = bench.image
+
+        def nudged(*args, exact=exact, rng=rng, **kwargs):
+            frame = exact(*args, **kwargs)
+            up = rng.random(frame.shape) < 0.5
+            return np.nextafter(frame, np.where(up, np.float32(np.inf), np.float32(-np.inf)))
+
+        bench.image = nudged
+        contrast = run_episode(bench, "pwp", seed, steps, wfsc_config).contrast
+        largest = max(largest, float(np.max(np.abs(contrast / reference - 1.0))))
+    return largest
+
+
+def assert_as_in_process(contrast, bench_config, seed: int, steps: int, wfsc_config) -> None:
+    """A ROS episode's contrast equals the in-process PWP + EFC episode within
+    :func:`rounding_bound` (a wrong state, stamp or order moves it by percents)."""
+    from darkhole_ros.optics import Bench
+    from darkhole_ros.wfsc import run_episode
+
+    reference = run_episode(Bench(bench_config), "pwp", seed, steps, wfsc_config).contrast
+    bound = rounding_bound(bench_config, seed, steps, wfsc_config)
+    np.testing.assert_allclose(contrast, reference, rtol=max(bound, 1e-12))
 
 
 def readme_commands(script: str) -> list[list[str]]:

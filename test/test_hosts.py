@@ -8,7 +8,7 @@ import sys
 import textwrap
 
 import pytest
-from conftest import domain
+from conftest import assert_as_in_process, domain
 
 from darkhole_ros.experiments.hosts import PREFIX, VirtualHosts, can_make_hosts
 
@@ -101,10 +101,8 @@ def bag_counts(out) -> dict:
 
 
 def test_the_loop_across_two_hosts_equals_the_in_process_loop_and_loses_nothing(tmp_path):
-    import numpy as np
-
-    from darkhole_ros.optics import Bench, load_config
-    from darkhole_ros.wfsc import load_wfsc_config, run_episode
+    from darkhole_ros.optics import load_config
+    from darkhole_ros.wfsc import load_wfsc_config
 
     runs = {}
     for hosts, offset in (("one", 23), ("bench,control", 24)):
@@ -118,8 +116,7 @@ def test_the_loop_across_two_hosts_equals_the_in_process_loop_and_loses_nothing(
         runs[hosts] = out
     results = json.loads((runs["bench,control"] / "results.json").read_text())
     for seed, contrast in zip(results["seeds"], results["contrast"], strict=True):
-        reference = run_episode(Bench(load_config()), "pwp", seed, 3, load_wfsc_config()).contrast
-        np.testing.assert_allclose(contrast, reference, rtol=1e-6)
+        assert_as_in_process(contrast, load_config(), seed, 3, load_wfsc_config())
     assert bag_counts(runs["bench,control"]) == bag_counts(runs["one"])
     listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, check=True).stdout
     assert PREFIX not in listed
@@ -139,10 +136,8 @@ def run_across(hosts: VirtualHosts, out, domain_id: int, *arguments: str) -> sub
 def test_a_link_down_for_seconds_mid_run_delays_but_changes_nothing(tmp_path):
     import time
 
-    import numpy as np
-
-    from darkhole_ros.optics import Bench, load_config
-    from darkhole_ros.wfsc import load_wfsc_config, run_episode
+    from darkhole_ros.optics import load_config
+    from darkhole_ros.wfsc import load_wfsc_config
 
     with VirtualHosts(["bench", "control"]) as hosts:
         process = run_across(hosts, tmp_path / "out", domain(25), "--episodes", "4", "--seed-start", "2",
@@ -160,8 +155,8 @@ def test_a_link_down_for_seconds_mid_run_delays_but_changes_nothing(tmp_path):
     results = json.loads((tmp_path / "out" / "results.json").read_text())
     assert results["seeds"] == [2, 3, 4, 5]
     for seed, contrast in zip(results["seeds"], results["contrast"], strict=True):
-        reference = run_episode(Bench(load_config()), "pwp", seed, 30, load_wfsc_config()).contrast
-        np.testing.assert_allclose(contrast, reference, rtol=1e-6)  # no state twice, none out of order
+        # no DM state twice, none out of order
+        assert_as_in_process(contrast, load_config(), seed, 30, load_wfsc_config())
 
 
 def test_a_link_down_longer_than_the_timeout_ends_the_run_with_one_line(tmp_path):

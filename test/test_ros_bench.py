@@ -6,14 +6,14 @@ the wrong encoding."""
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
-from conftest import change_state, domain, lifecycle_state, params_args
+from conftest import assert_as_in_process, change_state, domain, lifecycle_state, params_args
 from lifecycle_msgs.msg import Transition
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import UInt32
 
 from darkhole_ros.nodes.contract import TOPICS, joint_state, reader_qos, record_values, stamp_key
-from darkhole_ros.optics import Bench, load_config
-from darkhole_ros.wfsc import load_wfsc_config, run_episode
+from darkhole_ros.optics import load_config
+from darkhole_ros.wfsc import load_wfsc_config
 
 MAX_STROKE = load_config("config/bench.yaml").dm.max_stroke
 
@@ -197,9 +197,8 @@ def test_the_loop_after_a_far_future_command_matches_the_in_process_loop(ros):
     command(client, correction, np.zeros(62), stamp=Time(sec=2**31 - 1))
     client.wait_for(lambda: len(client.records) > count, 30, "record of the far-future state")
     contrast = client.run_episode(seed=2, steps=2)
-    reference = run_episode(Bench(load_config("config/bench.yaml")), "pwp", 2, 2,
-                            load_wfsc_config("config/wfsc.yaml")).contrast
-    np.testing.assert_allclose(contrast, reference, rtol=1e-6)
+    assert_as_in_process(contrast, load_config("config/bench.yaml"), 2, 2,
+                         load_wfsc_config("config/wfsc.yaml"))
 
 
 @pytest.mark.parametrize("ros", [domain(36)], indirect=True)

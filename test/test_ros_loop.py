@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
-from conftest import ROOT, bags, domain, domain_processes, params_args, readme_commands
+from conftest import ROOT, assert_as_in_process, bags, domain, domain_processes, params_args, readme_commands
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
@@ -51,10 +51,9 @@ def efc_run(tmp_path_factory):
 def test_ros_loop_matches_the_in_process_loop(efc_run):
     results = json.loads((efc_run / "results.json").read_text())
     assert results["controller"] == "efc" and results["steps"] == list(range(STEPS + 1))
-    bench = Bench(load_config("config/bench.yaml"))
     for seed, contrast in zip(results["seeds"], results["contrast"], strict=True):
-        reference = run_episode(bench, "pwp", seed, STEPS, load_wfsc_config("config/wfsc.yaml")).contrast
-        np.testing.assert_allclose(contrast, reference, rtol=1e-6)
+        assert_as_in_process(contrast, load_config("config/bench.yaml"), seed, STEPS,
+                             load_wfsc_config("config/wfsc.yaml"))
     assert np.all(np.diff(results["median"]) < 0) and results["median"][-1] < 1e-9
     np.testing.assert_allclose(results["median"], np.median(results["contrast"], axis=0))
 
@@ -77,8 +76,7 @@ def test_a_perturbed_bench_sim_equals_the_in_process_perturbed_bench(tmp_path):
     results = json.loads((tmp_path / "out" / "results.json").read_text())
     nominal = run_episode(Bench(load_config()), "pwp", 6, 3, load_wfsc_config()).contrast
     for seed, contrast in zip(results["seeds"], results["contrast"], strict=True):
-        reference = run_episode(Bench(config), "pwp", seed, 3, load_wfsc_config(params[1])).contrast
-        np.testing.assert_allclose(contrast, reference, rtol=1e-6)
+        assert_as_in_process(contrast, config, seed, 3, load_wfsc_config(params[1]))
     assert results["contrast"][0][-1] > 10 * nominal[-1]  # the perturbation mattered
 
 
