@@ -41,6 +41,7 @@ setup(
         f"darkhole-robustness = {PACKAGE}.experiments.robustness:robustness_main",
         f"darkhole-coronagraph-sampling = {PACKAGE}.experiments.coronagraph_sampling:sampling_main",
         f"darkhole-demo = {PACKAGE}.experiments.demo:demo_main",
+        f"darkhole-recover = {PACKAGE}.experiments.recover:recover_main",
         f"darkhole-rl-targets = {PACKAGE}.experiments.rl_targets:rl_targets_main",
         f"darkhole-critic-divergence = {PACKAGE}.experiments.critic_divergence:critic_divergence_main",
         *(f"darkhole-benchmark-{part} = {PACKAGE}.benchmarks.{part}:main"

@@ -21,6 +21,7 @@ from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
+from darkhole_ros.experiments.recover import recover_main
 from darkhole_ros.nodes.contract import TOPICS, actuator_names, array_to_image, joint_state, reader_qos
 from darkhole_ros.optics import Bench, load_config
 from darkhole_ros.rl import PolicyController
@@ -225,14 +226,32 @@ def finished_seeds(out):
     return results["seeds"]
 
 
-@pytest.mark.parametrize("node", ["pwp_estimator", "episode_recorder"])
-def test_run_loop_keeps_the_finished_episodes_when_a_node_is_killed(tmp_path, long_run, node):
-    domain_id = domain(45) if node == "pwp_estimator" else domain(46)
+def episode_counts(steps):
+    """Messages per topic of one PWP + EFC episode of ``steps`` steps (reset and marker aside)."""
+    states = 5 * steps + 1  # reset, 4 probes and 1 correction per step
+    return {"/camera/image": states, "/dm/surface": states, "/dm/probe": 4 * steps, "/dm/correction": steps,
+            "/efc/proposal": steps, "/wfsc/estimate": steps, "/wfsc/step": steps + 1}
+
+
+def recorded_counts(out, seed):
+    """Messages per topic in every bag of the last episode of ``seed`` listed in ``episodes.yaml``
+    (each bag readable: its metadata.yaml complete)."""
+    (entry, *_) = [e for e in reversed(yaml.safe_load((out / "episodes.yaml").read_text())["episodes"])
+                   if e["seed"] == seed]
+    counts = Counter()
+    for folder in entry["bags"]:
+        with Reader(out / folder) as reader:
+            counts.update(c.topic for c, _, _ in reader.messages())
+    return entry, counts
+
+
+# A SIGKILL at a few moments of a run (scripts/kill_study.py measures 20 random ones)
+@pytest.mark.parametrize("node, delay", [("pwp_estimator", 0.0), ("episode_recorder", 0.13),
+                                         ("episode_recorder", 0.71)])
+def test_run_loop_keeps_the_finished_episodes_when_a_node_is_killed(tmp_path, long_run, node, delay):
+    domain_id = {0.0: domain(45), 0.13: domain(46), 0.71: domain(38)}[delay]
     process = long_run(domain_id)
-    first = tmp_path / "bag" / "episode_000_seed_2"
-    if node == "episode_recorder":  # what it has closed is safe: wait for the first bag to be closed
-        while not (first / "metadata.yaml").exists():
-            subprocess.run(["sleep", "0.05"], check=True)
+    subprocess.run(["sleep", str(delay)], check=True)
     os.kill(node_pid(domain_id, node), signal.SIGKILL)
     output = process.stdout.read()
     assert process.wait(60) == 1
@@ -240,9 +259,17 @@ def test_run_loop_keeps_the_finished_episodes_when_a_node_is_killed(tmp_path, lo
     assert f"{node} was killed by SIGKILL" in error and "finished episode(s) in" in error, output
     seeds = finished_seeds(tmp_path)
     assert seeds[0] == 2 and len(seeds) < 500 and f"{len(seeds)} finished episode(s)" in error
-    with Reader(first) as reader:
-        assert Counter(c.topic for c, _, _ in reader.messages())["/wfsc/step"] == 2
+    for seed in seeds:  # every finished episode: a complete bag with every message
+        entry, counts = recorded_counts(tmp_path, seed)
+        assert not entry["partial"] and counts >= Counter(episode_counts(1)), (seed, counts)
+        assert {topic: counts[topic] for topic in episode_counts(1)} == episode_counts(1), (seed, counts)
     assert domain_processes(domain_id) == []
+    if node == "episode_recorder":  # the bag in progress: rebuilt up to its last step record
+        assert recover_main([str(tmp_path)]) == 0
+        for folder in bags(tmp_path):
+            with Reader(folder) as reader:
+                steps = Counter(c.topic for c, _, _ in reader.messages())["/wfsc/step"]
+            assert steps <= 2
 
 
 def test_interrupted_run_loop_exits_non_zero_and_keeps_the_finished_episodes(tmp_path, long_run):
@@ -259,9 +286,12 @@ def test_interrupted_run_loop_exits_non_zero_and_keeps_the_finished_episodes(tmp
 def test_run_loop_records_only_the_requested_episodes(efc_run):
     listed = yaml.safe_load((efc_run / "episodes.yaml").read_text())["episodes"]
     assert [entry["seed"] for entry in listed] == SEEDS
-    assert [path.name for path in bags(efc_run)] in (
+    # a straggler later than the recorder's close_settle (under load) opens a continuation bag
+    names = [path.name.split("_part")[0] for path in bags(efc_run)]
+    assert sorted(set(names)) in (
         [f"episode_{i:03d}_seed_{seed}" for i, seed in enumerate(SEEDS)],
         ["before_first_episode", *(f"episode_{i:03d}_seed_{seed}" for i, seed in enumerate(SEEDS))])
+    assert all(not entry["partial"] for entry in listed)
     before = bags(efc_run)[0]
     if before.name == "before_first_episode":  # the first bench/reset, and a latched start-up marker
         with Reader(before) as reader:

@@ -19,6 +19,7 @@ from std_msgs.msg import UInt32
 from std_srvs.srv import Trigger
 
 from darkhole_ros.nodes.contract import TOPICS, episode_seed, reader_qos, record_values, step_values
+from darkhole_ros.nodes.episode_recorder import CLOSE_SERVICE
 
 from .processes import NodeProcess, ProcessGroup
 
@@ -189,6 +190,28 @@ class LoopClient(Node):
             if _nanoseconds(record) >= start and step_values(record)[0] == len(chosen):
                 chosen.append(record)
         return chosen
+
+    def close_bags(self, timeout: float = 60.0) -> list[str]:
+        """Ask ``episode_recorder`` to close its open bags; return them once they are on disk.
+
+        Called between episodes: an episode is finished when its bag is closed (MCAP
+        summary and ``metadata.yaml`` written), so a crash later cannot lose it. The
+        recorder answers "not yet" while messages still arrive; the request is repeated.
+        """
+        client = self.create_client(Trigger, f"episode_recorder/{CLOSE_SERVICE}")
+        deadline = time.monotonic() + timeout
+        try:
+            self.wait_for(client.service_is_ready, timeout, "the recorder's close service")
+            while True:
+                future = client.call_async(Trigger.Request())
+                self.wait_for(future.done, max(deadline - time.monotonic(), 0.0),
+                              "the recorder to close the episode's bag")
+                if future.result().success:
+                    return json.loads(future.result().message)["closed"]
+                pause = time.monotonic() + 0.05
+                self.wait_for(lambda until=pause: time.monotonic() > until, timeout, "a pause")
+        finally:
+            self.destroy_client(client)
 
     def set_active(self, node: str, active: bool, timeout: float = 20.0) -> None:
         """Set the ``active`` parameter of a controller node."""

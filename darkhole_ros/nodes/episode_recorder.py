@@ -2,21 +2,27 @@
 
 Raw subscriptions hand the serialized CDR bytes straight to the writer (no
 re-serialization). ``<output>/bag/`` holds one complete rosbag2 bag per episode,
-``episode_000_seed_4/``, ...: each ``bench/episode`` marker opens the next bag, and a bag
-is closed (MCAP summary and ``metadata.yaml`` written) once the next episode is under way
-or ``idle_close`` s (2) after its last message. A crash of any node, the recorder included
-(SIGKILL), therefore loses at most the messages of the episode in progress. Messages go
-to the bag of their stamp's episode; received before the first marker, to
-``before_first_episode/``; ``bench/reset`` (no stamp) to the newest bag when it arrives
-(usually the one before the episode it starts). Each connection carries its publisher's
-QoS (``offered_qos_profiles``), so a replay keeps latching. Beside ``bag/`` go copies of
-the parameter files and ``episodes.yaml`` (seed, start stamp and bags of every episode),
-replaced atomically whenever it changes. SIGINT/SIGTERM first record what was already
-received, then close the bags.
+``episode_000_seed_4/``, ...: each ``bench/episode`` marker opens the next bag. A bag is
+closed (MCAP summary and ``metadata.yaml`` written) when the orchestrator asks for it
+(``~/close_bags``, std_srvs/Trigger: ``run_loop`` calls it after each episode and counts
+the episode as finished only on the reply), once the next episode is under way, or
+``idle_close`` s (2) after its last message. The MCAP chunk in progress is written and
+flushed at every ``wfsc/step`` record, so the bag of the episode in progress, when a crash
+(SIGKILL) leaves it without its summary, holds every step up to the last record:
+``darkhole-recover`` rebuilds it. Messages go to the bag of their stamp's episode;
+received before the first marker, to ``before_first_episode/``; ``bench/reset`` (no stamp) is
+held until the next marker and goes into the bag of the episode it starts. Each
+connection carries its publisher's QoS (``offered_qos_profiles``), so a replay keeps
+latching. Beside ``bag/`` go copies of the parameter files and ``episodes.yaml`` (seed,
+start stamp, bags and ``partial`` of every episode: true until its bag was closed on
+request or by the next episode, and for a bag closed idle or at shutdown), replaced
+atomically whenever it changes. SIGINT/SIGTERM first record what was already received,
+then close the bags.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import struct
@@ -32,12 +38,16 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
 
 from .contract import TOPICS, episode_seed
 from .params import declare_value
 from .runtime import run_node
 
-__all__ = ["EpisodeRecorder", "main", "recorder_qos", "bag_qos", "ros_type_name", "header_stamp"]
+__all__ = ["EpisodeRecorder", "main", "recorder_qos", "bag_qos", "ros_type_name", "header_stamp",
+           "CLOSE_SERVICE"]
+
+CLOSE_SERVICE = "close_bags"  # ~/close_bags: close every open bag once the topics are quiet
 
 BEFORE_FIRST_EPISODE = "before_first_episode"
 # Topics without a message in every episode (or without a stamp): not waited for before closing a bag.
@@ -87,8 +97,9 @@ def _write_atomically(path: Path, text: str) -> None:
 class _EpisodeBag:
     """One open rosbag2 bag: the messages stamped from ``start`` [ns] on (until the next bag's start)."""
 
-    def __init__(self, path: Path, start: int, connections: dict) -> None:
-        self.path, self.start = path, start
+    def __init__(self, path: Path, start: int, connections: dict, entry: dict | None) -> None:
+        self.path, self.start, self.entry = path, start, entry
+        self.continuation = path.name.rsplit("_", 1)[-1].startswith("part")
         self.writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
         self.writer.open()
         self.connections = {topic: self.writer.add_connection(*args, **kwargs)
@@ -101,6 +112,14 @@ class _EpisodeBag:
         """Write the serialized ``data`` of ``topic``, received at ``stamp`` [ns]."""
         self.writer.write(self.connections[topic], stamp, data)
         self.last_write = time.monotonic()
+
+    def flush(self) -> None:
+        """Write the MCAP chunk in progress and flush the file: what is written so far is on
+        disk and survives a SIGKILL (``darkhole-recover`` rebuilds the bag from it)."""
+        storage = self.writer.storage
+        if storage.chunk.msgs:  # rosbags closes a chunk itself only past 1 MiB
+            storage.close_chunk()
+        storage.bio.flush()
 
 
 class EpisodeRecorder(Node):
@@ -153,6 +172,7 @@ class EpisodeRecorder(Node):
         self._episodes: list[dict] = []
         self._latest: tuple[str, int, dict | None] = (BEFORE_FIRST_EPISODE, 0, None)  # name, start, entry
         self._parts: Counter[str] = Counter()
+        self._resets: list[tuple[int, bytes]] = []  # (received [ns], data) until the next marker
         self.recorded = 0
         self._idle_close = declare_value(self, "idle_close", 2.0, "seconds without a message after which "
                                          "a bag is closed (a later message opens a continuation)",
@@ -160,6 +180,12 @@ class EpisodeRecorder(Node):
         if not 0.1 <= self._idle_close <= 3600.0:
             raise ValueError(f"idle_close: must be in [0.1, 3600] s, got {self._idle_close}")
         self.create_timer(min(self._idle_close / 4, 0.5), self._close_idle)
+        self._settle = declare_value(self, "close_settle", 0.1, "seconds without a message before a "
+                                     "~/close_bags request closes the open bags", read_only=True)
+        if not 0.01 <= self._settle <= 10.0:
+            raise ValueError(f"close_settle: must be in [0.01, 10] s, got {self._settle}")
+        self._last_message = time.monotonic()
+        self.create_service(Trigger, f"~/{CLOSE_SERVICE}", self._on_close_request)
         # Callbacks ready together run in subscription order: the marker (published first)
         # before the surface and the image of the reset state.
         self._readers = {
@@ -170,20 +196,34 @@ class EpisodeRecorder(Node):
 
     def _writer_callback(self, topic: str):
         def callback(data: bytes) -> None:
-            stamp = header_stamp(data) if topic != "bench/reset" else None
-            if topic == "bench/episode":
-                self._on_episode(deserialize_message(data, JointState))
+            received = self.get_clock().now().nanoseconds
+            self.recorded += 1
+            self._last_message = time.monotonic()
+            if topic == "bench/reset":  # no stamp: it goes with the episode it starts
+                self._resets.append((received, data))
+                return
+            stamp = header_stamp(data)
+            if topic == "bench/episode" and self._on_episode(deserialize_message(data, JointState)):
+                self._write_resets()
             if not self._open:
                 self._open_bag(*self._latest)
             bag = self._bag_for(topic, stamp)
-            bag.write(topic, self.get_clock().now().nanoseconds, data)
-            self.recorded += 1
-            if stamp is not None:
-                bag.stamped.add(topic)
-                if bag is self._open[-1] and len(self._open) > 1:
-                    bag.reached.add(topic)
-                    self._close_finished()
+            bag.write(topic, received, data)
+            if topic == "wfsc/step" or bag.continuation:  # on disk: they survive a crash
+                bag.flush()
+            bag.stamped.add(topic)
+            if bag is self._open[-1] and len(self._open) > 1:
+                bag.reached.add(topic)
+                self._close_finished()
         return callback
+
+    def _write_resets(self) -> None:
+        """The ``bench/reset`` requests held so far, into the newest bag."""
+        if self._resets and not self._open:
+            self._open_bag(*self._latest)
+        for received, data in self._resets:
+            self._open[-1].write("bench/reset", received, data)
+        self._resets = []
 
     def _close_finished(self) -> None:
         """Close the older bags once every ordered topic they hold or that has a publisher has
@@ -192,11 +232,11 @@ class EpisodeRecorder(Node):
         live = {topic for topic, subscription in self._readers.items()
                 if subscription.get_publisher_count() > 0}
         while len(self._open) > 1 and (self._open[0].stamped | live) - UNORDERED <= current.reached:
-            self._close(self._open.pop(0))
+            self._close(self._open.pop(0), complete=True)
 
-    def _bag_for(self, topic: str, stamp: int | None) -> _EpisodeBag:
-        """The open bag whose episode ``stamp`` belongs to (the current one without a stamp)."""
-        if stamp is None or stamp >= self._open[-1].start:
+    def _bag_for(self, topic: str, stamp: int) -> _EpisodeBag:
+        """The open bag whose episode ``stamp`` belongs to."""
+        if stamp >= self._open[-1].start:
             return self._open[-1]
         for bag in reversed(self._open):
             if stamp >= bag.start:
@@ -205,47 +245,81 @@ class EpisodeRecorder(Node):
                                   f"{self._open[-1].path.name}")
         return self._open[-1]
 
-    def _on_episode(self, message: JointState) -> None:
-        """Open the new episode's bag (the marker goes into it) and list the episode."""
+    def _on_episode(self, message: JointState) -> bool:
+        """Open the new episode's bag (the marker goes into it) and list the episode; return
+        whether the marker started one."""
         try:
             seed = episode_seed(message)
         except ValueError as error:
             self.get_logger().error(f"bench/episode: recorded, no new episode: {error}")
-            return
+            return False
         stamp = message.header.stamp
         start = stamp.sec * 1_000_000_000 + stamp.nanosec
         if start < self._started or start <= self._latest[1]:
             self.get_logger().warning(f"bench/episode: seed {seed} stamped before the recording or the "
                                       "current episode (a latched or stale marker): recorded, no new episode")
-            return
-        entry = {"seed": seed, "stamp": {"sec": stamp.sec, "nanosec": stamp.nanosec}, "bags": []}
+            return False
+        entry = {"seed": seed, "stamp": {"sec": stamp.sec, "nanosec": stamp.nanosec}, "bags": [],
+                 "partial": True}
         self._episodes.append(entry)
         self._latest = (f"episode_{len(self._episodes) - 1:03d}_seed_{seed}", start, entry)
         self._open_bag(*self._latest)
+        return True
 
     def _open_bag(self, name: str, start: int, entry: dict | None) -> None:
         """Open ``name`` (or its next continuation) as the newest bag; list it in ``entry``."""
         folder = f"{name}_part{self._parts[name]}" if self._parts[name] else name
         self._parts[name] += 1
-        self._open.append(_EpisodeBag(self._root / folder, start, self._connections))
+        self._open.append(_EpisodeBag(self._root / folder, start, self._connections,
+                                      entry if self._parts[name] == 1 else None))
         if entry is not None:
             entry["bags"].append(f"bag/{folder}")
-            _write_atomically(self._output / "episodes.yaml", yaml.safe_dump({"episodes": self._episodes}))
+            self._write_episodes()
+
+    def _write_episodes(self) -> None:
+        _write_atomically(self._output / "episodes.yaml", yaml.safe_dump({"episodes": self._episodes}))
 
     def _close_idle(self) -> None:
         """Close the oldest bags that have received nothing for ``idle_close`` s (also a topic
         that stopped publishing, e.g. both controllers inactive, never reaches the new episode)."""
         while self._open and time.monotonic() - self._open[0].last_write > self._idle_close:
-            self._close(self._open.pop(0))
+            self._close(self._open.pop(0), complete=False)
 
-    def _close(self, bag: _EpisodeBag) -> None:
+    def _on_close_request(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        """``~/close_bags``: close every open bag once nothing has arrived for ``close_settle``
+        s (the caller has paused the loop: what is still in flight arrives first); every
+        episode so far is then complete. Until then the reply is ``success: false`` (ask
+        again). The message lists the bags closed, as JSON."""
+        quiet = time.monotonic() - self._last_message
+        if quiet < self._settle:
+            response.success = False
+            response.message = f"messages still arriving ({quiet:.2f} s quiet of {self._settle} s)"
+            return response
+        closed = []
+        while self._open:
+            bag = self._open.pop(0)
+            self._close(bag, complete=True)
+            closed.append(f"bag/{bag.path.name}")
+        for entry in self._episodes:
+            entry["partial"] = False
+        self._write_episodes()
+        response.success, response.message = True, json.dumps({"closed": closed})
+        return response
+
+    def _close(self, bag: _EpisodeBag, complete: bool) -> None:
+        """Close ``bag``; its episode is complete when the loop said so (a request, the next
+        episode), partial when it was closed idle or at shutdown."""
         bag.writer.close()
-        self.get_logger().info(f"bag closed: {bag.path}")
+        if bag.entry is not None:
+            bag.entry["partial"] = not complete
+            self._write_episodes()
+        self.get_logger().info(f"bag closed: {bag.path}" + ("" if complete else " (partial)"))
 
     def close(self) -> None:
         """Flush and close the open bags (called on shutdown)."""
+        self._write_resets()  # requests no episode followed
         while self._open:
-            self._close(self._open.pop(0))
+            self._close(self._open.pop(0), complete=False)
 
 
 def main(args: list[str] | None = None) -> int:
