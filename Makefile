@@ -20,7 +20,9 @@ $(STAMP): requirements.txt setup.py
 
 # One PWP+EFC episode through ROS 2 (bench, estimator, controller, recorder as separate
 # processes): contrast per step printed, bag + results.json + figure in results/demo.
+# It deletes the previous results/demo first (run_loop never overwrites a result), and says so.
 demo: $(STAMP)
+	@echo "make demo: deleting results/demo (the previous demo) and running it again"
 	rm -rf results/demo
 	$(BIN)/python scripts/run_loop.py --controller efc --episodes 1 --seed-start 0 --out results/demo
 	$(BIN)/python scripts/evaluate.py --compare results/demo/results.json --plot results/demo/contrast.png
@@ -48,6 +50,8 @@ policy: $(STAMP)
 # docs/rl_comparison.png, and the training curves of runs/policy and runs/plain.
 RL := results/rl
 rl-results: $(STAMP)
+	@echo "make rl-results: deleting $(RL) (evaluate never overwrites a result) and running it again"
+	rm -rf $(RL)
 	for snr in inf 30 10; do \
 		$(EVALUATE) --controller efc --snr $$snr --label "PWP+EFC, SNR $$snr" --out $(RL)/efc_snr$$snr.json; \
 		$(EVALUATE) --controller rl --snr $$snr --label "RL (shipped), SNR $$snr" --out $(RL)/rl_snr$$snr.json; \
@@ -74,6 +78,8 @@ rl-critic: $(STAMP)
 EVALUATE := $(BIN)/python scripts/evaluate.py --episodes 100 --seed-start 0 --no-progress
 WFSC := results/wfsc
 wfsc-results: $(STAMP)
+	@echo "make wfsc-results: deleting $(WFSC) (evaluate never overwrites a result) and running it again"
+	rm -rf $(WFSC)
 	$(EVALUATE) --controller efc --label "PWP+EFC" --out $(WFSC)/efc_snrinf.json --state-plot docs/wfsc_state.png
 	$(EVALUATE) --controller efc --label "PWP+EFC (relinearised probe model)" --probe-model relinearised \
 		--out $(WFSC)/efc_relinearised_snrinf.json

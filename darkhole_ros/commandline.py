@@ -6,7 +6,14 @@ import argparse
 import zipfile
 from pathlib import Path
 
-__all__ = ["OneLineParser", "check_episodes", "check_policy"]
+__all__ = ["CONFIG_FILES_HELP", "OneLineParser", "SEED_LIMIT", "check_episodes", "check_policy",
+           "check_seeds"]
+
+CONFIG_FILES_HELP = ("{0} parameter files, merged as ROS merges them (a later file's value wins): a complete "
+                     "one, then partial overrides (default: the shipped {0}.yaml)")
+SEED_LIMIT = 2**32
+"""Seeds are ``0 .. SEED_LIMIT - 1``: ``bench/reset`` carries a ``std_msgs/UInt32`` (and numpy's
+legacy seeding, which SB3 uses, takes 32 bits), so the same range holds for every command."""
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -20,10 +27,24 @@ def check_episodes(episodes: int, seed_start: int, steps: int | None) -> None:
     """Raise ``ValueError`` naming ``--episodes``, ``--seed-start`` or ``--steps`` when out of range."""
     if episodes < 1:
         raise ValueError(f"--episodes: must be >= 1, got {episodes}")
-    if seed_start < 0:
-        raise ValueError(f"--seed-start: must be >= 0, got {seed_start}")
+    check_seeds(seed_start, episodes, "--seed-start")
     if steps is not None and steps < 1:
         raise ValueError(f"--steps: must be >= 1, got {steps}")
+
+
+def check_seeds(first: int, count: int, name: str) -> None:
+    """Raise ``ValueError`` naming ``name`` unless seeds ``first .. first + count - 1`` fit 32 bits.
+
+    A larger seed would wrap on ``bench/reset`` (every episode the same aberration), so it is
+    refused before any work.
+    """
+    if first < 0:
+        raise ValueError(f"{name}: must be >= 0, got {first}")
+    last = first + count - 1
+    if last >= SEED_LIMIT:
+        which = f"the last seed {last} ({name} {first} + {count - 1})" if count > 1 else f"got {first}"
+        raise ValueError(f"{name}: seeds must be < 2**32 = {SEED_LIMIT} (bench/reset carries a UInt32), "
+                         f"{which}")
 
 
 def check_policy(policy: Path | None, controller: str) -> None:

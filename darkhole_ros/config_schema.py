@@ -15,14 +15,14 @@ import os
 import re
 import sys
 import typing
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
 import yaml
 
 __all__ = ["require", "build_section", "section_to_dict", "replace_fields", "read_parameter_file",
-           "shipped_config"]
+           "read_parameters", "require_complete", "merge_parameter_files", "shipped_config"]
 
 Section = TypeVar("Section")
 
@@ -149,13 +149,8 @@ def shipped_config(name: str) -> Path:
                      f"{prefixes[1]}/config)")
 
 
-def read_parameter_file(path: str | Path | None, section: str) -> dict[str, Any]:
-    """Read one section of a ROS 2 parameter file (``None``: the shipped ``<section>.yaml``).
-
-    The file has the shape ``{"/**": {"ros__parameters": {section: {...}}}}``; the
-    wildcard node name means every node started with ``--params-file`` sees it.
-    """
-    path = shipped_config(f"{section}.yaml") if path is None else Path(path)
+def _ros_parameters(path: Path) -> dict[str, Any]:
+    """The ``/**: ros__parameters`` mapping of one parameter file, or ``ValueError`` naming it."""
     try:
         document = yaml.load(path.read_text(encoding="utf-8"), Loader=_ParameterLoader)
     except FileNotFoundError:
@@ -172,6 +167,94 @@ def read_parameter_file(path: str | Path | None, section: str) -> dict[str, Any]
         parameters = document["/**"]["ros__parameters"]
     except (TypeError, KeyError):
         raise ValueError(f"{path}: expected a ROS 2 parameter file with '/**: ros__parameters:'") from None
+    if not isinstance(parameters, Mapping):
+        raise ValueError(f"{path}: expected a ROS 2 parameter file with '/**: ros__parameters:'")
+    return dict(parameters)
+
+
+def _merge(base: dict[str, Any], layer: Mapping[str, Any]) -> dict[str, Any]:
+    """``layer`` over ``base``, parameter by parameter (nested mappings merged, leaves replaced)."""
+    merged = dict(base)
+    for name, value in layer.items():
+        if isinstance(value, Mapping) and isinstance(merged.get(name), Mapping):
+            merged[name] = _merge(merged[name], value)
+        else:
+            merged[name] = value
+    return merged
+
+
+def merge_parameter_files(paths: Sequence[str | Path]) -> dict[str, Any]:
+    """The parameters a node started with ``--params-file`` for each of ``paths`` sees.
+
+    As rcl does: the files are read in order and a later file's value of a parameter
+    replaces an earlier one's (``bench.truth.gain_rms`` of the second file wins; the
+    first file's other ``bench.*`` stay). This is the one merge every reader of the
+    parameter files (run record, checks, in-process runs) goes through.
+    """
+    merged: dict[str, Any] = {}
+    for path in paths:
+        merged = _merge(merged, _ros_parameters(Path(path)))
+    return merged
+
+
+def _first_missing(data: Mapping[str, Any], reference: Mapping[str, Any], prefix: str) -> str | None:
+    """The first dotted key of ``reference`` that ``data`` lacks (mappings searched in file order)."""
+    for name, value in reference.items():
+        if name not in data:
+            return f"{prefix}.{name}"
+        if isinstance(value, Mapping) and isinstance(data[name], Mapping):
+            missing = _first_missing(data[name], value, f"{prefix}.{name}")
+            if missing is not None:
+                return missing
+    return None
+
+
+def _sources(paths: str | Path | Sequence[str | Path] | None, section: str) -> list[Path]:
+    if paths is None:
+        return [shipped_config(f"{section}.yaml")]
+    if isinstance(paths, (str, Path)):
+        return [Path(paths)]
+    return [Path(path) for path in paths]
+
+
+def read_parameters(paths: str | Path | Sequence[str | Path] | None, section: str) -> dict[str, Any]:
+    """One section of ROS 2 parameter files merged as rcl merges them (:func:`merge_parameter_files`).
+
+    ``None`` reads the shipped ``<section>.yaml``. The files have the shape
+    ``{"/**": {"ros__parameters": {section: {...}}}}``; the wildcard node name means every
+    node started with ``--params-file`` sees them. :func:`require_complete` checks the result.
+
+    Raises
+    ------
+    ValueError
+        Naming the file that cannot be read, or the section no file holds.
+    """
+    sources = _sources(paths, section)
+    parameters = merge_parameter_files(sources)
     if section not in parameters:
-        raise ValueError(f"{path}: no '{section}' section under ros__parameters")
+        raise ValueError(f"{', '.join(map(str, sources))}: no '{section}' section under ros__parameters")
     return parameters[section]
+
+
+def require_complete(data: Any, paths: str | Path | Sequence[str | Path] | None, section: str) -> None:
+    """Raise ``ValueError`` unless ``data`` holds every key of the shipped ``<section>.yaml``.
+
+    Keys the shipped file leaves out (the empty ``truth.dead_actuators``) stay optional. A
+    file cut short at a line boundary loses its last keys, so it is refused, naming the
+    first key lost, instead of running on defaults; a partial file of overrides is listed
+    after a complete one (``config/bench.yaml gain.yaml``), as the nodes read them.
+    """
+    reference = _ros_parameters(shipped_config(f"{section}.yaml")).get(section, {})
+    missing = _first_missing(data, reference, section) if isinstance(data, Mapping) else None
+    if missing is not None:
+        raise ValueError(f"{', '.join(map(str, _sources(paths, section)))}: no '{missing}' (cut short?): a "
+                         f"configuration holds every key of the shipped {section}.yaml; list a partial "
+                         "file of overrides after a complete one")
+
+
+def read_parameter_file(path: str | Path | None, section: str) -> dict[str, Any]:
+    """One section of one complete ROS 2 parameter file (:func:`read_parameters`, then
+    :func:`require_complete`)."""
+    data = read_parameters(path, section)
+    require_complete(data, path, section)
+    return data

@@ -123,7 +123,8 @@ def test_short_run_of_each_formulation_trains_checkpoints_resumes_and_exports(tm
     for name in ("best_model.zip", "evaluations.npz", "eval.csv", "curve.png",
                  "checkpoints/sac_150_steps.zip"):
         assert (run / name).is_file(), name
-    assert not list((run / "checkpoints").glob("*replay_buffer*"))  # only when asked
+    buffers = list((run / "checkpoints").glob("*replay_buffer*"))  # only when asked (sac_plain.yaml does)
+    assert bool(buffers) == data["training"].get("save_replay_buffer", False)
     assert train_main(common + ["--timesteps", "225", "--export", str(tmp_path / "policy.zip")]) == 0
     record = yaml.safe_load((run / "run.yaml").read_text())["record"]
     labels = 20 if formulation == "residual" else 0  # 4 labelled episodes of 5 steps

@@ -21,6 +21,7 @@ from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
+from darkhole_ros.experiments.kill_study import episode_counts, recorded_counts
 from darkhole_ros.experiments.recover import recover_main
 from darkhole_ros.nodes.contract import TOPICS, actuator_names, array_to_image, joint_state, reader_qos
 from darkhole_ros.optics import Bench, load_config
@@ -226,25 +227,6 @@ def finished_seeds(out):
     return results["seeds"]
 
 
-def episode_counts(steps):
-    """Messages per topic of one PWP + EFC episode of ``steps`` steps (reset and marker aside)."""
-    states = 5 * steps + 1  # reset, 4 probes and 1 correction per step
-    return {"/camera/image": states, "/dm/surface": states, "/dm/probe": 4 * steps, "/dm/correction": steps,
-            "/efc/proposal": steps, "/wfsc/estimate": steps, "/wfsc/step": steps + 1}
-
-
-def recorded_counts(out, seed):
-    """Messages per topic in every bag of the last episode of ``seed`` listed in ``episodes.yaml``
-    (each bag readable: its metadata.yaml complete)."""
-    (entry, *_) = [e for e in reversed(yaml.safe_load((out / "episodes.yaml").read_text())["episodes"])
-                   if e["seed"] == seed]
-    counts = Counter()
-    for folder in entry["bags"]:
-        with Reader(out / folder) as reader:
-            counts.update(c.topic for c, _, _ in reader.messages())
-    return entry, counts
-
-
 # A SIGKILL at a few moments of a run (scripts/kill_study.py measures 20 random ones)
 @pytest.mark.parametrize("node, delay", [("pwp_estimator", 0.0), ("episode_recorder", 0.13),
                                          ("episode_recorder", 0.71)])
@@ -261,7 +243,7 @@ def test_run_loop_keeps_the_finished_episodes_when_a_node_is_killed(tmp_path, lo
     assert seeds[0] == 2 and len(seeds) < 500 and f"{len(seeds)} finished episode(s)" in error
     for seed in seeds:  # every finished episode: a complete bag with every message
         entry, counts = recorded_counts(tmp_path, seed)
-        assert not entry["partial"] and counts >= Counter(episode_counts(1)), (seed, counts)
+        assert not entry["partial"], entry
         assert {topic: counts[topic] for topic in episode_counts(1)} == episode_counts(1), (seed, counts)
     assert domain_processes(domain_id) == []
     if node == "episode_recorder":  # the bag in progress: rebuilt up to its last step record

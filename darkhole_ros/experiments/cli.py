@@ -12,14 +12,21 @@ import math
 import sys
 from pathlib import Path
 
-from darkhole_ros.commandline import OneLineParser, check_episodes, check_policy
+from darkhole_ros.commandline import CONFIG_FILES_HELP, OneLineParser, check_episodes, check_policy
 from darkhole_ros.optics import load_config
 from darkhole_ros.optics.config import CORONAGRAPH_MODELS
 from darkhole_ros.wfsc import load_wfsc_config
 
 from .evaluation import CONTROLLERS, RESULT_KEYS, evaluate
 from .figures import FIGURE_SUFFIXES, plot_comparison, plot_state
-from .outputs import check_output_dir, check_output_file, read_results, save_fits, write_json
+from .outputs import (
+    check_new_result,
+    check_output_dir,
+    check_output_file,
+    read_results,
+    save_fits,
+    write_json,
+)
 from .summary import contrast_table, step_table
 
 __all__ = ["evaluate_main"]
@@ -39,8 +46,8 @@ def _evaluate_parser() -> argparse.ArgumentParser:
     parser.add_argument("--steps", type=int, default=None,
                         help="corrections per episode (default: wfsc.steps)")
     parser.add_argument("--snr", type=float, default=math.inf, help="dark-hole SNR; inf = noiseless")
-    parser.add_argument("--bench-config", type=Path, help="bench parameter file (default: the shipped one)")
-    parser.add_argument("--wfsc-config", type=Path, help="PWP+EFC parameter file (default: the shipped one)")
+    parser.add_argument("--bench-config", type=Path, nargs="+", help=CONFIG_FILES_HELP.format("bench"))
+    parser.add_argument("--wfsc-config", type=Path, nargs="+", help=CONFIG_FILES_HELP.format("wfsc"))
     parser.add_argument("--probe-model", choices=("flat", "relinearised"), default=None)
     parser.add_argument("--coronagraph", choices=CORONAGRAPH_MODELS, help="bench.coronagraph.model")
     parser.add_argument("--basis", choices=("all", "active"), help="bench.aberration.basis")
@@ -74,6 +81,7 @@ def _check_evaluate_args(args: argparse.Namespace) -> None:
         raise ValueError(f"--state-episode: must be in [0, {args.episodes}), got {args.state_episode}")
     check_policy(args.policy, args.controller)
     check_output_file(args.out, "--out", (".json",))
+    check_new_result(args.out, "--out")
     check_output_file(args.state_plot, "--state-plot", FIGURE_SUFFIXES)
     check_output_dir(args.save_fits, "--save-fits")
 

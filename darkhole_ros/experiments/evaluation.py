@@ -21,6 +21,8 @@ from darkhole_ros.config_schema import section_to_dict
 from darkhole_ros.optics import Bench, BenchConfig
 from darkhole_ros.wfsc import EpisodeRecord, WfscConfig, run_episode
 
+from .summary import truth_description
+
 __all__ = ["CONTROLLERS", "EpisodeRunner", "episode_runner", "evaluate", "summarise", "RESULT_KEYS"]
 
 # name -> what it is (the command-line help)
@@ -115,8 +117,9 @@ def evaluate(bench_config: BenchConfig, wfsc_config: WfscConfig, controller: str
     except KeyboardInterrupt:
         aborted = True
     snr = bench_config.noise.snr
-    result = {"controller": controller,
-              "label": label or f"{CONTROLLERS[controller]}, SNR {snr:g}",
+    truth = truth_description(bench_config)
+    default_label = f"{CONTROLLERS[controller]}, SNR {snr:g}" + (f", truth: {truth}" if truth else "")
+    result = {"controller": controller, "label": label or default_label,
               "snr": None if math.isinf(snr) else snr, "probe_model": wfsc_config.pwp.probe_model,
               "seeds": seeds[:len(contrasts)], "steps": list(range(steps + 1)),
               "contrast": contrasts, "measured_contrast": measured,

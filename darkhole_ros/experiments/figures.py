@@ -9,6 +9,8 @@ import numpy as np
 from darkhole_ros.optics import Bench
 from darkhole_ros.wfsc import EpisodeRecord
 
+from .summary import result_name, truth_description
+
 __all__ = ["plot_comparison", "plot_state", "residual_phase", "pyplot", "save_figure", "FIGURE_SUFFIXES"]
 
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
@@ -38,7 +40,7 @@ def plot_comparison(results: list[dict], path: Path) -> None:
         steps = np.array(result["steps"]) + (index - (len(results) - 1) / 2) * width
         median, q25, q75 = (np.array(result[k]) for k in ("median", "q25", "q75"))
         axes.errorbar(steps, median, yerr=[median - q25, q75 - median], fmt="o", capsize=3,
-                      label=result.get("label", result["controller"]))
+                      label=result_name(result))
     axes.set_yscale("log")
     episodes = sorted({len(result["contrast"]) for result in results})
     axes.set_title(f"median, bars 25-75 %; {'/'.join(map(str, episodes))} episodes", fontsize=9)
@@ -115,8 +117,10 @@ def plot_state(bench: Bench, record: EpisodeRecord, path: Path) -> None:
         ax.contour(bench.dark_hole.astype(float), levels=[0.5], colors="cyan", linewidths=0.8,
                    extent=focal_extent, origin="lower")
         ax.set_xlabel("x [lambda/D]", fontsize=8)
+    truth = truth_description(bench.config)
     figure.suptitle(f"seed {record.seed}, {record.controller} ({record.estimator}), "
-                    f"{bench.config.coronagraph.model} coronagraph: dark-hole contrast "
+                    f"{bench.config.coronagraph.model} coronagraph{f', truth: {truth}' if truth else ''}: "
+                    "dark-hole contrast "
                     f"{record.contrast[0]:.2e} -> {record.contrast[-1]:.2e}", fontsize=10)
     figure.tight_layout()
     save_figure(figure, path, 90)

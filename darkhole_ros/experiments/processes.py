@@ -119,14 +119,16 @@ class ProcessGroup:
         return process
 
     def check(self) -> None:
-        """Raise if a node has exited on its own: one line, with the last line of its log."""
+        """Raise if a node has exited on its own: one line, with the last line of its log (quoted as
+        that: the cause may be earlier in the log)."""
         for name, process in self.processes.items():
             if not process.alive:
                 code = process.popen.returncode
                 how = (f"was killed by {signal.Signals(-code).name}" if code < 0
                        else f"exited with status {code}")
                 lines = process.output().strip().splitlines() or ["(empty log)"]
-                raise RuntimeError(f"{name} {how}: {lines[-1].strip()} (log: {process.log})")
+                last = lines[-1].strip()
+                raise RuntimeError(f"{name} {how} (its last log line: {last!r}; log: {process.log})")
 
     def stop(self) -> None:
         """Stop the recorder first, then every other node in start order.

@@ -106,9 +106,11 @@ def read_truncated_mcap(path: Path) -> RecoveredBag:
         When ``path`` does not start with the MCAP magic.
     """
     data = path.read_bytes()
+    bag = RecoveredBag({}, [])
+    if _MAGIC.startswith(data):  # killed before its first bytes reached the disk: an empty bag
+        return bag
     if not data.startswith(_MAGIC):
         raise ValueError(f"{path}: not an MCAP file (no MCAP magic at its start)")
-    bag = RecoveredBag({}, [])
     _read_records(_Cursor(data[len(_MAGIC):]), bag, {})
     return bag
 

@@ -12,9 +12,10 @@ Three PWP+EFC variants a lab would run on the same perturbed bench and seeds:
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -24,9 +25,10 @@ from darkhole_ros.wfsc import EFC, PairwiseProbing, WfscConfig, run_episode, syn
 from darkhole_ros.wfsc.calibration import calibration_exposures, measure_jacobian
 
 from .figures import pyplot, save_figure
+from .summary import truth_description
 
-__all__ = ["PERTURBATIONS", "BASELINES", "RobustnessRow", "robustness_study", "format_robustness_table",
-           "plot_robustness", "robustness_main"]
+__all__ = ["PERTURBATIONS", "BASELINES", "RobustnessRow", "base_truth", "robustness_levels",
+           "robustness_study", "format_robustness_table", "plot_robustness", "robustness_main"]
 
 # name -> (unit of the level, dotted truth fields set from a level)
 PERTURBATIONS: dict[str, tuple[str, Callable[[float, Bench], dict]]] = {
@@ -69,10 +71,13 @@ def _episode(bench: Bench, baseline: str, seed: int, steps: int, config: WfscCon
                        efc=EFC(model, config.efc, jacobian)).contrast
 
 
-def robustness_study(config: BenchConfig, wfsc: WfscConfig, perturbation: str, levels: Sequence[float],
-                     seeds: Sequence[int], steps: int = 5, baselines: Sequence[str] = BASELINES,
-                     progress: bool = False) -> list[RobustnessRow]:
-    """Each baseline's median contrast per step at each level of ``perturbation``.
+def robustness_levels(config: BenchConfig, wfsc: WfscConfig, perturbation: str, levels: Sequence[float],
+                      seeds: Sequence[int], steps: int = 5, baselines: Sequence[str] = BASELINES,
+                      progress: bool = False) -> Iterator[list[RobustnessRow]]:
+    """The rows of one level at a time (each baseline's median contrast per step), level by level.
+
+    ``config`` is the base bench: each level sets the perturbation's truth fields on it and
+    keeps its other truth (named by :func:`base_truth`).
 
     Raises
     ------
@@ -86,38 +91,60 @@ def robustness_study(config: BenchConfig, wfsc: WfscConfig, perturbation: str, l
         raise ValueError(f"baseline: must be among {BASELINES}, got {unknown[0]!r}")
     fields = PERTURBATIONS[perturbation][1]
     reference = Bench(config.nominal())
-    rows = []
-    iterator = levels
+    benches = [Bench(config.replace(**fields(level, reference))) for level in levels]  # every level checked
+    iterator = zip(levels, benches, strict=True)
     if progress:
         from tqdm import tqdm
-        iterator = tqdm(levels, desc=perturbation, unit="level", file=sys.stderr)
-    for level in iterator:
-        bench = Bench(config.replace(**fields(level, reference)))
+        iterator = tqdm(iterator, total=len(benches), desc=perturbation, unit="level", file=sys.stderr)
+    for level, bench in iterator:
+        rows = []
         for baseline in baselines:
             contrast = np.array([_episode(bench, baseline, seed, steps, wfsc) for seed in seeds])
             cost = calibration_exposures(bench.n_actuators) if baseline == "measured" else 0
             median = np.median(contrast, axis=0).tolist()
             rows.append(RobustnessRow(perturbation, float(level), baseline, median, cost))
-    return rows
+        yield rows
 
 
-def format_robustness_table(rows: Sequence[RobustnessRow], seeds: int) -> str:
-    """Markdown: one row per level and baseline, median contrast per step."""
+def robustness_study(config: BenchConfig, wfsc: WfscConfig, perturbation: str, levels: Sequence[float],
+                     seeds: Sequence[int], steps: int = 5, baselines: Sequence[str] = BASELINES,
+                     progress: bool = False) -> list[RobustnessRow]:
+    """Each baseline's median contrast per step at each level of ``perturbation``
+    (:func:`robustness_levels`, all levels)."""
+    return [row for rows in robustness_levels(config, wfsc, perturbation, levels, seeds, steps, baselines,
+                                              progress) for row in rows]
+
+
+def base_truth(config: BenchConfig, perturbation: str) -> str:
+    """The base bench's truth besides the perturbed fields (``""``: level 0 is the model)."""
+    reference = Bench(config.nominal())
+    perturbed = [name.removeprefix("truth.") for name in PERTURBATIONS[perturbation][1](0.0, reference)]
+    return truth_description(config, leave_out=perturbed)
+
+
+def format_robustness_table(rows: Sequence[RobustnessRow], seeds: int, truth: str = "") -> str:
+    """Markdown: one row per level and baseline, median contrast per step.
+
+    ``truth`` is the base bench's other truth (:func:`base_truth`): named in the title and
+    at level 0, which is then not the model.
+    """
     steps = len(rows[0].median)
     unit = PERTURBATIONS[rows[0].perturbation][0]
-    lines = [f"{rows[0].perturbation} ({unit}), median of {seeds} seeds",
+    on = f"; every level on a bench whose truth also has {truth}" if truth else ""
+    lines = [f"{rows[0].perturbation} ({unit}), median of {seeds} seeds{on}",
              "",
              "| level | baseline | calibration exposures | "
              + " | ".join(f"step {s}" for s in range(steps)) + " |",
              "|---|---|---|" + "---|" * steps]
     for row in rows:
         values = " | ".join(f"{value:.2g}" for value in row.median)
-        lines.append(f"| {row.level:g} | {row.baseline} | {row.calibration_exposures} | {values} |")
+        level = f"{row.level:g} (not the model: {truth})" if truth and row.level == 0 else f"{row.level:g}"
+        lines.append(f"| {level} | {row.baseline} | {row.calibration_exposures} | {values} |")
     return "\n".join(lines)
 
 
-def plot_robustness(rows: Sequence[RobustnessRow], path: Path, seeds: int) -> None:
-    """Final contrast against perturbation level, one curve per baseline."""
+def plot_robustness(rows: Sequence[RobustnessRow], path: Path, seeds: int, truth: str = "") -> None:
+    """Final contrast against perturbation level, one curve per baseline (``truth``: the base's, titled)."""
     plt = pyplot()
     figure, axes = plt.subplots(figsize=(6, 4))
     for baseline in dict.fromkeys(row.baseline for row in rows):
@@ -125,21 +152,16 @@ def plot_robustness(rows: Sequence[RobustnessRow], path: Path, seeds: int) -> No
         axes.semilogy([r.level for r in chosen], [r.median[-1] for r in chosen], "o-", label=baseline)
     axes.set_xlabel(f"{rows[0].perturbation} [{PERTURBATIONS[rows[0].perturbation][0]}]")
     axes.set_ylabel(f"final dark-hole contrast (step {len(rows[0].median) - 1})")
-    axes.set_title(f"PWP+EFC on a perturbed bench: median of {seeds} seeds", fontsize=9)
+    also = f"\nbase truth: {truth}" if truth else ""
+    axes.set_title(f"PWP+EFC on a perturbed bench: median of {seeds} seeds{also}", fontsize=9)
     axes.grid(True, alpha=0.3)
     axes.legend(fontsize=8)
     figure.tight_layout()
     save_figure(figure, path, 100)
 
 
-def robustness_main(argv: list[str] | None = None) -> int:
-    """``darkhole-robustness`` / ``scripts/robustness.py``: table and figure of one perturbation."""
-    from darkhole_ros.commandline import OneLineParser
-    from darkhole_ros.optics import load_config
-    from darkhole_ros.wfsc import load_wfsc_config
-
-    from .figures import FIGURE_SUFFIXES
-    from .outputs import check_output_file
+def _parser() -> argparse.ArgumentParser:
+    from darkhole_ros.commandline import CONFIG_FILES_HELP, OneLineParser
 
     parser = OneLineParser(prog="darkhole-robustness",
                            description="PWP+EFC baselines on a bench that is not its model (issue 13)")
@@ -148,24 +170,56 @@ def robustness_main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, default=12, help="seeds 0..N-1")
     parser.add_argument("--steps", type=int, default=5)
     parser.add_argument("--baselines", nargs="+", choices=BASELINES, default=list(BASELINES))
-    parser.add_argument("--bench-config", type=Path)
+    parser.add_argument("--bench-config", type=Path, nargs="+", help=CONFIG_FILES_HELP.format("bench"))
     parser.add_argument("--table", type=Path, help="markdown table (.md)")
     parser.add_argument("--plot", type=Path, help="figure (.png/.pdf/.svg)")
-    args = parser.parse_args(argv)
-    try:
-        if args.seeds < 1 or args.steps < 1:
-            raise ValueError("--seeds and --steps: must be >= 1")
-        check_output_file(args.table, "--table", (".md",))
-        check_output_file(args.plot, "--plot", FIGURE_SUFFIXES)
-        rows = robustness_study(load_config(args.bench_config), load_wfsc_config(), args.perturbation,
-                                args.levels, range(args.seeds), args.steps, args.baselines, progress=True)
-    except ValueError as error:
-        parser.error(str(error))
-    table = format_robustness_table(rows, args.seeds)
+    return parser
+
+
+def _write(rows: list[RobustnessRow], args: argparse.Namespace, truth: str) -> None:
+    table = format_robustness_table(rows, args.seeds, truth)
     print(table)
     if args.table is not None:
         args.table.parent.mkdir(parents=True, exist_ok=True)
         args.table.write_text(table + "\n")
     if args.plot is not None:
-        plot_robustness(rows, args.plot, args.seeds)
+        plot_robustness(rows, args.plot, args.seeds, truth)
+
+
+def robustness_main(argv: list[str] | None = None) -> int:
+    """``darkhole-robustness`` / ``scripts/robustness.py``: table and figure of one perturbation.
+
+    Ctrl-C keeps the levels that finished: they are written, one line says so, status 130.
+    """
+    from darkhole_ros.commandline import check_seeds
+    from darkhole_ros.optics import load_config
+    from darkhole_ros.wfsc import load_wfsc_config
+
+    from .figures import FIGURE_SUFFIXES
+    from .outputs import check_output_file
+
+    parser = _parser()
+    args = parser.parse_args(argv)
+    rows: list[RobustnessRow] = []
+    try:
+        if args.seeds < 1 or args.steps < 1:
+            raise ValueError("--seeds and --steps: must be >= 1")
+        check_seeds(0, args.seeds, "--seeds")
+        check_output_file(args.table, "--table", (".md",))
+        check_output_file(args.plot, "--plot", FIGURE_SUFFIXES)
+        config = load_config(args.bench_config)
+        truth = base_truth(config, args.perturbation)
+        for level_rows in robustness_levels(config, load_wfsc_config(), args.perturbation, args.levels,
+                                            range(args.seeds), args.steps, args.baselines, progress=True):
+            rows += level_rows
+    except ValueError as error:
+        parser.error(str(error))
+    except KeyboardInterrupt:
+        if rows:
+            _write(rows, args, truth)
+        finished = len({row.level for row in rows})
+        print(f"darkhole-robustness: interrupted: kept the {finished} finished level(s) of {len(args.levels)}"
+              + ("" if rows else ", nothing written"), file=sys.stderr)
+        return 130
+    _write(rows, args, truth)
     return 0

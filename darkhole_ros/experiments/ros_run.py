@@ -25,12 +25,13 @@ from pathlib import Path
 import numpy as np
 
 from darkhole_ros.commandline import OneLineParser, check_episodes, check_policy
-from darkhole_ros.config_schema import read_parameter_file, section_to_dict, shipped_config
-from darkhole_ros.optics import BenchConfig, config_from_dict
-from darkhole_ros.wfsc import wfsc_config_from_dict
+from darkhole_ros.config_schema import merge_parameter_files, section_to_dict, shipped_config
+from darkhole_ros.optics import BenchConfig, load_config
+from darkhole_ros.wfsc import load_wfsc_config
 
 from .evaluation import summarise
-from .outputs import write_json
+from .outputs import check_new_result, check_output_dir, write_json
+from .summary import truth_description
 
 __all__ = ["CONTROLLER_NODES", "run_loop_main", "node_arguments", "loop_results"]
 
@@ -52,49 +53,44 @@ def _parser() -> OneLineParser:
     parser.add_argument("--domain-id", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "0")))
     parser.add_argument("--timeout", type=float, default=120.0, help="seconds per wait")
     parser.add_argument("--hosts", choices=("one", "bench,control"), default="one",
-                        help="bench,control: bench_sim on one network namespace, every other node and "
+                        metavar="one|bench,control",
+                        help="one (default): every process on this host; bench,control: bench_sim on one "
+                             "network namespace, every other node and "
                              "this command on another, joined by a bridge (needs root; DDS multicast on "
                              "198.18.0.0/24 only)")
     return parser
 
 
 def _checked(args: argparse.Namespace) -> tuple[int, BenchConfig]:
-    """Validate ``args`` before any work; return the steps per episode and the bench configuration."""
+    """Validate ``args`` before any work; return the steps per episode and the bench configuration.
+
+    Paths become absolute, so that ``run.json`` names the files whatever the directory
+    it is read from.
+    """
     check_episodes(args.episodes, args.seed_start, args.steps)
     if not 0 <= args.domain_id <= 232:
         raise ValueError(f"--domain-id: must be in [0, 232], got {args.domain_id}")
     if not args.timeout > 0:
         raise ValueError(f"--timeout: must be > 0 s, got {args.timeout}")
     check_policy(args.policy, args.controller)
-    if args.out.exists() and not args.out.is_dir():
-        raise ValueError(f"--out: {args.out} exists and is not a directory")
-    if (args.out / "bag").exists():
-        raise ValueError(f"--out: {args.out / 'bag'} exists: give a new --out (a bag is never overwritten)")
+    check_output_dir(args.out, "--out")
+    for result in (args.out / "bag", args.out / "results.json"):
+        check_new_result(result, "--out")
     names = [path.name for path in args.params]
     if len(set(names)) != len(names):
         raise ValueError(f"--params: the files are copied into --out by name, so names must differ: {names}")
-    wfsc = None
-    for path in args.params:
-        try:
-            wfsc = wfsc_config_from_dict(read_parameter_file(path, "wfsc"))
-            break
-        except ValueError as error:
-            if "no 'wfsc' section" not in str(error):
-                raise
-    if wfsc is None:
+    args.out, args.params = args.out.absolute(), [path.absolute() for path in args.params]
+    args.policy = None if args.policy is None else args.policy.absolute()
+    if "wfsc" not in merge_parameter_files(args.params):
         raise ValueError("--params: no file holds a 'wfsc' section (PWP+EFC settings)")
+    wfsc = load_wfsc_config(args.params)
     return (wfsc.steps if args.steps is None else args.steps), _bench_config(args.params)
 
 
 def _bench_config(params: list[Path]) -> BenchConfig:
-    """The bench section of the parameter files (the shipped defaults where none has one)."""
-    for path in params:
-        try:
-            return config_from_dict(read_parameter_file(path, "bench"))
-        except ValueError as error:
-            if "no 'bench' section" not in str(error):
-                raise
-    return BenchConfig()
+    """The bench the nodes run: the files merged as rcl merges them (the core's defaults where none
+    has a bench section)."""
+    return load_config(params) if "bench" in merge_parameter_files(params) else BenchConfig()
 
 
 def node_arguments(args: argparse.Namespace, steps: int) -> dict[str, list[str]]:
@@ -117,9 +113,12 @@ def node_arguments(args: argparse.Namespace, steps: int) -> dict[str, list[str]]
 
 def loop_results(controller: str, seeds: list[int], steps: int, contrast: list[list[float]],
                  bench_config: BenchConfig) -> dict:
-    """The evaluation result schema for episodes run over ROS."""
+    """The evaluation result schema for episodes run over ROS (the label names a truth that is not
+    the model)."""
     snr = bench_config.noise.snr
-    return {"controller": controller, "label": f"{controller} over ROS 2", "transport": "ros2",
+    truth = truth_description(bench_config)
+    label = f"{controller} over ROS 2" + (f", truth: {truth}" if truth else "")
+    return {"controller": controller, "label": label, "transport": "ros2",
             "snr": None if math.isinf(snr) else snr, "seeds": seeds, "steps": list(range(steps + 1)),
             "contrast": contrast, **summarise(np.array(contrast)),
             "bench_config": section_to_dict(bench_config)}
@@ -150,8 +149,8 @@ def _run(args: argparse.Namespace, steps: int, bench_config: BenchConfig, finish
         shutil.copy(path, args.out / path.name)
     arguments = node_arguments(args, steps)
     seeds = list(range(args.seed_start, args.seed_start + args.episodes))
-    record = {"argv": sys.argv, "domain_id": args.domain_id, "steps": steps, "seeds": seeds,
-              "nodes": arguments}
+    record = {"argv": sys.argv, "cwd": os.getcwd(), "domain_id": args.domain_id, "steps": steps,
+              "seeds": seeds, "nodes": arguments}
     (args.out / "run.json").write_text(json.dumps(record, indent=1))
     rclpy.init(domain_id=args.domain_id, signal_handler_options=SignalHandlerOptions.NO)
     contrast: list[list[float]] = []
@@ -165,7 +164,9 @@ def _run(args: argparse.Namespace, steps: int, bench_config: BenchConfig, finish
                 client.start(name, ros_args, args.timeout)
                 print(f"{name} ready ({time.monotonic() - start:.1f} s)", flush=True)
             for seed in seeds:
-                contrast.append(client.run_episode(seed, steps, args.timeout))
+                episode = client.run_episode(seed, steps, args.timeout)
+                client.close_bags(args.timeout)  # finished once its bag is on disk
+                contrast.append(episode)
                 finished_seeds = seeds[:len(contrast)]
                 write_json(args.out / "results.json",
                            loop_results(args.controller, finished_seeds, steps, contrast, bench_config))

@@ -104,6 +104,7 @@ class _EpisodeBag:
         self.writer.open()
         self.connections = {topic: self.writer.add_connection(*args, **kwargs)
                             for topic, (args, kwargs) in connections.items()}
+        self.writer.storage.bio.flush()  # the MCAP header on disk: a bag killed now is still one
         self.last_write = time.monotonic()
         self.stamped: set[str] = set()  # topics written with a stamp of this episode
         self.reached: set[str] = set()  # topics that delivered a stamp >= start (newest bag only)

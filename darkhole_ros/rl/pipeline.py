@@ -24,6 +24,7 @@ import os
 import platform
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -33,8 +34,9 @@ import yaml
 from stable_baselines3 import SAC
 from stable_baselines3.common.logger import configure
 
-from darkhole_ros.commandline import OneLineParser
+from darkhole_ros.commandline import CONFIG_FILES_HELP, OneLineParser, check_seeds
 from darkhole_ros.config_schema import section_to_dict
+from darkhole_ros.experiments.outputs import check_output_dir, check_output_file
 from darkhole_ros.optics import config_from_dict, load_config
 from darkhole_ros.wfsc import load_wfsc_config, wfsc_config_from_dict
 
@@ -67,36 +69,52 @@ _DESCRIPTION = "Train the RL dark-hole controller: SAC from the reward, optional
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    """The command line of ``darkhole-train``, every argument and output path checked (one line, status 2)."""
     parser = OneLineParser(prog="darkhole-train", description=_DESCRIPTION)
     parser.add_argument("--run-dir", type=Path, default=Path("runs/sac"))
-    parser.add_argument("--bench-config", type=Path, help="default: the shipped config/bench.yaml")
-    parser.add_argument("--wfsc-config", type=Path, help="default: the shipped config/wfsc.yaml")
+    parser.add_argument("--bench-config", type=Path, nargs="+", help=CONFIG_FILES_HELP.format("bench"))
+    parser.add_argument("--wfsc-config", type=Path, nargs="+", help=CONFIG_FILES_HELP.format("wfsc"))
     parser.add_argument("--rl-config", type=Path, help="default: the shipped config/rl.yaml")
     parser.add_argument("--sac-config", type=Path, help="default: the shipped config/sac.yaml")
     parser.add_argument("--formulation", choices=FORMULATIONS, help="override rl.formulation")
     parser.add_argument("--observation", choices=OBSERVATIONS, help="override rl.observation")
     parser.add_argument("--snr", type=float, help="override rl.snr (photon noise of the episodes)")
-    parser.add_argument("--timesteps", type=int, help="override n_timesteps (SAC interactions)")
+    parser.add_argument("--timesteps", type=int,
+                        help="override n_timesteps (SAC interactions; may extend a resumed run)")
     parser.add_argument("--bc-episodes", type=int, help="override behaviour_cloning.episodes (0: none)")
     parser.add_argument("--eval-seeds", type=int, help="override training.eval_seeds")
     parser.add_argument("--eval-freq", type=int, help="override training.eval_freq and checkpoint_freq")
     parser.add_argument("--export", type=Path, metavar="ZIP",
                         help="after training, write the best model without optimizer state here")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, help="seed of the training episodes (default 0)")
+    parser.add_argument("--force-config", action="store_true",
+                        help="resume with the settings this command states where they differ from run.yaml "
+                             "(recorded there); without it such a resume is refused")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
+    try:
+        _check_args(args)
+    except ValueError as error:
+        parser.error(str(error))
+    return args
+
+
+def _check_args(args: argparse.Namespace) -> None:
+    """Raise ``ValueError`` naming the first bad argument or unwritable output."""
     for name, value in {"--eval-freq": args.eval_freq, "--eval-seeds": args.eval_seeds,
                         "--threads": args.threads}.items():
         if value is not None and value < 1:
-            parser.error(f"{name}: must be >= 1, got {value}")
-    for name, value in {"--timesteps": args.timesteps, "--bc-episodes": args.bc_episodes,
-                        "--seed": args.seed}.items():
+            raise ValueError(f"{name}: must be >= 1, got {value}")
+    for name, value in {"--timesteps": args.timesteps, "--bc-episodes": args.bc_episodes}.items():
         if value is not None and value < 0:
-            parser.error(f"{name}: must be >= 0, got {value}")
+            raise ValueError(f"{name}: must be >= 0, got {value}")
+    if args.seed is not None:
+        check_seeds(args.seed, 1, "--seed")
     if args.export is not None and args.export.suffix != ".zip":
-        parser.error(f"--export: {args.export} must end with .zip")
-    return args
+        raise ValueError(f"--export: {args.export} must end with .zip")
+    check_output_dir(args.run_dir, "--run-dir")
+    check_output_file(args.export, "--export", (".zip",))
 
 
 def _overridden(sac: SacConfig, args: argparse.Namespace) -> SacConfig:
@@ -113,32 +131,102 @@ def _overridden(sac: SacConfig, args: argparse.Namespace) -> SacConfig:
     return sac_config_from_dict(data)
 
 
+# run.yaml section -> the arguments that state it
+_SETTINGS = {"bench": ("bench_config",), "wfsc": ("wfsc_config",),
+             "rl": ("rl_config", "formulation", "observation", "snr"),
+             "sac": ("sac_config", "bc_episodes", "eval_seeds", "eval_freq"), "seed": ("seed",)}
+
+
+def _stated(args: argparse.Namespace, section: str) -> list[str]:
+    return ["--" + name.replace("_", "-") for name in _SETTINGS[section] if getattr(args, name) is not None]
+
+
+def _settings(args: argparse.Namespace, run: dict[str, Any] | None) -> dict[str, Any]:
+    """The sections this command asks for: every one for a new run (``run`` is ``None``), else only
+    those its arguments state, built on the run's own (``n_timesteps`` stays the run's)."""
+    wanted = [section for section in _SETTINGS if run is None or _stated(args, section)]
+    settings: dict[str, Any] = {}
+    if "bench" in wanted:
+        settings["bench"] = section_to_dict(load_config(args.bench_config))
+    if "wfsc" in wanted:
+        settings["wfsc"] = section_to_dict(load_wfsc_config(args.wfsc_config))
+    if "rl" in wanted:
+        rl = (load_rl_config(args.rl_config) if run is None or args.rl_config
+              else rl_config_from_dict(run["rl"]))
+        overrides = {"formulation": args.formulation, "observation": args.observation, "snr": args.snr}
+        settings["rl"] = section_to_dict(rl.replace(**{k: v for k, v in overrides.items() if v is not None}))
+    if "sac" in wanted:
+        sac = (load_sac_config(args.sac_config) if run is None or args.sac_config
+               else sac_config_from_dict(run["sac"]))
+        settings["sac"] = _overridden(sac, args).to_dict()
+        if run is not None:
+            settings["sac"]["n_timesteps"] = run["sac"]["n_timesteps"]
+    if "seed" in wanted:
+        settings["seed"] = 0 if args.seed is None else args.seed
+    return settings
+
+
+def _differences(old: Any, new: Any, name: str) -> Iterator[tuple[str, Any, Any]]:
+    """``(dotted name, old, new)`` of every setting that differs, in file order."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        for key in dict.fromkeys([*old, *new]):
+            yield from _differences(old.get(key), new.get(key), f"{name}.{key}")
+    elif not (old == new or (old != old and new != new)):  # NaN ("unset", rl.snr) equals NaN
+        yield name, old, new
+
+
+def _resume_with(run: dict[str, Any], args: argparse.Namespace, path: Path) -> None:
+    """Refuse a resume whose stated settings differ from ``run``; ``--force-config`` applies and
+    records them."""
+    settings = _settings(args, run)
+    found = [(section, change) for section, value in settings.items()
+             for change in _differences(run[section], value, section)]
+    if not found:
+        return
+    if not args.force_config:
+        section, (name, old, new) = found[0]
+        raise ValueError(f"{'/'.join(_stated(args, section))}: {name} is {new!r} here but {old!r} in {path} "
+                         "(a resume keeps the run's settings: give the run's, or add --force-config to "
+                         "change them)")
+    changes = [f"{name}: {old!r} -> {new!r}" for _, (name, old, new) in found]
+    run.update(settings)
+    run["record"].setdefault("config_changes", []).append(
+        {"at_sac_interactions": run["record"]["sac_interactions"], "changes": changes})
+    print(f"resume with changed settings (--force-config, recorded in {path}): {'; '.join(changes)}",
+          flush=True)
+
+
 def resolve_run(args: argparse.Namespace) -> dict[str, Any]:
     """The run's configuration: ``run.yaml`` when resuming, else the files plus overrides.
 
-    A run resumes only from a checkpoint: a ``run.yaml`` left by a run that failed before
-    its first checkpoint is replaced, so the command's own settings apply.
+    A resume may extend ``n_timesteps`` (``--timesteps``); any other setting the command
+    states must equal the run's, or ``--force-config`` applies it and records the change in
+    ``run.yaml`` (``record.config_changes``). A run resumes only from a checkpoint: a
+    ``run.yaml`` left by a run that failed before its first checkpoint is replaced, so the
+    command's own settings apply.
+
+    Raises
+    ------
+    ValueError
+        On a configuration the cores refuse, or a resume with other settings.
     """
     path = args.run_dir / "run.yaml"
     if path.is_file() and latest_checkpoint(args.run_dir) is None:
         print(f"{path}: the run never checkpointed; starting afresh with this command's settings", flush=True)
     elif path.is_file():
         run = yaml.safe_load(path.read_text())
+        _resume_with(run, args, path)
         if args.timesteps is not None:  # extend (or shorten) a resumed run
             run["sac"]["n_timesteps"] = args.timesteps
         sac_config_from_dict(run["sac"])  # a hand-edited run.yaml is checked like sac.yaml
+        _save_record(run, args.run_dir)
         return run
-    overrides = {"formulation": args.formulation, "observation": args.observation, "snr": args.snr}
-    rl = load_rl_config(args.rl_config).replace(**{k: v for k, v in overrides.items() if v is not None})
-    sac = _overridden(load_sac_config(args.sac_config), args)
-    run = {"bench": section_to_dict(load_config(args.bench_config)),
-           "wfsc": section_to_dict(load_wfsc_config(args.wfsc_config)),
-           "rl": section_to_dict(rl), "sac": sac.to_dict(), "seed": args.seed,
+    run = {**_settings(args, None),
            "record": {"bc_interactions": 0, "bc_wall_s": 0.0, "sac_interactions": 0, "sac_wall_s": 0.0,
                       "machine": f"{platform.node()} {platform.processor() or platform.machine()}, "
                                  f"{os.cpu_count()} cores, torch threads {args.threads}"}}
     args.run_dir.mkdir(parents=True, exist_ok=True)
-    path.write_text(yaml.safe_dump(run))
+    _save_record(run, args.run_dir)
     return run
 
 
@@ -168,7 +256,10 @@ def warm_start(model: SAC, env: DarkHoleEnv, dataset: dict[str, np.ndarray],
 
 
 def _save_record(run: dict[str, Any], run_dir: Path) -> None:
-    (run_dir / "run.yaml").write_text(yaml.safe_dump(run))
+    """Write ``run.yaml`` through a temporary file: an interrupt never leaves half a record."""
+    temporary = run_dir / ".run.yaml.tmp"
+    temporary.write_text(yaml.safe_dump(run))
+    os.replace(temporary, run_dir / "run.yaml")
 
 
 def train_sac(run: dict[str, Any], run_dir: Path, progress: bool = True) -> SAC:
@@ -196,7 +287,9 @@ def train_sac(run: dict[str, Any], run_dir: Path, progress: bool = True) -> SAC:
         if buffer is not None:
             model.load_replay_buffer(buffer)
         print(f"resumed {checkpoint.name} ({'with' if buffer else 'without'} replay buffer)", flush=True)
-    model.set_logger(configure(str(run_dir / "logs" / time.strftime("%Y%m%d-%H%M%S")), ["csv"]))
+    remaining = sac.sac["n_timesteps"] - model.num_timesteps
+    if resumed is None or remaining > 0:  # a resume with nothing to do leaves no empty progress.csv
+        model.set_logger(configure(str(run_dir / "logs" / time.strftime("%Y%m%d-%H%M%S")), ["csv"]))
 
     def on_row(interactions: int, wall_s: float) -> None:  # an interrupted run keeps its record
         record["sac_interactions"], record["sac_wall_s"] = interactions, wall_s
@@ -212,7 +305,6 @@ def train_sac(run: dict[str, Any], run_dir: Path, progress: bool = True) -> SAC:
         evaluation.init_callback(model)
         evaluation.evaluate()  # the starting point of the curve
     warmup = ActorWarmup(sac.sac.get("learning_starts", 100) + training.actor_warmup_steps)
-    remaining = sac.sac["n_timesteps"] - model.num_timesteps
     if remaining > 0:
         before, start = model.num_timesteps, time.time()
         model.learn(remaining, callback=[warmup, evaluation, checkpoints], reset_num_timesteps=False,
@@ -247,18 +339,36 @@ def export(run: dict[str, Any], run_dir: Path, destination: Path) -> None:
     export_policy(run_dir / "best_model.zip", destination, with_record)
 
 
+def _warn_without_updates(run: dict[str, Any]) -> None:
+    """One line when ``n_timesteps`` does not pass ``learning_starts``: SAC would make no update."""
+    sac = sac_config_from_dict(run["sac"]).sac
+    starts = sac.get("learning_starts", 100)  # SB3's default
+    if sac["n_timesteps"] <= starts:
+        print(f"train: warning: n_timesteps {sac['n_timesteps']} <= learning_starts {starts}: SAC collects "
+              "random interactions and makes no update", file=sys.stderr, flush=True)
+
+
 def train_main(argv: list[str] | None = None) -> int:
-    """``darkhole-train`` / ``scripts/train.py``: resolve, train (or resume) and export a run."""
+    """``darkhole-train`` / ``scripts/train.py``: resolve, train (or resume) and export a run.
+
+    Returns 2 after one line on a configuration error, 130 on Ctrl-C (the run keeps its
+    ``run.yaml`` and newest checkpoint: the same command resumes), 0 otherwise.
+    """
     args = parse_args(argv)
     torch.set_num_threads(args.threads)
     try:
         run = resolve_run(args)
+        _warn_without_updates(run)
         train_sac(run, args.run_dir, progress=not args.no_progress)
+        if args.export is not None:
+            export(run, args.run_dir, args.export)
     except ValueError as error:  # a configuration the cores or SB3 reject
         print(f"train: error: {error}", file=sys.stderr)
         return 2
-    if args.export is not None:
-        export(run, args.run_dir, args.export)
+    except KeyboardInterrupt:
+        print(f"train: interrupted: {args.run_dir} keeps its run.yaml and newest checkpoint; the same "
+              "command resumes", file=sys.stderr, flush=True)
+        return 130
     record = run["record"]
     print(f"run {args.run_dir}: {record['sac_interactions']} SAC interactions in {record['sac_wall_s']} s "
           f"({record.get('last_session_interactions_per_s', '-')} /s this session), "

@@ -9,11 +9,17 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from darkhole_ros.config_schema import build_section, read_parameter_file, replace_fields, require
+from darkhole_ros.config_schema import (
+    build_section,
+    read_parameters,
+    replace_fields,
+    require,
+    require_complete,
+)
 
 __all__ = ["PwpConfig", "EfcConfig", "WfscConfig", "load_wfsc_config", "wfsc_config_from_dict",
            "PROBE_MODELS", "REGULARISATIONS"]
@@ -135,16 +141,22 @@ def wfsc_config_from_dict(data: Mapping[str, Any]) -> WfscConfig:
     return config
 
 
-def load_wfsc_config(path: str | Path | None = None) -> WfscConfig:
-    """Read and validate the PWP + EFC configuration from a ROS 2 parameter file.
+def load_wfsc_config(path: str | Path | Sequence[str | Path] | None = None) -> WfscConfig:
+    """Read and validate the PWP + EFC configuration from ROS 2 parameter files.
 
     Parameters
     ----------
-    path : str or Path, optional
-        A ROS 2 parameter file with a ``wfsc`` section; the shipped ``config/wfsc.yaml`` when omitted.
+    path : str, Path or sequence of them, optional
+        ROS 2 parameter files with a ``wfsc`` section, merged as the nodes merge them (a
+        later file's value wins); the shipped ``config/wfsc.yaml`` when omitted. Together
+        they hold every key of the shipped file (:func:`darkhole_ros.config_schema.require_complete`).
 
     Returns
     -------
     WfscConfig
     """
-    return wfsc_config_from_dict(read_parameter_file(path, "wfsc"))
+    data = read_parameters(path, "wfsc")
+    config = build_section(WfscConfig, data, "wfsc")  # unknown keys and types first, then what is missing
+    require_complete(data, path, "wfsc")
+    config.validate()
+    return config

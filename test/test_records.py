@@ -1,0 +1,249 @@
+"""Issue 18, sections 3, 4 and 6: records that say what ran (merged parameter files, a truth
+that is not the model, resumed settings), seeds and outputs checked before any work, and
+Ctrl-C that keeps the finished work. Every check goes through the real commands."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from conftest import ROOT, assert_as_in_process, domain
+
+from darkhole_ros.experiments.cli import evaluate_main
+from darkhole_ros.optics import load_config
+from darkhole_ros.rl.config import load_sac_config
+from darkhole_ros.rl.pipeline import train_main
+from darkhole_ros.wfsc import load_wfsc_config
+
+BENCH, WFSC = ROOT / "config" / "bench.yaml", ROOT / "config" / "wfsc.yaml"
+GAIN = "/**:\n  ros__parameters:\n    bench:\n      truth:\n        gain_rms: 0.1\n"
+
+
+def command(script: str, *arguments: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    """``scripts/<script> arguments`` run to its end."""
+    return subprocess.run([sys.executable, str(ROOT / "scripts" / script), *arguments], capture_output=True,
+                          text=True, timeout=300, cwd=cwd)
+
+
+def one_line_error(process: subprocess.CompletedProcess, message: str) -> None:
+    assert process.returncode == 2, process.stderr
+    lines = process.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and "Traceback" not in process.stderr, process.stderr
+
+
+@pytest.fixture
+def gain_file(tmp_path) -> Path:
+    path = tmp_path / "gain01.yaml"
+    path.write_text(GAIN)
+    return path
+
+
+def tiny_sac(tmp_path: Path, **changes) -> Path:
+    data = load_sac_config().to_dict()
+    data.update({"buffer_size": 400, "learning_starts": 60, "batch_size": 32, "n_timesteps": 30, **changes})
+    data["behaviour_cloning"]["episodes"] = 0
+    data["training"].update(eval_freq=30, checkpoint_freq=30, eval_seeds=1, actor_warmup_steps=0)
+    path = tmp_path / "sac.yaml"
+    path.write_text(yaml.safe_dump({"DarkHole-v0": data}))
+    return path
+
+
+# --- configuration files: merged as ROS merges them, complete, truncation refused ---
+
+@pytest.mark.parametrize("lines_kept", [-1, -3, -20, 20, 12])
+def test_a_configuration_cut_at_a_line_boundary_is_refused_naming_what_it_lost(tmp_path, lines_kept):
+    lines = BENCH.read_text().splitlines(keepends=True)
+    (tmp_path / "cut.yaml").write_text("".join(lines[:lines_kept]))
+    lost = next(line.split(":")[0].strip() for line in lines[lines_kept:] if not line.strip().startswith("#"))
+    process = command("evaluate.py", "--bench-config", str(tmp_path / "cut.yaml"),
+                      "--episodes", "1", "--out", str(tmp_path / "r.json"), "--no-progress")
+    one_line_error(process, f".{lost}' (cut short?)")
+    assert not (tmp_path / "r.json").exists()
+
+
+def test_a_partial_override_after_a_complete_file_is_merged_and_named_in_every_output(tmp_path, gain_file,
+                                                                                       capsys):
+    out = tmp_path / "r.json"
+    assert evaluate_main(["--bench-config", str(BENCH), str(gain_file), "--episodes", "2", "--steps", "1",
+                          "--out", str(out), "--no-progress"]) == 0
+    result = json.loads(out.read_text())
+    assert result["bench_config"]["truth"]["gain_rms"] == 0.1
+    assert result["label"] == "PWP+EFC, SNR inf, truth: gain_rms 0.1"
+    assert "PWP+EFC, SNR inf, truth: gain_rms 0.1: dark-hole contrast" in capsys.readouterr().out
+    assert out.stat().st_mode & 0o777 == 0o644
+    # a label given by hand still gets its truth in the table
+    labelled = tmp_path / "labelled.json"
+    assert evaluate_main(["--bench-config", str(BENCH), str(gain_file), "--episodes", "1", "--steps", "1",
+                          "--label", "PWP+EFC", "--out", str(labelled), "--no-progress"]) == 0
+    assert evaluate_main(["--compare", str(labelled), "--table", str(tmp_path / "t.md")]) == 0
+    assert "| PWP+EFC, truth: gain_rms 0.1 | fqpm | inf | median |" in (tmp_path / "t.md").read_text()
+
+
+def test_the_robustness_table_says_when_level_0_is_not_the_model(tmp_path, gain_file):
+    table = tmp_path / "drift.md"
+    process = command("robustness.py", "--perturbation", "drift", "--levels", "0", "0.001", "--seeds", "1",
+                      "--steps", "1", "--baselines", "nominal", "--bench-config", str(BENCH), str(gain_file),
+                      "--table", str(table))
+    assert process.returncode == 0, process.stderr
+    text = table.read_text()
+    assert "every level on a bench whose truth also has gain_rms 0.1" in text.splitlines()[0]
+    assert "| 0 (not the model: gain_rms 0.1) | nominal |" in text and "| 0.001 | nominal |" in text
+
+
+# --- training: a resume with other settings ---
+
+def test_a_resume_refuses_other_settings_unless_forced_and_records_the_change(tmp_path, gain_file, capsys):
+    sac = tiny_sac(tmp_path)
+    run = tmp_path / "run"
+    common = ["--run-dir", str(run), "--sac-config", str(sac), "--no-progress"]
+    assert train_main(common) == 0
+    warning = capsys.readouterr().err.strip().splitlines()
+    assert warning == ["train: warning: n_timesteps 30 <= learning_starts 60: SAC collects random "
+                       "interactions and makes no update"]
+    before = (run / "run.yaml").read_text()
+    refused = [(["--formulation", "plain"], "--formulation: rl.formulation is 'plain' here but 'residual'"),
+               (["--bench-config", str(BENCH), str(gain_file)],
+                "--bench-config: bench.truth.gain_rms is 0.1 here but 0.0"),
+               (["--snr", "30"], "--snr: rl.snr is 30.0 here"),
+               (["--seed", "3"], "--seed: seed is 3 here but 0"),
+               (["--sac-config", str(ROOT / "config" / "sac.yaml")], "--sac-config: sac.batch_size")]
+    for extra, message in refused:
+        assert train_main(common + extra) == 2, extra
+        error = capsys.readouterr().err.strip().splitlines()
+        assert len(error) == 1 and message in error[0] and "--force-config" in error[0], error
+        assert (run / "run.yaml").read_text() == before  # nothing changed
+    logs = sorted((run / "logs").iterdir())
+    assert train_main(common + ["--timesteps", "45"]) == 0  # extending a run stays allowed
+    assert train_main(common + ["--timesteps", "45"]) == 0  # nothing left to do: no new, empty log
+    new_logs = sorted(set((run / "logs").iterdir()) - set(logs))
+    assert len(new_logs) == 1 and (new_logs[0] / "progress.csv").stat().st_size > 0
+    assert train_main(common + ["--bench-config", str(BENCH), str(gain_file), "--force-config"]) == 0
+    record = yaml.safe_load((run / "run.yaml").read_text())
+    assert record["bench"]["truth"]["gain_rms"] == 0.1 and record["sac"]["n_timesteps"] == 45
+    assert record["record"]["config_changes"] == [{"at_sac_interactions": 45,
+                                                   "changes": ["bench.truth.gain_rms: 0.0 -> 0.1"]}]
+
+
+def test_ctrl_c_of_train_is_one_line_status_130_and_the_run_resumes(tmp_path):
+    sac = tiny_sac(tmp_path, n_timesteps=100000)
+    run = tmp_path / "run"
+    process = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "train.py"), "--run-dir", str(run),
+                                "--sac-config", str(sac), "--no-progress"], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 240
+    while not list((run / "checkpoints").glob("sac_*_steps.zip")) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    process.send_signal(signal.SIGINT)
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 130, stderr
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("train: interrupted:"), stderr
+    assert yaml.safe_load((run / "run.yaml").read_text())["record"]["sac_interactions"] >= 30
+    # the kept run resumes (and is extended down to what it has: nothing to train)
+    assert train_main(["--run-dir", str(run), "--timesteps", "30", "--no-progress"]) == 0
+
+
+# --- robustness: Ctrl-C keeps the finished levels ---
+
+def test_ctrl_c_of_robustness_writes_the_finished_levels_and_exits_130(tmp_path):
+    levels = [f"{0.0005 * i:g}" for i in range(60)]
+    table = tmp_path / "drift.md"
+    process = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "robustness.py"), "--perturbation",
+                                "drift", "--levels", *levels, "--seeds", "2", "--steps", "2", "--baselines",
+                                "nominal", "--table", str(table)], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE)
+    seen = b""
+    while b"| 2/60" not in seen and process.poll() is None:  # the progress bar: two levels finished
+        seen += os.read(process.stderr.fileno(), 4096)
+    process.send_signal(signal.SIGINT)
+    stdout, stderr = process.communicate(timeout=60)
+    stderr = (seen + stderr).decode()
+    assert process.returncode == 130, stderr
+    assert "Traceback" not in stderr
+    (line,) = [line for line in stderr.splitlines() if "interrupted" in line]
+    assert line.startswith("darkhole-robustness: interrupted: kept the ") and line.endswith(" of 60")
+    kept = int(line.split("kept the ")[1].split()[0])
+    rows = [row for row in table.read_text().splitlines() if row.startswith("| ") and "nominal" in row]
+    assert 2 <= kept == len(rows) < 60
+
+
+# --- seeds and outputs: refused before any work ---
+
+@pytest.mark.parametrize("script, arguments, message", [
+    ("evaluate.py", ["--seed-start", "4294967296"], "--seed-start: seeds must be < 2**32"),
+    ("evaluate.py", ["--seed-start", "4294967290", "--episodes", "7"],
+     "the last seed 4294967296"),
+    ("run_loop.py", ["--out", "o", "--seed-start", "4294967296"], "seeds must be < 2**32"),
+    ("run_loop.py", ["--out", "o", "--seed-start", "4294967295", "--episodes", "2"],
+     "the last seed 4294967296"),
+    ("run_loop.py", ["--out", "o", "--seed-start", "-1"], "--seed-start: must be >= 0"),
+    ("train.py", ["--seed", "4294967296"], "--seed: seeds must be < 2**32"),
+    ("evaluate.py", ["--out", "/proc/x/y.json"], "--out: cannot write /proc/x/y.json"),
+    ("evaluate.py", ["--plot", "/proc/x/y.png"], "--plot: cannot write"),
+    ("evaluate.py", ["--state-plot", "/sys/x.png"], "--state-plot: cannot write"),
+    ("evaluate.py", ["--save-fits", "/proc/x/fits"], "--save-fits: cannot write"),
+    ("evaluate.py", ["--compare", "r.json", "--table", "/proc/x/t.md"], "--table: cannot write"),
+    ("evaluate.py", ["--out", "r.json"], "--out: r.json exists: give a new --out"),
+    ("run_loop.py", ["--out", "/proc/x/run"], "--out: cannot write /proc/x/run"),
+    ("run_loop.py", ["--out", "r.json"], "--out: r.json exists and is not a directory"),
+    ("train.py", ["--run-dir", "/proc/x/run"], "--run-dir: cannot write"),
+    ("train.py", ["--run-dir", "r.json"], "--run-dir: r.json exists and is not a directory"),
+    ("train.py", ["--run-dir", "run", "--export", "/proc/x/p.zip"], "--export: cannot write"),
+    ("robustness.py", ["--perturbation", "gain", "--levels", "0", "--table", "/proc/x/a.md"],
+     "--table: cannot write"),
+])
+def test_seeds_and_outputs_are_refused_in_one_line_before_any_work(tmp_path, script, arguments, message):
+    (tmp_path / "r.json").write_text(json.dumps({"controller": "efc", "seeds": [0], "steps": [0],
+                                                 "contrast": [[1.0]], "median": [1.0], "q25": [1.0],
+                                                 "q75": [1.0]}))
+    extra = ["--no-progress"] if script in ("evaluate.py", "train.py") else []
+    process = command(script, *arguments, *extra, cwd=tmp_path)
+    one_line_error(process, message)
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["r.json"]  # nothing written, no node started
+
+
+def test_the_hosts_usage_shows_the_real_choices():
+    process = command("run_loop.py", "--help")
+    assert "--hosts one|bench,control" in process.stdout and "{one,bench,control}" not in process.stdout
+
+
+def test_the_abort_line_quotes_a_dead_node_s_last_log_line_as_that(tmp_path):
+    from darkhole_ros.experiments.processes import ProcessGroup, ros_environment
+
+    with ProcessGroup(ros_environment(), tmp_path / "logs") as group:
+        group.start("no_such_node").popen.wait(timeout=60)
+        with pytest.raises(RuntimeError) as error:
+            group.check()
+    message = str(error.value)
+    assert message.startswith("no_such_node exited with status 1 (its last log line: ")
+    assert "No module named darkhole_ros.nodes.no_such_node" in message and "\n" not in message
+
+
+# --- run_loop: the record is what the nodes ran ---
+
+def test_run_loop_records_the_merged_parameter_files_the_nodes_ran(tmp_path, gain_file):
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    out = tmp_path / "out"
+    process = command("run_loop.py", "--out", "out", "--domain-id", str(domain(29)),
+                      "--episodes", "1", "--seed-start", "2", "--steps", "2", "--timeout", "60", "--params",
+                      str(BENCH), "gain01.yaml", str(WFSC), cwd=tmp_path)
+    assert process.returncode == 0, process.stdout + process.stderr
+    result = json.loads((out / "results.json").read_text())
+    merged = load_config([BENCH, gain_file])
+    assert result["bench_config"]["truth"]["gain_rms"] == 0.1
+    assert result["label"] == "efc over ROS 2, truth: gain_rms 0.1"
+    # the nodes ran the later file's gain errors: the ROS episode is the in-process one on the merged bench
+    assert_as_in_process(result["contrast"][0], merged, 2, 2, load_wfsc_config(WFSC))
+    assert (out / "results.json").stat().st_mode & 0o777 == 0o644
+    record = json.loads((out / "run.json").read_text())
+    assert record["cwd"] == str(tmp_path)
+    files = [arg for args in record["nodes"].values() for arg in args if arg.endswith(".yaml")]
+    assert files and all(Path(path).is_absolute() for path in files)
+    # and a second run onto it is refused like evaluate's: one rule
+    again = command("run_loop.py", "--out", "out", cwd=tmp_path)
+    one_line_error(again, "exists: give a new --out (a result is never overwritten)")
