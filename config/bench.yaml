@@ -41,7 +41,7 @@
         dm_rotation_deg: 0.0      # [deg] about the pupil centre
         dm_magnification: 1.0     # true pitch / model pitch
         dm_coupling: 0.0          # true influence at one pitch; 0 = the model's
-        gain_rms: 0.0             # rms of per-actuator relative gain errors, drawn per episode
+        gain_rms: 0.0             # rms of per-actuator relative gain errors
         # dead_actuators: [3, 17] # active-actuator indices that do not move (none when absent:
         #                         # a ROS 2 parameter file cannot hold an empty list)
         drift_rms: 0.0            # [rad] aberration added after each correction step
@@ -51,3 +51,4 @@
         read_noise: 0.0           # [e- rms per pixel per exposure] (needs a finite noise.snr)
         dark_current: 0.0         # [e- per pixel per exposure], dark-subtracted (its noise remains)
         jitter_rms: 0.0           # [lambda/D rms per axis] tip-tilt of each exposure
+        seed: -1                  # true DM drawn from: -1 each episode's seed; >= 0 this seed, once (one lab bench)

@@ -63,6 +63,24 @@ def test_gains_are_drawn_per_episode_from_the_seed_and_dead_actuators_do_not_mov
     np.testing.assert_array_equal(bench.field(poke), bench.field(np.zeros(bench.n_actuators)))
 
 
+def test_a_fixed_truth_is_one_dm_for_every_episode_and_leaves_the_episode_streams_alone():
+    bench = truth_bench(gain_rms=0.1, drift_rms=1e-3, seed=424242)
+    bench.reset(seed=1)
+    first = bench.truth_draw.gains.copy()
+    bench.reset(seed=2)
+    np.testing.assert_array_equal(bench.truth_draw.gains, first)  # a lab's one DM
+    per_episode = truth_bench(gain_rms=0.1)
+    per_episode.reset(seed=424242)
+    np.testing.assert_array_equal(per_episode.truth_draw.gains, first)  # drawn as seed 424242's
+    drifts = []
+    for seed in (1, 2):
+        bench.reset(seed=seed)
+        before = bench.entrance_phase.copy()
+        bench.step(np.zeros(bench.n_actuators))
+        drifts.append(bench.entrance_phase - before)
+    assert not np.allclose(drifts[0], drifts[1])  # the drift still follows the episode's seed
+
+
 def test_the_truth_leaves_a_seeds_aberration_and_noise_untouched():
     nominal = Bench(BenchConfig().replace(**{"noise.snr": 30.0}))
     perturbed = Bench(BenchConfig().replace(**{"noise.snr": 30.0, "truth.gain_rms": 0.1,
@@ -118,6 +136,8 @@ def test_a_misregistered_dm_degrades_nominal_pwp_efc():
     ({"truth.dm_coupling": 1.5}, "bench.truth.dm_coupling"),
     ({"truth.dead_actuators": (3, 3)}, "bench.truth.dead_actuators"),
     ({"truth.gain_rms": -0.1}, "bench.truth.gain_rms"),
+    ({"truth.seed": -2}, "bench.truth.seed"),
+    ({"truth.seed": 2**32}, "bench.truth.seed"),
 ])
 def test_bad_truth_values_name_the_field(changes, field):
     with pytest.raises(ValueError, match=field.replace(".", r"\.")):

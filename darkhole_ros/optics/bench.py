@@ -133,7 +133,8 @@ class Bench:
             for stream in (DRIFT_STREAM, DETECTOR_STREAM, JITTER_STREAM))
         if not truth.moves_the_dm:
             return
-        self.truth_draw = draw_truth(truth, self.config.dm.coupling, self.n_actuators, seed)
+        truth_seed = seed if truth.seed < 0 else truth.seed
+        self.truth_draw = draw_truth(truth, self.config.dm.coupling, self.n_actuators, truth_seed)
         influence = true_influence_functions(self.dm, self.truth_draw, self.pupil.shape[0])
         per_metre = self._radians_per_metre * influence.reshape(self.n_actuators, -1)
         self._true_phase = per_metre.astype(self._real)

@@ -10,15 +10,16 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from darkhole_ros.config_schema import (
     build_section,
-    read_parameter_file,
+    read_parameters,
     replace_fields,
     require,
+    require_complete,
 )
 
 __all__ = [
@@ -236,8 +237,7 @@ class TruthConfig:
     dm_coupling : float
         True influence at one pitch; 0 keeps the model's ``dm.coupling``.
     gain_rms : float
-        RMS of the per-actuator relative gain errors, drawn per episode (true OPD =
-        ``(1 + e_k) u_k``).
+        RMS of the per-actuator relative gain errors (true OPD = ``(1 + e_k) u_k``).
     dead_actuators : tuple of int
         Active-actuator indices that do not move (gain 0).
     drift_rms : float
@@ -258,6 +258,11 @@ class TruthConfig:
         Poisson noise; needs a finite ``noise.snr``.
     jitter_rms : float
         Tip-tilt of each exposure [lambda/D rms per axis], drawn per image.
+    seed : int
+        Where the true DM (gains, geometry, randomised factors) is drawn from: -1, from each
+        episode's reset seed (a new DM every episode: domain randomisation); >= 0, from this
+        seed once for every episode (a lab's one bench, calibrated once). The drift, jitter
+        and detector streams stay those of the episode.
 
     Every draw comes from the reset seed (its own streams, so the aberration and the
     photon noise of a seed do not change): the same seed gives the same perturbed bench
@@ -277,6 +282,7 @@ class TruthConfig:
     read_noise: float = 0.0
     dark_current: float = 0.0
     jitter_rms: float = 0.0
+    seed: int = -1
 
     @property
     def moves_the_dm(self) -> bool:
@@ -303,6 +309,8 @@ class TruthConfig:
                  f"must be empty (the model's) or one of {CORONAGRAPH_MODELS}", self.coronagraph)
         require(abs(self.fqpm_phase_error) < math.pi, f"{prefix}.fqpm_phase_error",
                  "must be in (-pi, pi) [rad]", self.fqpm_phase_error)
+        require(-1 <= self.seed < 2**32, f"{prefix}.seed", "must be -1 (per episode) or a seed in "
+                 "[0, 2**32)", self.seed)
         for name in ("read_noise", "dark_current", "jitter_rms"):
             value = getattr(self, name)
             require(0.0 <= value < math.inf, f"{prefix}.{name}", "must be finite and >= 0", value)
@@ -384,16 +392,22 @@ def config_from_dict(data: Mapping[str, Any]) -> BenchConfig:
     return config
 
 
-def load_config(path: str | Path | None = None) -> BenchConfig:
-    """Read and validate the bench configuration from a YAML parameter file.
+def load_config(path: str | Path | Sequence[str | Path] | None = None) -> BenchConfig:
+    """Read and validate the bench configuration from YAML parameter files.
 
     Parameters
     ----------
-    path : str or Path, optional
-        A ROS 2 parameter file with a ``bench`` section; the shipped ``config/bench.yaml`` when omitted.
+    path : str, Path or sequence of them, optional
+        ROS 2 parameter files with a ``bench`` section, merged as the nodes merge them (a
+        later file's value wins); the shipped ``config/bench.yaml`` when omitted. Together
+        they hold every key of the shipped file (:func:`darkhole_ros.config_schema.require_complete`).
 
     Returns
     -------
     BenchConfig
     """
-    return config_from_dict(read_parameter_file(path, "bench"))
+    data = read_parameters(path, "bench")
+    config = build_section(BenchConfig, data, "bench")  # unknown keys and types first, then what is missing
+    require_complete(data, path, "bench")
+    config.validate()
+    return config

@@ -12,6 +12,7 @@ import csv
 import functools
 import re
 import time
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -30,7 +31,7 @@ from .policy import LinearFeatures, actor_action, initialise_actor
 
 __all__ = ["ActorWarmup", "ContrastEvalCallback", "FineTuneSAC", "HeldOutSeeds", "checkpoint_callback",
            "deterministic_actor", "evaluate_contrast", "exponential_schedule", "export_policy",
-           "latest_checkpoint", "make_sac", "plot_curve"]
+           "latest_checkpoint", "make_sac", "plot_curve", "plot_paper_comparison"]
 
 _FEATURE_EXTRACTORS = {"LinearFeatures": LinearFeatures}
 _CHECKPOINT_PREFIX = "sac"
@@ -285,10 +286,13 @@ def checkpoint_callback(run_dir: Path, checkpoint_freq: int, save_replay_buffer:
 
 def latest_checkpoint(run_dir: Path) -> tuple[Path, Path | None] | None:
     """The newest ``CheckpointCallback`` model of a run and its replay buffer (``None``
-    when it was not saved), or ``None`` when the run has no checkpoint."""
+    when it was not saved), or ``None`` when the run has no checkpoint.
+
+    A checkpoint that is not a complete zip (its write was interrupted) is passed over.
+    """
     pattern = re.compile(rf"{_CHECKPOINT_PREFIX}_(\d+)_steps\.zip")
     found = [(int(match.group(1)), path) for path in (run_dir / "checkpoints").glob("*.zip")
-             if (match := pattern.fullmatch(path.name))]
+             if (match := pattern.fullmatch(path.name)) and zipfile.is_zipfile(path)]
     if not found:
         return None
     steps, path = max(found)
@@ -309,6 +313,32 @@ def plot_curve(csv_path: Path, png_path: Path) -> None:
     for key in steps:
         axes.semilogy(x, [float(row[key]) for row in rows], marker=".", label=f"step {key[len('median_c'):]}")
     axes.set_xlabel("environment interactions (labels + SAC)")
+    axes.set_ylabel("held-out median dark-hole contrast")
+    axes.legend(fontsize=7)
+    axes.grid(alpha=0.3)
+    figure.tight_layout()
+    save_figure(figure, png_path, dpi=100)
+
+
+# The paper's training figure, read at its ends: about 1e-4 before training, 1e-9 by 3e5.
+PAPER_POINTS = ((0, 1e-4), (300_000, 1e-9))
+
+
+def plot_paper_comparison(csv_path: Path, before_csv: Path, png_path: Path) -> None:
+    """Held-out median contrast after the last step against interactions: a run's
+    ``eval.csv``, an earlier run's (``before_csv``, dashed) and the paper's end points."""
+    from darkhole_ros.experiments.figures import pyplot, save_figure
+
+    plt = pyplot()
+    figure, axes = plt.subplots(figsize=(5, 3.4))
+    for path, style, label in ((csv_path, "o-", "this run"), (before_csv, "s--", "before the fix")):
+        with path.open() as handle:
+            rows = list(csv.DictReader(handle))
+        last = [key for key in rows[0] if key.startswith("median_c")][-1]
+        axes.semilogy([int(row["interactions"]) for row in rows], [float(row[last]) for row in rows], style,
+                      markersize=3, label=f"{label}, step {last[len('median_c'):]}")
+    axes.semilogy(*zip(*PAPER_POINTS, strict=True), "k*", markersize=10, label="paper (its curve's ends)")
+    axes.set_xlabel("environment interactions")
     axes.set_ylabel("held-out median dark-hole contrast")
     axes.legend(fontsize=7)
     axes.grid(alpha=0.3)

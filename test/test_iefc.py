@@ -1,0 +1,51 @@
+"""Implicit EFC (issue 20): calibrated on the bench, no optical model, robust where the model is wrong."""
+
+import numpy as np
+import pytest
+
+from darkhole_ros.optics import Bench, BenchConfig
+from darkhole_ros.wfsc import EfcConfig, PairwiseProbing, WfscConfig, run_episode, synthetic_model
+from darkhole_ros.wfsc.iefc import IefcCalibration, ImplicitEFC, calibrate_in_dark_hole, run_iefc_episode
+
+# The measured recipe (README, "iEFC"): calibration digs at beta -3.5, loop -3 then -4.
+CALIBRATION, LOOP = EfcConfig(schedule=(-3.5,)), EfcConfig(schedule=(-3.0, -4.0))
+TRUTH_SEED = 424242
+
+
+def lab_bench(gain_rms: float) -> Bench:
+    """One bench with fixed per-actuator gain errors (the same DM in every episode)."""
+    return Bench(BenchConfig().replace(**{"truth.gain_rms": gain_rms, "truth.seed": TRUTH_SEED}))
+
+
+@pytest.fixture(scope="module")
+def bad_gains():
+    bench = lab_bench(0.2)
+    probes = PairwiseProbing(synthetic_model(bench.config), WfscConfig().pwp).probe_commands
+    return bench, calibrate_in_dark_hole(bench, probes, 20e-9, CALIBRATION, TRUTH_SEED, rounds=3, steps=5)
+
+
+def test_iefc_digs_where_the_model_based_loop_diverges(bad_gains):
+    bench, calibration = bad_gains
+    for seed in (0, 1, 2):  # held-out aberrations: not the calibration's
+        nominal = run_episode(bench, "pwp", seed, 5, WfscConfig()).contrast
+        iefc = run_iefc_episode(bench, ImplicitEFC(calibration, LOOP), seed, 5).contrast
+        assert nominal[-1] > 1e-6 and iefc[-1] < 1e-9, (seed, nominal, iefc)
+
+
+def test_a_calibration_counts_its_exposures_and_is_reused_from_its_file(bad_gains, tmp_path):
+    bench, calibration = bad_gains
+    one = 2 * 62 * 4 + 4 + 1  # +-poke x 4 probe images per actuator, then the probe intensities
+    assert calibration.exposures == 3 * one + 2 * 5 * 5  # three calibrations and two 5-step digs
+    calibration.save(tmp_path / "iefc.npz")
+    loaded = IefcCalibration.load(tmp_path / "iefc.npz")
+    assert loaded.exposures == calibration.exposures
+    np.testing.assert_array_equal(loaded.response, calibration.response)
+    again, first = (run_iefc_episode(bench, ImplicitEFC(used, LOOP), 3, 2).contrast
+                    for used in (loaded, calibration))
+    np.testing.assert_array_equal(again, first)
+
+
+def test_a_file_that_is_no_calibration_is_refused_in_one_line(tmp_path):
+    np.savez(tmp_path / "other.npz", response=np.zeros((4, 2)))
+    with pytest.raises(ValueError, match=r"not an iEFC calibration \(missing \['amplitude'"):
+        IefcCalibration.load(tmp_path / "other.npz")
