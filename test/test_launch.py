@@ -102,3 +102,21 @@ def test_discovery_range_is_a_default_not_an_override(prefix, tmp_path, user):
     _, output = launch(prefix, domain(49), f"bag:={tmp_path}", env=env)
     assert "was required" in output, output
     assert f"discovery range: {user or 'LOCALHOST'}" in output, output
+
+
+def test_a_required_node_that_fails_fails_the_launch(prefix, tmp_path):
+    (tmp_path / "bag").mkdir()  # the recorder refuses it and exits 1
+    status, output = launch(prefix, domain(39), f"bag:={tmp_path}")
+    assert status == 1, output
+    assert "episode_recorder exited with status 1" in output and "exists; give a new folder" in output, output
+    assert domain_processes(domain(39)) == []
+
+
+def test_the_controller_help_says_rl_with_the_shipped_policy_is_pwp_efc(prefix, monkeypatch):
+    from launch.actions import DeclareLaunchArgument
+    from launch.launch_description_sources import get_launch_description_from_python_launch_file
+
+    monkeypatch.setenv("AMENT_PREFIX_PATH", str(prefix))
+    description = get_launch_description_from_python_launch_file(str(ROOT / "launch" / "darkhole.launch.py"))
+    arguments = {e.name: e for e in description.entities if isinstance(e, DeclareLaunchArgument)}
+    assert "shipped one's actor is zero: exactly PWP+EFC" in arguments["controller"].description

@@ -217,3 +217,36 @@ def test_activation_publishes_no_dm_state_before_the_first_reset(ros):
     assert [record_values(e)["seed"] for e in client.episodes] == [5]
     assert [stamp_key(s.header.stamp) for s in surfaces] == [stamp_key(client.episodes[0].header.stamp)]
     np.testing.assert_array_equal(state.position, np.zeros(62))
+
+
+HAND_RESET = ('ros2 topic pub --once -w 2 --keep-alive 3 --max-wait-time-secs 30 '
+              '/bench/reset std_msgs/msg/UInt32 "{data: 3}"')
+
+
+def test_every_document_gives_the_same_waiting_hand_reset():
+    # a plain ``--once`` sends when the first subscriber (often the recorder) matches: lost
+    from conftest import ROOT
+
+    for path in ("README.md", "msg_docs/README.md", "launch/darkhole.launch.py"):
+        text = " ".join((ROOT / path).read_text().replace("\\\n", " ").replace("`", " ").split())
+        assert HAND_RESET in text, path
+        assert "ros2 topic pub --once /bench/reset" not in text, path
+
+
+@pytest.mark.parametrize("ros", [domain(3)], indirect=True)
+def test_the_documented_hand_reset_reaches_bench_sim(ros, tmp_path):
+    pytest.importorskip("ros2topic", reason="ros2cli is not installed (no PyPI wheel)")
+    import os
+    import shlex
+    import subprocess
+    import sys
+
+    group, client = ros
+    bench = client.start("bench_sim", params_args())
+    client.start("episode_recorder", ["-p", f"output:={tmp_path / 'rec'}"])
+    command = [sys.executable, "-c", "import sys; from ros2cli.cli import main; sys.exit(main())",
+               *shlex.split(HAND_RESET)[1:]]
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain(3)), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stdout + done.stderr
+    client.wait_for(lambda: "reset: seed 3" in bench.output(), 30, "bench_sim's reset log line")

@@ -175,3 +175,19 @@ def test_controllers_drop_malformed_inputs_even_latched_after_a_restart(ros):
                     "the proposal of a good estimate")
     client.wait_for(lambda: len(corrections) >= 2, 30, "a correction from each controller")
     assert efc.alive and rl.alive and "Traceback" not in efc.output() + rl.output()
+
+
+@pytest.mark.parametrize("ros", [domain(6)], indirect=True)
+def test_rl_policy_says_the_shipped_policy_is_pwp_efc(ros, policy_file):
+    _, client = ros
+    shipped = client.start("rl_policy", params_args())
+    line = "its actor is zero, so every increment is exactly PWP+EFC's"
+    client.wait_for(lambda: "policy loaded: shipped default" in shipped.output(), 30, "the start line")
+    assert line in shipped.output()
+    assert PolicyController.load(None).model.actor.mu.weight.abs().max() == 0  # what the line claims
+    output = shipped.output()
+    shipped.stop()  # the same node name and log file: one at a time
+    nudged = ros[0].start("rl_policy", params_args(f"policy:={policy_file}"))
+    loaded = f"policy loaded: {policy_file}"
+    client.wait_for(lambda: loaded in nudged.output(), 60, "the nudged policy's start line")
+    assert line in output and line not in nudged.output().split(loaded)[1].splitlines()[0]

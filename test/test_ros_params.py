@@ -131,3 +131,64 @@ def test_unknown_keys_and_empty_parameter_files_stop_the_nodes(ros, tmp_path):
         process = group.start(node, [a for path in files for a in ("--params-file", path)])
         assert process.popen.wait(timeout=60) == 1, process.output()
         assert line in process.output()
+
+
+def describe(client, node, name):
+    """``rcl_interfaces/srv/DescribeParameters``: the descriptor of ``name``."""
+    from conftest import call_service
+    from rcl_interfaces.srv import DescribeParameters
+
+    return call_service(client, DescribeParameters, f"{node}/describe_parameters",
+                        DescribeParameters.Request(names=[name]), f"descriptor of {name}").descriptors[0]
+
+
+@pytest.mark.parametrize("ros", [domain(4)], indirect=True)
+def test_stroke_limit_is_a_float_in_its_documented_range(ros):
+    group, client = ros
+    client.start("bench_sim", params_args())
+    limits = describe(client, "bench_sim", "bench.dm.max_stroke").floating_point_range
+    assert [(r.from_value, r.to_value) for r in limits] == [(0.0, 1.0e-5)]
+    text = set_parameter(client, "bench_sim", "bench.dm.max_stroke", "5e-8")  # ros2 param set ... 5e-8
+    assert refused(text, "bench.dm.max_stroke") and "write 5.0e-8" in text.reason, text.reason
+    integer = set_parameter(client, "bench_sim", "bench.dm.max_stroke", 1)
+    assert refused(integer, "bench.dm.max_stroke") and "1 m" in integer.reason, integer.reason
+    for value in (1.0, 2.0e-5, 0.0 - 1.0e-12):
+        assert refused(set_parameter(client, "bench_sim", "bench.dm.max_stroke", value), "max_stroke")
+    assert set_parameter(client, "bench_sim", "bench.dm.max_stroke", 1.0e-5).successful
+    # an integer in a parameter file stops the node instead of lifting the clamp to 1 m
+    process = group.start("pwp_estimator", params_args("bench.dm.max_stroke:=1"))
+    assert process.popen.wait(timeout=60) == 1, process.output()
+    assert "bench.dm.max_stroke: must be a float" in process.output()
+
+
+@pytest.mark.parametrize("ros", [domain(5)], indirect=True)
+def test_dead_actuators_is_an_integer_array_that_may_be_empty(ros, tmp_path):
+    from conftest import call_service
+    from rcl_interfaces.msg import Parameter as ParameterMsg
+    from rcl_interfaces.msg import ParameterType, ParameterValue
+    from rcl_interfaces.srv import GetParameters, SetParameters
+
+    group, client = ros
+    empty = tmp_path / "empty_list.yaml"  # rcl cannot type an empty list
+    empty.write_text("/**:\n  ros__parameters:\n    bench:\n      truth:\n        dead_actuators: []\n")
+    bench = group.start("bench_sim", [*params_args("autostart:=false"), "--params-file", str(empty)])
+    name = "bench.truth.dead_actuators"
+
+    def value():
+        return call_service(client, GetParameters, "bench_sim/get_parameters",
+                            GetParameters.Request(names=[name]), f"value of {name}").values[0]
+
+    assert describe(client, "bench_sim", name).type == ParameterType.PARAMETER_INTEGER_ARRAY
+    assert value().type == ParameterType.PARAMETER_INTEGER_ARRAY and list(value().integer_array_value) == []
+    assert set_parameter(client, "bench_sim", name, [3, 5]).successful
+    assert list(value().integer_array_value) == [3, 5]
+    # ``ros2 param set /bench_sim bench.truth.dead_actuators "[]"`` sends an empty bool array
+    untyped = ParameterMsg(name=name, value=ParameterValue(type=ParameterType.PARAMETER_BOOL_ARRAY))
+    result = call_service(client, SetParameters, "bench_sim/set_parameters",
+                          SetParameters.Request(parameters=[untyped]), f"{name} := []").results[0]
+    assert result.successful, result.reason
+    assert value().type == ParameterType.PARAMETER_INTEGER_ARRAY and list(value().integer_array_value) == []
+    assert refused(set_parameter(client, "bench_sim", name, [1.5]), "")
+    assert set_parameter(client, "bench_sim", name, [7]).successful
+    assert change_state(client, "bench_sim", Transition.TRANSITION_CONFIGURE)
+    assert "configured: 62 actuators" in bench.output()

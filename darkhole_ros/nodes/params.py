@@ -8,6 +8,12 @@ through ``config_from_dict`` / ``wfsc_config_from_dict``, including the override
 section that the node did not declare (a misspelt key fails as in ``load_config``). A
 change at run time (``ros2 param set``) is checked by :func:`guard_parameters`, which
 builds the candidate configuration the same way and refuses with the core's message.
+
+Two exceptions, where a ROS tool would otherwise mistype the value: the stroke limit
+``bench.dm.max_stroke`` must be a float with a documented range (:data:`FLOAT_RANGES`,
+also in its descriptor), so that ``5e-8`` (text to YAML) and ``1`` (an integer, 1 m) are
+refused with a hint; ``bench.truth.dead_actuators`` is declared as an integer array
+(:data:`ARRAY_TYPES`), an empty list of any type being taken as an empty integer array.
 """
 
 from __future__ import annotations
@@ -17,7 +23,8 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -25,8 +32,9 @@ from darkhole_ros.config_schema import section_to_dict
 from darkhole_ros.optics import BenchConfig, config_from_dict
 from darkhole_ros.wfsc import WfscConfig, wfsc_config_from_dict
 
-__all__ = ["declare_section", "section_names", "section_config", "bench_config", "wfsc_config",
-           "declare_value", "guard_parameters", "check_overrides", "check_parameter_files"]
+__all__ = ["FLOAT_RANGES", "ARRAY_TYPES", "declare_section", "section_names", "section_config",
+           "bench_config", "wfsc_config", "declare_value", "guard_parameters", "check_overrides",
+           "check_parameter_files"]
 
 # section -> (core dataclass, the core's validating constructor from a nested mapping)
 SECTIONS: dict[str, tuple[type, Callable[[Mapping[str, Any]], Any]]] = {
@@ -83,6 +91,17 @@ DESCRIPTIONS: dict[str, str] = {
 }
 
 
+# Floats with a documented range [m]: name -> (lowest, excluded; highest, included). The stroke
+# limit of an 8x8 DM: the largest OPD a MEMS DM of that size reaches is about 2 x 5.5 um of
+# surface stroke, 1e-5 m (20 waves at 500 nm, far outside the small-phase regime of PWP and
+# EFC); anything larger is a unit error (1 for 1 um, or an integer 1 taken as 1 m).
+FLOAT_RANGES: dict[str, tuple[float, float]] = {"bench.dm.max_stroke": (0.0, 1.0e-5)}
+# Arrays with a declared element type (ROS cannot infer the type of an empty list).
+ARRAY_TYPES: dict[str, Parameter.Type] = {"bench.truth.dead_actuators": Parameter.Type.INTEGER_ARRAY}
+_ARRAYS = frozenset({Parameter.Type.BYTE_ARRAY, Parameter.Type.BOOL_ARRAY, Parameter.Type.INTEGER_ARRAY,
+                     Parameter.Type.DOUBLE_ARRAY, Parameter.Type.STRING_ARRAY})
+
+
 def _plain(value: Any) -> Any:
     """A parameter value as YAML would give it (arrays as lists)."""
     return list(value) if isinstance(value, (tuple, list)) or hasattr(value, "tolist") else value
@@ -114,22 +133,92 @@ def section_names(section: str) -> list[str]:
 def declare_section(node: Node, section: str, live: Collection[str] = ()) -> None:
     """Declare ``section.<field>...`` with the core's defaults; read-only unless named in ``live``.
 
-    Dynamically typed: the core's validation, not the descriptor, checks types and ranges.
+    Dynamically typed: the core's validation, not the descriptor, checks types and ranges,
+    except for :data:`FLOAT_RANGES` (a range in the descriptor too) and :data:`ARRAY_TYPES`
+    (statically typed).
     """
     for name, default in _defaults(section).items():
         descriptor = ParameterDescriptor(description=DESCRIPTIONS.get(name, name), dynamic_typing=True,
                                          read_only=name not in live)
+        if name in ARRAY_TYPES:
+            _declare_array(node, name, default, descriptor)
+        elif name in FLOAT_RANGES:
+            _declare_ranged(node, name, default, descriptor)
+        else:
+            node.declare_parameter(name, default, descriptor)
+    if any(name.startswith(f"{section}.") for name in ARRAY_TYPES):
+        node.add_pre_set_parameters_callback(_typed_empty_arrays)
+
+
+def _declare_ranged(node: Node, name: str, default: float, descriptor: ParameterDescriptor) -> None:
+    """Declare a :data:`FLOAT_RANGES` parameter with its range in the descriptor.
+
+    A start-up value outside the range (or NaN) is kept without the range, so that the
+    core's check names it at configure (``configuration rejected: ...``) and it can be fixed.
+    """
+    low, high = FLOAT_RANGES[name]
+    ranged = ParameterDescriptor(description=f"{descriptor.description}; range ({low:g}, {high:g}]",
+                                 dynamic_typing=True, read_only=descriptor.read_only,
+                                 floating_point_range=[FloatingPointRange(from_value=low, to_value=high)])
+    try:
+        node.declare_parameter(name, default, ranged)
+    except InvalidParameterValueException:
         node.declare_parameter(name, default, descriptor)
 
 
-def _section_values(node: Node, section: str, changes: Mapping[str, Any]) -> dict[str, Any]:
-    """Nested ``{field: value}`` of ``section``: declared values, then undeclared overrides
-    (rclpy offers no public accessor to them), then ``changes``, all by dotted name."""
+def _declare_array(node: Node, name: str, default: list, descriptor: ParameterDescriptor) -> None:
+    """Declare an :data:`ARRAY_TYPES` parameter statically typed, empty unless overridden."""
+    kind = ARRAY_TYPES[name]
+    typed = ParameterDescriptor(description=descriptor.description)
+    if node.declare_parameter(name, kind, typed).type_ == Parameter.Type.NOT_SET:
+        node.set_parameters([Parameter(name, kind, list(default))])  # no override (or an untyped [])
+    if descriptor.read_only:
+        node.set_descriptor(name, ParameterDescriptor(description=descriptor.description, type=kind.value,
+                                                      read_only=True))
+
+
+def _typed_empty_arrays(parameters: list[Parameter]) -> list[Parameter]:
+    """Pre-set callback: an empty array of any type (``ros2 param set ... "[]"`` sends a
+    bool array) becomes the empty array of the type :data:`ARRAY_TYPES` declares."""
+    return [Parameter(p.name, ARRAY_TYPES[p.name], []) if p.name in ARRAY_TYPES and p.type_ in _ARRAYS
+            and len(p.value) == 0 else p for p in parameters]
+
+
+def _float_error(name: str, value: Any) -> str | None:
+    """Why ``value`` is not a float for the :data:`FLOAT_RANGES` parameter ``name``, or None."""
+    if isinstance(value, float):
+        return None
+    low, high = FLOAT_RANGES[name]
+    if isinstance(value, str):
+        mantissa, mark, exponent = value.strip().lower().partition("e")
+        hint = f"{mantissa}.0e{exponent}" if mark and "." not in mantissa else "e.g. 5.0e-8"
+        return (f"{name}: must be a number in ({low:g}, {high:g}] m, got the text {value!r} "
+                f"(YAML reads an exponent without a decimal point as text: write {hint})")
+    return (f"{name}: must be a float in ({low:g}, {high:g}] m, got {type(value).__name__} {value!r} "
+            "(write a decimal point, e.g. 5.0e-8: an integer is refused, 1 would mean 1 m)")
+
+
+def _range_error(name: str, value: float) -> str | None:
+    """Why ``value`` is outside the range of the :data:`FLOAT_RANGES` parameter ``name``, or None."""
+    low, high = FLOAT_RANGES[name]
+    if low < value <= high:
+        return None
+    return f"{name}: must be in ({low:g}, {high:g}] m, got {value:g}"
+
+
+def _flat_values(node: Node, section: str, changes: Mapping[str, Any]) -> dict[str, Any]:
+    """``{dotted name: value}`` of ``section``: declared values, then undeclared overrides
+    (rclpy offers no public accessor to them), then ``changes``."""
     prefix = f"{section}."
     flat = {f"{prefix}{name}": _plain(p.value) for name, p in node.get_parameters_by_prefix(section).items()}
     flat.update({name: _plain(p.value) for name, p in node._parameter_overrides.items()
                  if name.startswith(prefix) and not node.has_parameter(name)})
     flat.update(changes)
+    return flat
+
+
+def _nested(flat: Mapping[str, Any]) -> dict[str, Any]:
+    """Nested ``{field: value}`` of a section's ``{dotted name: value}``."""
     nested: dict[str, Any] = {}
     for name, value in flat.items():
         *parents, leaf = name.split(".")[1:]
@@ -148,9 +237,19 @@ def section_config(node: Node, section: str, changes: Mapping[str, Any] | None =
     Raises
     ------
     ValueError
-        On a value the core rejects or an unknown field (the message names the parameter).
+        On a value the core rejects, an unknown field, or a :data:`FLOAT_RANGES` value that
+        is not a float in its range (the message names the parameter).
     """
-    return SECTIONS[section][1](_section_values(node, section, changes or {}))
+    flat = _flat_values(node, section, changes or {})
+    ranged = {name: flat[name] for name in FLOAT_RANGES if name in flat}
+    for name, value in ranged.items():  # before the core, whose message gives no hint
+        if (reason := _float_error(name, value)) is not None:
+            raise ValueError(reason)
+    config = SECTIONS[section][1](_nested(flat))
+    for name, value in ranged.items():
+        if (reason := _range_error(name, value)) is not None:
+            raise ValueError(reason)
+    return config
 
 
 def bench_config(node: Node) -> BenchConfig:

@@ -39,9 +39,19 @@ class RlPolicy(ControllerNode):
         self.n_actuators = self._controller.model.action_space.shape[0]
         self.image_shape = self._controller.dark_hole.shape
         self._last_step: int | None = None
-        self.get_logger().info(f"policy loaded: {path or 'shipped default'}")
+        self.get_logger().info(f"policy loaded: {path or 'shipped default'}{self._efc_note()}")
         for line in self._controller.configuration_differences(bench_config(self), wfsc_config(self)):
             self.get_logger().warning(f"not the policy's training set-up: {line}")
+
+    def _efc_note(self) -> str:
+        """What the start line adds when every increment of the policy is exactly PWP+EFC's:
+        a residual policy whose actor mean is zero (the shipped one: ``data/sac_policy.md``)."""
+        actor = self._controller.model.actor
+        zero = not actor.use_sde and all(not p.detach().any() for p in actor.mu.parameters())
+        if zero and self._controller.rl_config.formulation == "residual":
+            return ("; its actor is zero, so every increment is exactly PWP+EFC's "
+                    "(controller rl = PWP+EFC; see darkhole_ros/data/sac_policy.md)")
+        return ""
 
     def increment(self, step: int, command: np.ndarray, estimate: FieldEstimate, parts: dict[str, Any],
                   stamp: Time) -> np.ndarray | None:
