@@ -42,8 +42,7 @@
         dm_magnification: 1.0     # true pitch / model pitch
         dm_coupling: 0.0          # true influence at one pitch; 0 = the model's
         gain_rms: 0.0             # rms of per-actuator relative gain errors
-        # dead_actuators: [3, 17] # active-actuator indices that do not move (none when absent:
-        #                         # a ROS 2 parameter file cannot hold an empty list)
+        # dead_actuators: [3, 17] # active-actuator indices that do not move (none when absent)
         drift_rms: 0.0            # [rad] aberration added after each correction step
         randomise: false          # per episode: shift, rotation, magnification, coupling x U(-1, 1)
         coronagraph: ''           # the true coronagraph model (fqpm | ideal | physical); '' = the model's

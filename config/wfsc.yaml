@@ -20,3 +20,10 @@
         schedule: [-6.0]
         gain: 1.0                 # loop gain on the EFC increment
         relinearise: false        # rebuild G at the current DM command every step (slow)
+      iefc:                       # implicit EFC on the same probes: calibrated on the bench, no model
+        poke_amplitude: 2.0e-8    # [m] OPD of each signed calibration poke
+        calibration_rounds: 3     # calibrate at flat, then twice: dig, recalibrate around the state reached
+        calibration_steps: 5      # iEFC steps of each calibration dig
+        calibration_schedule: [-3.5]  # Tikhonov log10(alpha^2 / s_max^2) of the calibration digs
+        schedule: [-3.0, -4.0]    # ... of the loop, per step (the last repeating)
+        gain: 1.0                 # loop gain on the iEFC increment

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 
 from darkhole_ros.optics import Bench, BenchConfig
-from darkhole_ros.wfsc import EfcConfig, PairwiseProbing, WfscConfig, run_episode, synthetic_model
+from darkhole_ros.wfsc import PairwiseProbing, WfscConfig, run_episode, synthetic_model
 from darkhole_ros.wfsc.iefc import IefcCalibration, ImplicitEFC, calibrate_in_dark_hole, run_iefc_episode
 
-# The measured recipe (README, "iEFC"): calibration digs at beta -3.5, loop -3 then -4.
-CALIBRATION, LOOP = EfcConfig(schedule=(-3.5,)), EfcConfig(schedule=(-3.0, -4.0))
+CONFIG = WfscConfig()
+LOOP = CONFIG.iefc.efc()
 TRUTH_SEED = 424242
 
 
@@ -20,8 +20,8 @@ def lab_bench(gain_rms: float) -> Bench:
 @pytest.fixture(scope="module")
 def bad_gains():
     bench = lab_bench(0.2)
-    probes = PairwiseProbing(synthetic_model(bench.config), WfscConfig().pwp).probe_commands
-    return bench, calibrate_in_dark_hole(bench, probes, 20e-9, CALIBRATION, TRUTH_SEED, rounds=3, steps=5)
+    probes = PairwiseProbing(synthetic_model(bench.config), CONFIG.pwp).probe_commands
+    return bench, calibrate_in_dark_hole(bench, probes, CONFIG.iefc, TRUTH_SEED)
 
 
 def test_iefc_digs_where_the_model_based_loop_diverges(bad_gains):

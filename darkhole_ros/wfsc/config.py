@@ -21,7 +21,7 @@ from darkhole_ros.config_schema import (
     require_complete,
 )
 
-__all__ = ["PwpConfig", "EfcConfig", "WfscConfig", "load_wfsc_config", "wfsc_config_from_dict",
+__all__ = ["PwpConfig", "EfcConfig", "IefcConfig", "WfscConfig", "load_wfsc_config", "wfsc_config_from_dict",
            "PROBE_MODELS", "REGULARISATIONS"]
 
 PROBE_MODELS = ("flat", "relinearised")
@@ -106,18 +106,67 @@ class EfcConfig:
         return self.schedule[min(step, len(self.schedule) - 1)]
 
 
+def _schedule_ok(schedule: tuple[float, ...]) -> bool:
+    return len(schedule) >= 1 and all(math.isfinite(v) and v <= 0.0 for v in schedule)
+
+
+@dataclasses.dataclass(frozen=True)
+class IefcConfig:
+    """Implicit EFC (:mod:`darkhole_ros.wfsc.iefc`; Haffert et al. 2023), on the PWP probes.
+
+    Attributes
+    ----------
+    poke_amplitude : float
+        OPD of each signed calibration poke [m].
+    calibration_rounds : int
+        Calibrations: one at flat DM, then after each dig one around the state it reached.
+    calibration_steps : int
+        iEFC steps of each calibration dig.
+    calibration_schedule, schedule : tuple of float
+        Tikhonov ``log10(alpha^2 / s_max^2)`` per step (the last repeating) of the
+        calibration digs and of the loop.
+    gain : float
+        Loop gain on the iEFC increment.
+    """
+
+    poke_amplitude: float = 20e-9
+    calibration_rounds: int = 3
+    calibration_steps: int = 5
+    calibration_schedule: tuple[float, ...] = (-3.5,)
+    schedule: tuple[float, ...] = (-3.0, -4.0)
+    gain: float = 1.0
+
+    def validate(self, prefix: str) -> None:
+        require(0.0 < self.poke_amplitude < 1e-6, f"{prefix}.poke_amplitude",
+                 "must be a positive OPD below 1 micron, in metres", self.poke_amplitude)
+        require(self.calibration_rounds >= 1, f"{prefix}.calibration_rounds", "must be >= 1",
+                 self.calibration_rounds)
+        require(self.calibration_steps >= 1, f"{prefix}.calibration_steps", "must be >= 1",
+                 self.calibration_steps)
+        for name in ("calibration_schedule", "schedule"):
+            require(_schedule_ok(getattr(self, name)), f"{prefix}.{name}",
+                     "must be a non-empty list of finite log10 values <= 0", getattr(self, name))
+        require(0.0 < self.gain <= 2.0, f"{prefix}.gain", "must be in (0, 2]", self.gain)
+
+    def efc(self, calibration: bool = False) -> EfcConfig:
+        """The regularisation of the loop (or of the calibration digs) as an :class:`EfcConfig`."""
+        return EfcConfig(schedule=self.calibration_schedule if calibration else self.schedule, gain=self.gain)
+
+
 @dataclasses.dataclass(frozen=True)
 class WfscConfig:
-    """Everything that defines the PWP + EFC loop."""
+    """Everything that defines the PWP + EFC loop (and the iEFC alternative)."""
 
     steps: int = 5
     pwp: PwpConfig = dataclasses.field(default_factory=PwpConfig)
     efc: EfcConfig = dataclasses.field(default_factory=EfcConfig)
+    iefc: IefcConfig = dataclasses.field(default_factory=IefcConfig)
 
     def validate(self, prefix: str = "wfsc") -> None:
         require(self.steps >= 1, f"{prefix}.steps", "must be >= 1", self.steps)
         self.pwp.validate(f"{prefix}.pwp")
         self.efc.validate(f"{prefix}.efc")
+        self.iefc.validate(f"{prefix}.iefc")
 
     def replace(self, **changes: Any) -> WfscConfig:
         """Validated copy with dotted fields changed.

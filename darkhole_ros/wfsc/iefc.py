@@ -38,7 +38,7 @@ import numpy as np
 
 from darkhole_ros.optics import Bench
 
-from .config import EfcConfig
+from .config import EfcConfig, IefcConfig
 from .control import control_matrix
 from .loop import EpisodeRecord, apply_increment, within_stroke
 
@@ -167,7 +167,8 @@ class ImplicitEFC:
     ----------
     calibration : IefcCalibration
     config : EfcConfig
-        Regularisation (kind and per-step schedule) and loop gain, as for EFC.
+        Regularisation (kind and per-step schedule) and loop gain, as for EFC
+        (:meth:`IefcConfig.efc`).
     """
 
     def __init__(self, calibration: IefcCalibration, config: EfcConfig) -> None:
@@ -185,18 +186,20 @@ class ImplicitEFC:
         return -self.config.gain * (self._matrices[beta] @ (self.calibration.weights * differences))
 
 
-def calibrate_in_dark_hole(bench: Bench, probe_commands: np.ndarray, amplitude: float, config: EfcConfig,
-                           seed: int, rounds: int = 2, steps: int = 3) -> IefcCalibration:
-    """Calibrate at flat, then ``rounds - 1`` times: dig ``steps`` iEFC steps on the aberration
-    of ``seed`` and calibrate again around the deepest state reached (module docstring).
-    The returned calibration's ``exposures`` counts every round, digs included."""
+def calibrate_in_dark_hole(bench: Bench, probe_commands: np.ndarray, config: IefcConfig,
+                           seed: int) -> IefcCalibration:
+    """Calibrate at flat, then ``config.calibration_rounds - 1`` times: dig
+    ``config.calibration_steps`` iEFC steps on the aberration of ``seed`` and calibrate again
+    around the deepest state reached (module docstring). The returned calibration's
+    ``exposures`` counts every round, digs included."""
     bench.reset(seed=seed)
-    calibration = calibrate_iefc(bench, probe_commands, amplitude)
+    calibration = calibrate_iefc(bench, probe_commands, config.poke_amplitude)
     spent = calibration.exposures
-    for _ in range(rounds - 1):
-        dug = run_iefc_episode(bench, ImplicitEFC(calibration, config), seed, steps)
+    steps = config.calibration_steps
+    for _ in range(config.calibration_rounds - 1):
+        dug = run_iefc_episode(bench, ImplicitEFC(calibration, config.efc(calibration=True)), seed, steps)
         spent += steps * (len(probe_commands) + 1)
-        calibration = calibrate_iefc(bench, probe_commands, amplitude,
+        calibration = calibrate_iefc(bench, probe_commands, config.poke_amplitude,
                                      command=dug.commands[int(np.argmin(dug.contrast))])
         spent += calibration.exposures
     return dataclasses.replace(calibration, exposures=spent)
