@@ -27,3 +27,5 @@
         calibration_schedule: [-3.5]  # Tikhonov log10(alpha^2 / s_max^2) of the calibration digs
         schedule: [-3.0, -4.0]    # ... of the loop, per step (the last repeating)
         gain: 1.0                 # loop gain on the iEFC increment
+      adaptive:                   # PWP + EFC whose DM gains are fitted from the loop's own field changes
+        regularisation: 0.1       # weight of the prior (gains 1) against one step's data

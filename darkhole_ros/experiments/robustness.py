@@ -1,13 +1,25 @@
-"""The bench is not the model (issue 13): PWP+EFC baselines against a perturbation level.
+"""The bench is not the model (issues 13, 20): wavefront-control baselines against a perturbation level.
 
-Three PWP+EFC variants a lab would run on the same perturbed bench and seeds:
+The variants a lab would run on the same perturbed bench and seeds:
 
 - ``nominal``: estimator and controller on the nominal model (what the loop does today);
 - ``calibrated``: on :meth:`Bench.calibrated_model`, the episode's true DM known exactly
   (the reference a perfectly calibrated model reaches);
 - ``measured``: on a Jacobian measured on the bench (:func:`measure_jacobian`) around the
   state a nominal dig of the same aberration reached, then a fresh episode from a flat DM;
-  it costs :func:`calibration_exposures` exposures per episode on top of the loop's.
+  it costs :func:`calibration_exposures` exposures per episode on top of the loop's. Its
+  estimates keep the nominal probe model its columns were measured with (probe fields
+  taken from the measured Jacobian instead left an unperturbed bench at 1.3e-10 against
+  nominal's 1.1e-11 at step 5, 8 seeds; with the same probe model: 1.9e-11);
+- ``adaptive``: PWP + EFC whose DM gains are fitted from the loop's own field changes
+  (:mod:`darkhole_ros.wfsc.adaptive`), no calibration exposure; the fit carries over from
+  episode to episode of a level, as on a lab's one DM;
+- ``iefc``: implicit EFC (:mod:`darkhole_ros.wfsc.iefc`), calibrated once per bench on an
+  aberration no evaluation seed draws (:data:`CALIBRATION_SEED`), so it needs one fixed
+  true DM (``bench.truth.seed >= 0``) whenever the truth moves the DM.
+
+Every PWP or iEFC step takes 5 exposures (4 probe images and the science frame), plus the
+final frame: ``loop_exposures`` per episode.
 """
 
 from __future__ import annotations
@@ -21,8 +33,17 @@ from pathlib import Path
 import numpy as np
 
 from darkhole_ros.optics import Bench, BenchConfig
-from darkhole_ros.wfsc import EFC, PairwiseProbing, WfscConfig, run_episode, synthetic_model
+from darkhole_ros.wfsc import (
+    EFC,
+    PairwiseProbing,
+    WfscConfig,
+    dark_hole_jacobian,
+    run_episode,
+    synthetic_model,
+)
+from darkhole_ros.wfsc.adaptive import GainIdentifier, run_adaptive_episode
 from darkhole_ros.wfsc.calibration import calibration_exposures, measure_jacobian
+from darkhole_ros.wfsc.iefc import IefcCalibration, ImplicitEFC, calibrate_in_dark_hole, run_iefc_episode
 
 from .figures import pyplot, save_figure
 from .summary import truth_description
@@ -41,7 +62,9 @@ PERTURBATIONS: dict[str, tuple[str, Callable[[float, Bench], dict]]] = {
     "phase_step": ("rad error of the FQPM's pi step", lambda level, b: {"truth.fqpm_phase_error": level}),
     "jitter": ("lambda/D rms tip-tilt per exposure", lambda level, b: {"truth.jitter_rms": level}),
 }
-BASELINES = ("nominal", "calibrated", "measured")
+BASELINES = ("nominal", "calibrated", "measured", "adaptive", "iefc")
+CALIBRATION_SEED = 2**32 - 1  # the aberration iEFC calibrates on; evaluations use seeds 0..N-1
+LAB_TRUTH_SEED = 424242  # the study's one true DM (issue 20's measurements use it too)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,9 +76,15 @@ class RobustnessRow:
     baseline: str
     median: list[float]
     calibration_exposures: int
+    loop_exposures: int
 
 
-def _episode(bench: Bench, baseline: str, seed: int, steps: int, config: WfscConfig) -> np.ndarray:
+def _episode(bench: Bench, baseline: str, seed: int, steps: int, config: WfscConfig,
+             iefc: IefcCalibration | None, identifier: GainIdentifier) -> np.ndarray:
+    if baseline == "adaptive":
+        return run_adaptive_episode(bench, seed, steps, config, identifier).contrast
+    if baseline == "iefc":
+        return run_iefc_episode(bench, ImplicitEFC(iefc, config.iefc.efc()), seed, steps).contrast
     if baseline == "nominal":
         return run_episode(bench, "pwp", seed, steps, config).contrast
     if baseline == "calibrated":
@@ -67,8 +96,18 @@ def _episode(bench: Bench, baseline: str, seed: int, steps: int, config: WfscCon
     model = synthetic_model(bench.config)
     jacobian = measure_jacobian(bench, PairwiseProbing(model, config.pwp), config.pwp.probe_amplitude,
                                 dug.commands[-1])
-    return run_episode(bench, "pwp", seed, steps, config, pwp=PairwiseProbing(model, config.pwp, jacobian),
+    return run_episode(bench, "pwp", seed, steps, config, pwp=PairwiseProbing(model, config.pwp),
                        efc=EFC(model, config.efc, jacobian)).contrast
+
+
+def _iefc_calibration(bench: Bench, config: WfscConfig) -> IefcCalibration:
+    """The bench's one iEFC calibration (on :data:`CALIBRATION_SEED`'s aberration)."""
+    truth = bench.config.truth
+    if (truth.moves_the_dm or truth.randomise) and truth.seed < 0:
+        raise ValueError("baseline iefc: calibrates one bench, but bench.truth.seed is -1 (a new true DM "
+                         "every episode): give a fixed truth, bench.truth.seed >= 0")
+    probes = PairwiseProbing(synthetic_model(bench.config), config.pwp).probe_commands
+    return calibrate_in_dark_hole(bench, probes, config.iefc, CALIBRATION_SEED)
 
 
 def robustness_levels(config: BenchConfig, wfsc: WfscConfig, perturbation: str, levels: Sequence[float],
@@ -98,11 +137,16 @@ def robustness_levels(config: BenchConfig, wfsc: WfscConfig, perturbation: str, 
         iterator = tqdm(iterator, total=len(benches), desc=perturbation, unit="level", file=sys.stderr)
     for level, bench in iterator:
         rows = []
+        iefc = _iefc_calibration(bench, wfsc) if "iefc" in baselines else None
+        model = dark_hole_jacobian(synthetic_model(bench.config))
+        identifier = GainIdentifier(model, wfsc.adaptive.regularisation)  # one fit per bench
         for baseline in baselines:
-            contrast = np.array([_episode(bench, baseline, seed, steps, wfsc) for seed in seeds])
-            cost = calibration_exposures(bench.n_actuators) if baseline == "measured" else 0
+            contrast = np.array([_episode(bench, baseline, seed, steps, wfsc, iefc, identifier)
+                                 for seed in seeds])
+            cost = {"measured": calibration_exposures(bench.n_actuators) * len(seeds),
+                    "iefc": iefc.exposures if iefc else 0}.get(baseline, 0)
             median = np.median(contrast, axis=0).tolist()
-            rows.append(RobustnessRow(perturbation, float(level), baseline, median, cost))
+            rows.append(RobustnessRow(perturbation, float(level), baseline, median, cost, 5 * steps + 1))
         yield rows
 
 
@@ -119,10 +163,16 @@ def base_truth(config: BenchConfig, perturbation: str) -> str:
     """The base bench's truth besides the perturbed fields (``""``: level 0 is the model)."""
     reference = Bench(config.nominal())
     perturbed = [name.removeprefix("truth.") for name in PERTURBATIONS[perturbation][1](0.0, reference)]
-    return truth_description(config, leave_out=perturbed)
+    return truth_description(config, leave_out=[*perturbed, "seed"])  # the title names the seed
 
 
-def format_robustness_table(rows: Sequence[RobustnessRow], seeds: int, truth: str = "") -> str:
+def _drawn(truth_seed: int) -> str:
+    return (f"one true DM for every episode (bench.truth.seed {truth_seed})" if truth_seed >= 0
+            else "a true DM drawn per episode")
+
+
+def format_robustness_table(rows: Sequence[RobustnessRow], seeds: int, truth: str = "",
+                            truth_seed: int = -1) -> str:
     """Markdown: one row per level and baseline, median contrast per step.
 
     ``truth`` is the base bench's other truth (:func:`base_truth`): named in the title and
@@ -131,19 +181,21 @@ def format_robustness_table(rows: Sequence[RobustnessRow], seeds: int, truth: st
     steps = len(rows[0].median)
     unit = PERTURBATIONS[rows[0].perturbation][0]
     on = f"; every level on a bench whose truth also has {truth}" if truth else ""
-    lines = [f"{rows[0].perturbation} ({unit}), median of {seeds} seeds{on}",
+    lines = [f"{rows[0].perturbation} ({unit}), median of {seeds} seeds, {_drawn(truth_seed)}{on}",
              "",
-             "| level | baseline | calibration exposures | "
+             "| level | baseline | calibration exposures (all episodes) | loop exposures per episode | "
              + " | ".join(f"step {s}" for s in range(steps)) + " |",
-             "|---|---|---|" + "---|" * steps]
+             "|---|---|---|---|" + "---|" * steps]
     for row in rows:
         values = " | ".join(f"{value:.2g}" for value in row.median)
         level = f"{row.level:g} (not the model: {truth})" if truth and row.level == 0 else f"{row.level:g}"
-        lines.append(f"| {level} | {row.baseline} | {row.calibration_exposures} | {values} |")
+        lines.append(f"| {level} | {row.baseline} | {row.calibration_exposures} | {row.loop_exposures} "
+                     f"| {values} |")
     return "\n".join(lines)
 
 
-def plot_robustness(rows: Sequence[RobustnessRow], path: Path, seeds: int, truth: str = "") -> None:
+def plot_robustness(rows: Sequence[RobustnessRow], path: Path, seeds: int, truth: str = "",
+                    truth_seed: int = -1) -> None:
     """Final contrast against perturbation level, one curve per baseline (``truth``: the base's, titled)."""
     plt = pyplot()
     figure, axes = plt.subplots(figsize=(6, 4))
@@ -153,7 +205,8 @@ def plot_robustness(rows: Sequence[RobustnessRow], path: Path, seeds: int, truth
     axes.set_xlabel(f"{rows[0].perturbation} [{PERTURBATIONS[rows[0].perturbation][0]}]")
     axes.set_ylabel(f"final dark-hole contrast (step {len(rows[0].median) - 1})")
     also = f"\nbase truth: {truth}" if truth else ""
-    axes.set_title(f"PWP+EFC on a perturbed bench: median of {seeds} seeds{also}", fontsize=9)
+    axes.set_title(f"wavefront control on a perturbed bench: median of {seeds} seeds,\n"
+                   f"{_drawn(truth_seed)}{also}", fontsize=9)
     axes.grid(True, alpha=0.3)
     axes.legend(fontsize=8)
     figure.tight_layout()
@@ -171,19 +224,22 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--steps", type=int, default=5)
     parser.add_argument("--baselines", nargs="+", choices=BASELINES, default=list(BASELINES))
     parser.add_argument("--bench-config", type=Path, nargs="+", help=CONFIG_FILES_HELP.format("bench"))
+    parser.add_argument("--truth-seed", type=int, default=LAB_TRUTH_SEED,
+                        help=f"bench.truth.seed of every level: one true DM for every episode, as a lab has "
+                             f"(default {LAB_TRUTH_SEED}); -1: a new one each episode (iefc then refused)")
     parser.add_argument("--table", type=Path, help="markdown table (.md)")
     parser.add_argument("--plot", type=Path, help="figure (.png/.pdf/.svg)")
     return parser
 
 
 def _write(rows: list[RobustnessRow], args: argparse.Namespace, truth: str) -> None:
-    table = format_robustness_table(rows, args.seeds, truth)
+    table = format_robustness_table(rows, args.seeds, truth, args.truth_seed)
     print(table)
     if args.table is not None:
         args.table.parent.mkdir(parents=True, exist_ok=True)
         args.table.write_text(table + "\n")
     if args.plot is not None:
-        plot_robustness(rows, args.plot, args.seeds, truth)
+        plot_robustness(rows, args.plot, args.seeds, truth, args.truth_seed)
 
 
 def robustness_main(argv: list[str] | None = None) -> int:
@@ -207,7 +263,7 @@ def robustness_main(argv: list[str] | None = None) -> int:
         check_seeds(0, args.seeds, "--seeds")
         check_output_file(args.table, "--table", (".md",))
         check_output_file(args.plot, "--plot", FIGURE_SUFFIXES)
-        config = load_config(args.bench_config)
+        config = load_config(args.bench_config).replace(**{"truth.seed": args.truth_seed})
         truth = base_truth(config, args.perturbation)
         for level_rows in robustness_levels(config, load_wfsc_config(), args.perturbation, args.levels,
                                             range(args.seeds), args.steps, args.baselines, progress=True):

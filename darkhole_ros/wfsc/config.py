@@ -21,7 +21,8 @@ from darkhole_ros.config_schema import (
     require_complete,
 )
 
-__all__ = ["PwpConfig", "EfcConfig", "IefcConfig", "WfscConfig", "load_wfsc_config", "wfsc_config_from_dict",
+__all__ = ["PwpConfig", "EfcConfig", "IefcConfig", "AdaptiveConfig", "WfscConfig", "load_wfsc_config",
+           "wfsc_config_from_dict",
            "PROBE_MODELS", "REGULARISATIONS"]
 
 PROBE_MODELS = ("flat", "relinearised")
@@ -154,6 +155,24 @@ class IefcConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class AdaptiveConfig:
+    """The adaptive model (:mod:`darkhole_ros.wfsc.adaptive`): DM gains fitted online.
+
+    Attributes
+    ----------
+    regularisation : float
+        Weight of the prior ``g = 1`` relative to the mean diagonal of the first step's
+        normal matrix.
+    """
+
+    regularisation: float = 0.1
+
+    def validate(self, prefix: str) -> None:
+        require(0.0 < self.regularisation < math.inf, f"{prefix}.regularisation",
+                 "must be positive and finite", self.regularisation)
+
+
+@dataclasses.dataclass(frozen=True)
 class WfscConfig:
     """Everything that defines the PWP + EFC loop (and the iEFC alternative)."""
 
@@ -161,12 +180,14 @@ class WfscConfig:
     pwp: PwpConfig = dataclasses.field(default_factory=PwpConfig)
     efc: EfcConfig = dataclasses.field(default_factory=EfcConfig)
     iefc: IefcConfig = dataclasses.field(default_factory=IefcConfig)
+    adaptive: AdaptiveConfig = dataclasses.field(default_factory=AdaptiveConfig)
 
     def validate(self, prefix: str = "wfsc") -> None:
         require(self.steps >= 1, f"{prefix}.steps", "must be >= 1", self.steps)
         self.pwp.validate(f"{prefix}.pwp")
         self.efc.validate(f"{prefix}.efc")
         self.iefc.validate(f"{prefix}.iefc")
+        self.adaptive.validate(f"{prefix}.adaptive")
 
     def replace(self, **changes: Any) -> WfscConfig:
         """Validated copy with dotted fields changed.

@@ -1,10 +1,12 @@
-"""Implicit EFC (issue 20): calibrated on the bench, no optical model, robust where the model is wrong."""
+"""Where the bench is not the model (issue 20): implicit EFC (calibrated on the bench, no
+optical model) and the adaptive model (DM gains fitted from the loop's own data)."""
 
 import numpy as np
 import pytest
 
 from darkhole_ros.optics import Bench, BenchConfig
-from darkhole_ros.wfsc import PairwiseProbing, WfscConfig, run_episode, synthetic_model
+from darkhole_ros.wfsc import PairwiseProbing, WfscConfig, dark_hole_jacobian, run_episode, synthetic_model
+from darkhole_ros.wfsc.adaptive import GainIdentifier, run_adaptive_episode
 from darkhole_ros.wfsc.iefc import IefcCalibration, ImplicitEFC, calibrate_in_dark_hole, run_iefc_episode
 
 CONFIG = WfscConfig()
@@ -49,3 +51,23 @@ def test_a_file_that_is_no_calibration_is_refused_in_one_line(tmp_path):
     np.savez(tmp_path / "other.npz", response=np.zeros((4, 2)))
     with pytest.raises(ValueError, match=r"not an iEFC calibration \(missing \['amplitude'"):
         IefcCalibration.load(tmp_path / "other.npz")
+
+
+def test_the_study_refuses_iefc_on_a_dm_that_changes_every_episode():
+    from darkhole_ros.experiments.robustness import robustness_study
+
+    with pytest.raises(ValueError, match=r"baseline iefc: calibrates one bench.*bench\.truth\.seed >= 0"):
+        robustness_study(BenchConfig(), CONFIG, "gain", [0.1], seeds=[0], baselines=("iefc",))
+
+
+def test_the_adaptive_model_learns_the_gains_from_the_loop_and_digs_past_the_nominal_model():
+    bench = lab_bench(0.1)
+    jacobian = dark_hole_jacobian(synthetic_model(bench.config))
+    identifier = GainIdentifier(jacobian, CONFIG.adaptive.regularisation)
+    episodes = [run_adaptive_episode(bench, seed, 5, CONFIG, identifier).contrast for seed in range(8)]
+    true_gains = bench.truth_draw.gains
+    # the model's error 0.084 rms; after 8 episodes the fit's 0.026 (3 episodes: 0.046)
+    assert np.std(identifier.gains - true_gains) < 0.5 * np.std(true_gains - 1.0)
+    assert identifier.steps == 40  # every step of every episode, no calibration exposure
+    nominal = run_episode(bench, "pwp", 7, 5, CONFIG).contrast
+    assert episodes[-1][-1] < 1e-2 * nominal[-1], (episodes[-1], nominal)
