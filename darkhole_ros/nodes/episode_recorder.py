@@ -99,7 +99,7 @@ class _EpisodeBag:
 
     def __init__(self, path: Path, start: int, connections: dict, entry: dict | None) -> None:
         self.path, self.start, self.entry = path, start, entry
-        self.continuation = path.name.rsplit("_", 1)[-1].startswith("part")
+        self.unflushed = False
         self.writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
         self.writer.open()
         self.connections = {topic: self.writer.add_connection(*args, **kwargs)
@@ -113,6 +113,7 @@ class _EpisodeBag:
         """Write the serialized ``data`` of ``topic``, received at ``stamp`` [ns]."""
         self.writer.write(self.connections[topic], stamp, data)
         self.last_write = time.monotonic()
+        self.unflushed = True
 
     def flush(self) -> None:
         """Write the MCAP chunk in progress and flush the file: what is written so far is on
@@ -121,6 +122,7 @@ class _EpisodeBag:
         if storage.chunk.msgs:  # rosbags closes a chunk itself only past 1 MiB
             storage.close_chunk()
         storage.bio.flush()
+        self.unflushed = False
 
 
 class EpisodeRecorder(Node):
@@ -210,7 +212,7 @@ class EpisodeRecorder(Node):
                 self._open_bag(*self._latest)
             bag = self._bag_for(topic, stamp)
             bag.write(topic, received, data)
-            if topic == "wfsc/step" or bag.continuation:  # on disk: they survive a crash
+            if topic == "wfsc/step":  # a step's messages on disk: they survive a crash
                 bag.flush()
             bag.stamped.add(topic)
             if bag is self._open[-1] and len(self._open) > 1:
@@ -282,9 +284,13 @@ class EpisodeRecorder(Node):
 
     def _close_idle(self) -> None:
         """Close the oldest bags that have received nothing for ``idle_close`` s (also a topic
-        that stopped publishing, e.g. both controllers inactive, never reaches the new episode)."""
+        that stopped publishing, e.g. both controllers inactive, never reaches the new episode),
+        and flush the others that have unflushed messages (a straggler in a continuation bag)."""
         while self._open and time.monotonic() - self._open[0].last_write > self._idle_close:
             self._close(self._open.pop(0), complete=False)
+        for bag in self._open:
+            if bag.unflushed and time.monotonic() - bag.last_write > self._settle:
+                bag.flush()
 
     def _on_close_request(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         """``~/close_bags``: close every open bag once nothing has arrived for ``close_settle``

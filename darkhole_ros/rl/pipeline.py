@@ -20,6 +20,7 @@ interactions are done::
 from __future__ import annotations
 
 import argparse
+import datetime
 import os
 import platform
 import sys
@@ -289,7 +290,9 @@ def train_sac(run: dict[str, Any], run_dir: Path, progress: bool = True) -> SAC:
         print(f"resumed {checkpoint.name} ({'with' if buffer else 'without'} replay buffer)", flush=True)
     remaining = sac.sac["n_timesteps"] - model.num_timesteps
     if resumed is None or remaining > 0:  # a resume with nothing to do leaves no empty progress.csv
-        model.set_logger(configure(str(run_dir / "logs" / time.strftime("%Y%m%d-%H%M%S")), ["csv"]))
+        # one folder per session, to the microsecond: two sessions within a second stay apart
+        session = datetime.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
+        model.set_logger(configure(str(run_dir / "logs" / session), ["csv"]))
 
     def on_row(interactions: int, wall_s: float) -> None:  # an interrupted run keeps its record
         record["sac_interactions"], record["sac_wall_s"] = interactions, wall_s
