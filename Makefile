@@ -66,7 +66,7 @@ rl-results: $(STAMP)
 		--pair inf $(RL)/rl_snrinf.json $(RL)/efc_snrinf.json --pair 30 $(RL)/rl_snr30.json $(RL)/efc_snr30.json \
 		--pair 10 $(RL)/rl_snr10.json $(RL)/efc_snr10.json --out docs/rl_targets.md
 	cp runs/policy/curve.png docs/rl_training_curve.png
-	cp runs/plain/curve.png docs/rl_training_curve_plain.png
+	$(BIN)/python scripts/rl_curve.py runs/plain/eval.csv docs/rl_plain_before_fix.csv docs/rl_training_curve_plain.png
 
 # Why the residual critics diverged: offline policy evaluation of PWP+EFC's transitions,
 # bootstrapped past the fifth step or not (docs/rl_critic.md; 21 min on one core, 35 min with the other busy).

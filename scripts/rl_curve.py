@@ -5,14 +5,14 @@
         docs/rl_training_curve_plain.png
 """
 
-import argparse
 import sys
 from pathlib import Path
 
+from darkhole_ros.commandline import OneLineParser
 from darkhole_ros.rl.training import plot_paper_comparison
 
 if __name__ == "__main__":
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog="rl_curve", description=__doc__.splitlines()[0])
     parser.add_argument("run", type=Path, help="eval.csv of the run")
     parser.add_argument("before", type=Path, help="eval.csv of the earlier run")
     parser.add_argument("out", type=Path, help="PNG to write")

@@ -300,24 +300,33 @@ def latest_checkpoint(run_dir: Path) -> tuple[Path, Path | None] | None:
     return path, buffer if buffer.is_file() else None
 
 
-def plot_curve(csv_path: Path, png_path: Path) -> None:
-    """Median held-out dark-hole contrast against interactions (paper's training figure)."""
-    from darkhole_ros.experiments.figures import pyplot, save_figure
-
-    plt = pyplot()
+def _eval_rows(csv_path: Path) -> list[dict[str, str]]:
     with csv_path.open() as handle:
-        rows = list(csv.DictReader(handle))
-    x = [int(row["interactions"]) for row in rows]
-    steps = [key for key in rows[0] if key.startswith("median_c")][1:]
-    figure, axes = plt.subplots(figsize=(5, 3.4))
-    for key in steps:
-        axes.semilogy(x, [float(row[key]) for row in rows], marker=".", label=f"step {key[len('median_c'):]}")
-    axes.set_xlabel("environment interactions (labels + SAC)")
+        return list(csv.DictReader(handle))
+
+
+def _save_contrast_figure(figure: Any, axes: Any, xlabel: str, png_path: Path) -> None:
+    from darkhole_ros.experiments.figures import save_figure
+
+    axes.set_xlabel(xlabel)
     axes.set_ylabel("held-out median dark-hole contrast")
     axes.legend(fontsize=7)
     axes.grid(alpha=0.3)
     figure.tight_layout()
     save_figure(figure, png_path, dpi=100)
+
+
+def plot_curve(csv_path: Path, png_path: Path) -> None:
+    """Median held-out dark-hole contrast against interactions (paper's training figure)."""
+    from darkhole_ros.experiments.figures import pyplot
+
+    rows = _eval_rows(csv_path)
+    x = [int(row["interactions"]) for row in rows]
+    steps = [key for key in rows[0] if key.startswith("median_c")][1:]
+    figure, axes = pyplot().subplots(figsize=(5, 3.4))
+    for key in steps:
+        axes.semilogy(x, [float(row[key]) for row in rows], marker=".", label=f"step {key[len('median_c'):]}")
+    _save_contrast_figure(figure, axes, "environment interactions (labels + SAC)", png_path)
 
 
 # The paper's training figure, read at its ends: about 1e-4 before training, 1e-9 by 3e5.
@@ -327,20 +336,13 @@ PAPER_POINTS = ((0, 1e-4), (300_000, 1e-9))
 def plot_paper_comparison(csv_path: Path, before_csv: Path, png_path: Path) -> None:
     """Held-out median contrast after the last step against interactions: a run's
     ``eval.csv``, an earlier run's (``before_csv``, dashed) and the paper's end points."""
-    from darkhole_ros.experiments.figures import pyplot, save_figure
+    from darkhole_ros.experiments.figures import pyplot
 
-    plt = pyplot()
-    figure, axes = plt.subplots(figsize=(5, 3.4))
+    figure, axes = pyplot().subplots(figsize=(5, 3.4))
     for path, style, label in ((csv_path, "o-", "this run"), (before_csv, "s--", "before the fix")):
-        with path.open() as handle:
-            rows = list(csv.DictReader(handle))
+        rows = _eval_rows(path)
         last = [key for key in rows[0] if key.startswith("median_c")][-1]
         axes.semilogy([int(row["interactions"]) for row in rows], [float(row[last]) for row in rows], style,
                       markersize=3, label=f"{label}, step {last[len('median_c'):]}")
     axes.semilogy(*zip(*PAPER_POINTS, strict=True), "k*", markersize=10, label="paper (its curve's ends)")
-    axes.set_xlabel("environment interactions")
-    axes.set_ylabel("held-out median dark-hole contrast")
-    axes.legend(fontsize=7)
-    axes.grid(alpha=0.3)
-    figure.tight_layout()
-    save_figure(figure, png_path, dpi=100)
+    _save_contrast_figure(figure, axes, "environment interactions", png_path)
