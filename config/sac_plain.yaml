@@ -19,7 +19,15 @@ DarkHole-v0:
     handle_timeout_termination: false  # 6e4 interactions were made before, bootstrapping past it)
   policy_kwargs:
     net_arch: {pi: [], qf: [64, 64]}  # a linear actor: its error stays relative at every depth
+  behaviour_cloning:              # no warm start: the reward alone
+    episodes: 0
+    epochs: 150
+    batch_size: 256
+    learning_rate: 1.0e-3
+    loss: contrast
+    excess_floor: 1.0
   training:
+    n_envs: 1
     exploration_log_std: -3.1     # 0.045 x 30 nm = 1.4 nm rms at 1e-4 contrast ...
     exploration_contrast_power: 0.5   # ... falling with the field amplitude
     actor_warmup_steps: 2000

@@ -197,13 +197,13 @@ def merge_parameter_files(paths: Sequence[str | Path]) -> dict[str, Any]:
     return merged
 
 
-def _first_missing(data: Mapping[str, Any], reference: Mapping[str, Any], prefix: str) -> str | None:
+def first_missing(data: Mapping[str, Any], reference: Mapping[str, Any], prefix: str) -> str | None:
     """The first dotted key of ``reference`` that ``data`` lacks (mappings searched in file order)."""
     for name, value in reference.items():
         if name not in data:
             return f"{prefix}.{name}"
         if isinstance(value, Mapping) and isinstance(data[name], Mapping):
-            missing = _first_missing(data[name], value, f"{prefix}.{name}")
+            missing = first_missing(data[name], value, f"{prefix}.{name}")
             if missing is not None:
                 return missing
     return None
@@ -245,7 +245,7 @@ def require_complete(data: Any, paths: str | Path | Sequence[str | Path] | None,
     after a complete one (``config/bench.yaml gain.yaml``), as the nodes read them.
     """
     reference = _ros_parameters(shipped_config(f"{section}.yaml")).get(section, {})
-    missing = _first_missing(data, reference, section) if isinstance(data, Mapping) else None
+    missing = first_missing(data, reference, section) if isinstance(data, Mapping) else None
     if missing is not None:
         raise ValueError(f"{', '.join(map(str, _sources(paths, section)))}: no '{missing}' (cut short?): a "
                          f"configuration holds every key of the shipped {section}.yaml; list a partial "

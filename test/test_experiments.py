@@ -8,7 +8,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import readme_commands
+from conftest import ROOT, readme_commands
 
 from darkhole_ros.experiments.cli import evaluate_main
 from darkhole_ros.experiments.evaluation import evaluate
@@ -112,12 +112,21 @@ def test_the_readme_evaluate_commands_run_as_written_with_small_counts(tmp_path)
 
 
 def test_the_demo_figure_replays_the_run_it_draws(tmp_path):
+    import json
+
     from darkhole_ros.experiments.demo import demo_figure
 
-    assert evaluate_main(["--episodes", "1", "--seed-start", "3", "--steps", "2", "--out",
-                          str(tmp_path / "results.json"), "--no-progress"]) == 0
+    gain = tmp_path / "gain.yaml"  # a second bench file: the replay must merge it as the nodes did
+    gain.write_text("/**:\n  ros__parameters:\n    bench:\n      truth:\n        gain_rms: 0.1\n")
+    bench, wfsc = ROOT / "config" / "bench.yaml", ROOT / "config" / "wfsc.yaml"
+    out = tmp_path / "results.json"
+    assert evaluate_main(["--episodes", "1", "--seed-start", "3", "--steps", "2", "--bench-config",
+                          str(bench), str(gain), "--out", str(out), "--no-progress"]) == 0
+    (tmp_path / "run.json").write_text(json.dumps({"params": [str(bench), str(gain), str(wfsc)]}))
     line = demo_figure(tmp_path)
     assert line.startswith("seed 3:") and "largest difference to the ROS run 0.0e+00" in line
+    (tmp_path / "run.json").write_text(json.dumps({"params": [str(bench), str(wfsc)]}))
+    assert "largest difference to the ROS run 0.0e+00" not in demo_figure(tmp_path)  # the gains matter
     assert (tmp_path / "state.png").read_bytes()[:4] == b"\x89PNG"
 
 

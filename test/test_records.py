@@ -66,6 +66,19 @@ def test_a_configuration_cut_at_a_line_boundary_is_refused_naming_what_it_lost(t
     assert not (tmp_path / "r.json").exists()
 
 
+@pytest.mark.parametrize("lines_kept", [-1, -8, 20])
+def test_a_sac_configuration_cut_at_a_line_boundary_is_refused_before_training(tmp_path, lines_kept):
+    lines = (ROOT / "config" / "sac.yaml").read_text().splitlines(keepends=True)
+    (tmp_path / "cut.yaml").write_text("".join(lines[:lines_kept]))
+    lost = {line.split(":")[0].strip() for line in lines[lines_kept:] if not line.strip().startswith("#")}
+    process = command("train.py", "--sac-config", str(tmp_path / "cut.yaml"), "--run-dir",
+                      str(tmp_path / "run"), "--no-progress")
+    one_line_error(process, "' (cut short?)")
+    named = process.stderr.split(" no '")[1].split("'")[0].rsplit(".", 1)[-1]
+    assert named in lost, (named, lost)  # a key the cut removed
+    assert not (tmp_path / "run" / "checkpoints").exists()
+
+
 def test_a_partial_override_after_a_complete_file_is_merged_and_named_in_every_output(tmp_path, gain_file,
                                                                                        capsys):
     out = tmp_path / "r.json"

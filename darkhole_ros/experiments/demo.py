@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -18,15 +19,19 @@ __all__ = ["demo_figure", "demo_main"]
 def demo_figure(run_dir: Path) -> str:
     """Draw ``run_dir/state.png`` for the first episode of a ``run_loop.py`` result.
 
-    The episode is replayed in process with the run's parameter files (the ROS loop
-    equals the in-process loop, tested to 1e-6): entrance and residual phase, DM surface,
+    The episode is replayed in process with the run's parameter files, merged in their
+    order as the nodes merged them (``run.json``'s ``params``; the ROS loop equals the
+    in-process loop, tested): entrance and residual phase, DM surface,
     science frames before and after, final estimate. Returns a one-line summary that
     gives the largest relative difference to the contrasts that crossed ROS.
     """
     result = read_results([run_dir / "results.json"], ("seeds", "steps", "contrast"))[0]
-    bench_file, wfsc_file = run_dir / "bench.yaml", run_dir / "wfsc.yaml"
-    bench = Bench(load_config(bench_file if bench_file.is_file() else None))
-    config = load_wfsc_config(wfsc_file if wfsc_file.is_file() else None)
+    try:
+        params = json.loads((run_dir / "run.json").read_text())["params"]
+    except (OSError, ValueError, KeyError):
+        raise ValueError(f"{run_dir / 'run.json'}: no list of parameter files "
+                         "(not a run_loop folder?)") from None
+    bench, config = Bench(load_config(params)), load_wfsc_config(params)
     seed, steps = result["seeds"][0], len(result["steps"]) - 1
     record = run_episode(bench, "pwp", seed, steps, config, final_estimate=True)
     difference = float(np.max(np.abs(record.contrast / np.array(result["contrast"][0]) - 1)))

@@ -150,7 +150,8 @@ def _run(args: argparse.Namespace, steps: int, bench_config: BenchConfig, finish
     arguments = node_arguments(args, steps)
     seeds = list(range(args.seed_start, args.seed_start + args.episodes))
     record = {"argv": sys.argv, "cwd": os.getcwd(), "domain_id": args.domain_id, "steps": steps,
-              "seeds": seeds, "nodes": arguments}
+              "seeds": seeds, "params": [str(args.out / path.name) for path in args.params],
+              "nodes": arguments}
     (args.out / "run.json").write_text(json.dumps(record, indent=1))
     rclpy.init(domain_id=args.domain_id, signal_handler_options=SignalHandlerOptions.NO)
     contrast: list[list[float]] = []

@@ -16,6 +16,7 @@ import yaml
 
 from darkhole_ros.config_schema import (
     build_section,
+    first_missing,
     read_parameter_file,
     replace_fields,
     require,
@@ -280,16 +281,33 @@ def load_sac_config(path: str | Path | None = None, env_id: str = ENV_ID) -> Sac
     """The ``env_id`` entry of a zoo-style hyperparameter file (the shipped ``sac.yaml``
     when ``path`` is omitted).
 
+    The entry holds every key of the shipped ``sac.yaml``'s entry (values may differ), so
+    a file cut short at a line boundary is refused, naming the first key lost, instead of
+    training on defaults (:func:`darkhole_ros.config_schema.require_complete` for the
+    parameter files).
+
     Raises
     ------
     ValueError
-        If the file or the entry is missing or a field is malformed.
+        If the file or the entry is missing, a key of the shipped entry is absent, or a
+        field is malformed.
     """
     path = shipped_config("sac.yaml") if path is None else Path(path)
+    entry = _zoo_entry(path, env_id)
+    config = sac_config_from_dict(entry, env_id)  # unknown keys and types first, then what is missing
+    reference = _zoo_entry(shipped_config("sac.yaml"), ENV_ID)
+    missing = first_missing(entry, reference, env_id)
+    if missing is not None:
+        raise ValueError(f"{path}: no '{missing}' (cut short?): a SAC configuration holds every key of "
+                         "the shipped sac.yaml")
+    return config
+
+
+def _zoo_entry(path: Path, env_id: str) -> Any:
     try:
         document = yaml.safe_load(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as error:
         raise ValueError(f"sac config: cannot read {path} ({type(error).__name__})") from None
     if not isinstance(document, dict) or env_id not in document:
         raise ValueError(f"{path}: no '{env_id}' entry")
-    return sac_config_from_dict(document[env_id], env_id)
+    return document[env_id]
