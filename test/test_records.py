@@ -4,6 +4,7 @@ Ctrl-C that keeps the finished work. Every check goes through the real commands.
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -22,6 +23,12 @@ from darkhole_ros.wfsc import load_wfsc_config
 
 BENCH, WFSC = ROOT / "config" / "bench.yaml", ROOT / "config" / "wfsc.yaml"
 GAIN = "/**:\n  ros__parameters:\n    bench:\n      truth:\n        gain_rms: 0.1\n"
+
+
+def default_sigint() -> None:
+    """In the child: SIGINT as an interactive shell leaves it (a shell running the suite in the
+    background starts it ignored, and Python then never raises KeyboardInterrupt)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def command(script: str, *arguments: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
@@ -147,7 +154,7 @@ def test_ctrl_c_of_train_is_one_line_status_130_and_the_run_resumes(tmp_path):
     run = tmp_path / "run"
     process = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "train.py"), "--run-dir", str(run),
                                 "--sac-config", str(sac), "--no-progress"], stdout=subprocess.PIPE,
-                               stderr=subprocess.PIPE, text=True)
+                               stderr=subprocess.PIPE, text=True, preexec_fn=default_sigint)
     deadline = time.monotonic() + 240
     while not list((run / "checkpoints").glob("sac_*_steps.zip")) and time.monotonic() < deadline:
         time.sleep(0.2)
@@ -169,9 +176,10 @@ def test_ctrl_c_of_robustness_writes_the_finished_levels_and_exits_130(tmp_path)
     process = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "robustness.py"), "--perturbation",
                                 "drift", "--levels", *levels, "--seeds", "2", "--steps", "2", "--baselines",
                                 "nominal", "--table", str(table)], stdout=subprocess.PIPE,
-                               stderr=subprocess.PIPE)
+                               stderr=subprocess.PIPE, preexec_fn=default_sigint)
     seen = b""
-    while b"| 2/60" not in seen and process.poll() is None:  # the progress bar: two levels finished
+    # the progress bar (it may skip a count): two levels finished
+    while max(map(int, re.findall(rb"\| (\d+)/60", seen)), default=0) < 2 and process.poll() is None:
         seen += os.read(process.stderr.fileno(), 4096)
     process.send_signal(signal.SIGINT)
     stdout, stderr = process.communicate(timeout=60)

@@ -107,7 +107,9 @@ def test_recorder_records_malformed_markers_and_refuses_an_existing_bag(ros, tmp
     group, client = ros
     recorder = client.start("episode_recorder", ["-p", f"output:={tmp_path}"])
     marker = client.create_publisher(JointState, "bench/episode", TOPICS["bench/episode"][1])
-    client.wait_for(lambda: marker.get_subscription_count() > 0, 30, "recorder subscription")
+    # both sides matched: the latched writer keeps one sample, so markers sent before the
+    # recorder's reader has matched it would be lost (under load the sides match seconds apart)
+    client.wait_matched()
     now = client.get_clock().now().to_msg()
     for names, values in ((["seed"], [float("nan")]), ([], []), (["seed"], [-1.0]), (["seed"], [2.5])):
         marker.publish(joint_state(now, names, values))
