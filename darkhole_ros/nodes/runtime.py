@@ -78,14 +78,23 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
 
 
 def _drain(executor: SingleThreadedExecutor, node: Node) -> None:
-    """Spin until ``node.recorded`` stays unchanged for ``_DRAIN_QUIET`` s (at most ``_DRAIN_LIMIT`` s)."""
+    """Spin until ``node.recorded`` stays unchanged for ``_DRAIN_QUIET`` s of spins that found
+    nothing to record, at least two of them (at most ``_DRAIN_LIMIT`` s).
+
+    Quiet is counted in idle spins, not in wall time alone: a process descheduled for longer
+    than ``_DRAIN_QUIET`` (a loaded machine) would otherwise see no change across a window it
+    never spun in and stop with messages still waiting in its readers.
+    """
     deadline = time.monotonic() + _DRAIN_LIMIT
+    idle_since, idle_spins = time.monotonic(), 0
     while time.monotonic() < deadline:
         before = node.recorded
-        quiet_until = time.monotonic() + _DRAIN_QUIET
-        while time.monotonic() < quiet_until:
-            executor.spin_once(timeout_sec=0.05)
-        if node.recorded == before:
+        executor.spin_once(timeout_sec=0.05)
+        if node.recorded != before:
+            idle_since, idle_spins = time.monotonic(), 0
+            continue
+        idle_spins += 1
+        if idle_spins >= 2 and time.monotonic() - idle_since >= _DRAIN_QUIET:
             return
 
 
