@@ -143,6 +143,8 @@ class EpisodeRecorder(Node):
     recorded : int
         Messages written so far (the shutdown drain of :func:`run_node` waits until it
         stops growing).
+    last_message : float
+        ``time.monotonic()`` of the last message received (the drain's quiet counts from it).
     """
 
     drain_on_shutdown = True
@@ -187,7 +189,7 @@ class EpisodeRecorder(Node):
                                      "~/close_bags request closes the open bags", read_only=True)
         if not 0.01 <= self._settle <= 10.0:
             raise ValueError(f"close_settle: must be in [0.01, 10] s, got {self._settle}")
-        self._last_message = time.monotonic()
+        self.last_message = time.monotonic()
         self.create_service(Trigger, f"~/{CLOSE_SERVICE}", self._on_close_request)
         # Callbacks ready together run in subscription order: the marker (published first)
         # before the surface and the image of the reset state.
@@ -201,7 +203,7 @@ class EpisodeRecorder(Node):
         def callback(data: bytes) -> None:
             received = self.get_clock().now().nanoseconds
             self.recorded += 1
-            self._last_message = time.monotonic()
+            self.last_message = time.monotonic()
             if topic == "bench/reset":  # no stamp: it goes with the episode it starts
                 self._resets.append((received, data))
                 return
@@ -297,7 +299,7 @@ class EpisodeRecorder(Node):
         s (the caller has paused the loop: what is still in flight arrives first); every
         episode so far is then complete. Until then the reply is ``success: false`` (ask
         again). The message lists the bags closed, as JSON."""
-        quiet = time.monotonic() - self._last_message
+        quiet = time.monotonic() - self.last_message
         if quiet < self._settle:
             response.success = False
             response.message = f"messages still arriving ({quiet:.2f} s quiet of {self._settle} s)"

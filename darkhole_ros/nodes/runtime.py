@@ -26,7 +26,12 @@ from .params import check_overrides, check_parameter_files
 __all__ = ["CommandSender", "add_ready_service", "later_stamp", "run_node"]
 
 _RCLError = rclpy_implementation.RCLError  # what rclpy.init raises on a params file rcl cannot parse
-_DRAIN_QUIET = 0.2  # [s] a node with ``drain_on_shutdown`` stops once it records nothing for this long
+# [s] a node with ``drain_on_shutdown`` stops once it records nothing for this long. Longer
+# than Fast DDS's default heartbeat period of a reliable writer (3 s): a sample a lagging
+# reader missed (its shared-memory port full) is repaired only after the writer's next
+# heartbeat, so a shorter quiet stopped a recorder with repairs still to come (a clean-clone
+# run lost every dm/correction of an episode, another 111 of 2001 surfaces of a burst).
+_DRAIN_QUIET = 3.5
 _DRAIN_LIMIT = 8.0  # [s] ... or after this (run_loop and the tests SIGKILL after 10 s)
 
 
@@ -78,15 +83,16 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
 
 
 def _drain(executor: SingleThreadedExecutor, node: Node) -> None:
-    """Spin until ``node.recorded`` stays unchanged for ``_DRAIN_QUIET`` s of spins that found
-    nothing to record, at least two of them (at most ``_DRAIN_LIMIT`` s).
+    """Spin until ``node.recorded`` has stayed unchanged for ``_DRAIN_QUIET`` s since its last
+    message (``node.last_message`` when it keeps one), over at least two spins that found
+    nothing to record (at most ``_DRAIN_LIMIT`` s).
 
     Quiet is counted in idle spins, not in wall time alone: a process descheduled for longer
     than ``_DRAIN_QUIET`` (a loaded machine) would otherwise see no change across a window it
     never spun in and stop with messages still waiting in its readers.
     """
     deadline = time.monotonic() + _DRAIN_LIMIT
-    idle_since, idle_spins = time.monotonic(), 0
+    idle_since, idle_spins = getattr(node, "last_message", time.monotonic()), 0
     while time.monotonic() < deadline:
         before = node.recorded
         executor.spin_once(timeout_sec=0.05)
