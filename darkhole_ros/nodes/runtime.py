@@ -27,7 +27,8 @@ __all__ = ["CommandSender", "add_ready_service", "later_stamp", "run_node"]
 
 _RCLError = rclpy_implementation.RCLError  # what rclpy.init raises on a params file rcl cannot parse
 # [s] a node with ``drain_on_shutdown`` stops once it records nothing for this long. Longer
-# than Fast DDS's default heartbeat period of a reliable writer (3 s): a sample a lagging
+# than Fast DDS's default heartbeat period of a reliable writer (``WriterTimes::
+# heartbeat_period``, 3 s in the eProsima Fast DDS API reference): a sample a lagging
 # reader missed (its shared-memory port full) is repaired only after the writer's next
 # heartbeat, so a shorter quiet stopped a recorder with repairs still to come (a clean-clone
 # run lost every dm/correction of an episode, another 111 of 2001 surfaces of a burst).
