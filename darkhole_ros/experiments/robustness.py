@@ -80,7 +80,7 @@ class RobustnessRow:
 
 
 def _episode(bench: Bench, baseline: str, seed: int, steps: int, config: WfscConfig,
-             iefc: IefcCalibration | None, identifier: GainIdentifier) -> np.ndarray:
+             iefc: IefcCalibration | None, identifier: GainIdentifier | None) -> np.ndarray:
     if baseline == "adaptive":
         return run_adaptive_episode(bench, seed, steps, config, identifier).contrast
     if baseline == "iefc":
@@ -138,8 +138,9 @@ def robustness_levels(config: BenchConfig, wfsc: WfscConfig, perturbation: str, 
     for level, bench in iterator:
         rows = []
         iefc = _iefc_calibration(bench, wfsc) if "iefc" in baselines else None
-        model = dark_hole_jacobian(synthetic_model(bench.config))
-        identifier = GainIdentifier(model, wfsc.adaptive.regularisation)  # one fit per bench
+        identifier = (GainIdentifier(dark_hole_jacobian(synthetic_model(bench.config)),
+                                     wfsc.adaptive.regularisation)  # one fit per bench
+                      if "adaptive" in baselines else None)
         for baseline in baselines:
             contrast = np.array([_episode(bench, baseline, seed, steps, wfsc, iefc, identifier)
                                  for seed in seeds])
