@@ -172,6 +172,49 @@ def test_training_arguments_are_checked_before_any_work(tmp_path, capsys, argume
     assert not (tmp_path / "run").exists()
 
 
+def test_dm_neighbourhood_counts_the_grid_neighbours_of_each_actuator():
+    dm = Bench(BenchConfig()).dm
+    alone, cross, square = (dm.neighbourhood(radius) for radius in (0.0, 1.0, 1.5))
+    np.testing.assert_array_equal(alone, np.eye(dm.n_actuators, dtype=bool))
+    assert np.array_equal(square, square.T) and np.all(cross <= square)
+    # an actuator with every neighbour active: itself + 4 (radius 1) or + 8 (radius 1.5)
+    assert cross.sum(1).max() == 5 and square.sum(1).max() == 9 and square.sum(1).min() >= 3
+
+
+def test_a_local_policy_reads_only_the_neighbours_proposal_in_actor_and_critic(tmp_path):
+    env = DarkHoleEnv()
+    policy_kwargs = {**load_sac_config().sac["policy_kwargs"], "actuator_neighbourhood": 1.5}
+    model = small_sac(env, policy_kwargs=policy_kwargs)
+    with torch.no_grad():
+        model.actor.mu.weight.normal_(0.0, 0.1)
+        model.critic.qf0.contrast.best_action.weight.normal_(0.0, 0.1)
+    model.save(tmp_path / "local.zip")
+    loaded = SAC.load(tmp_path / "local.zip", device="cpu")
+    neighbours = env.bench.dm.neighbourhood(1.5)
+    obs, _ = env.reset(seed=3)
+    far = int(np.flatnonzero(~neighbours[0])[0])
+    moved = obs.copy()
+    moved[obs.size - env.bench.n_actuators - 2 + far] += 1.0  # the far actuator's EFC proposal
+    with torch.no_grad():
+        for network in (loaded.actor.mu, loaded.critic.qf0.contrast.best_action):
+            before, after = (network(torch.as_tensor(o)[None])[0] for o in (obs, moved))
+            changed = (after - before).abs() > 0
+            assert not changed[0] and changed[far]  # actuator 0 ignores it, the far one reads its own
+            assert np.array_equal(changed.numpy(), neighbours[:, far])
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"policy": "MlpPolicy"}, "actuator_neighbourhood: needs policy ContrastPolicy"),
+    ({"radius": -1.0}, "actuator_neighbourhood: must be a radius >= 0"),
+    ({"net_arch": {"pi": [16], "qf": [8]}}, "actuator_neighbourhood: needs a linear actor"),
+])
+def test_a_bad_actuator_neighbourhood_is_one_error(changes, message):
+    policy_kwargs = {"net_arch": changes.get("net_arch", {"pi": [], "qf": [8]}),
+                     "actuator_neighbourhood": changes.get("radius", 1.5)}
+    with pytest.raises(ValueError, match=message):
+        small_sac(DarkHoleEnv(), policy=changes.get("policy", "ContrastPolicy"), policy_kwargs=policy_kwargs)
+
+
 @pytest.mark.parametrize("extra, message", [
     ({"training": {"eval_freq": "often"}}, "DarkHole-v0.training.eval_freq: must be an integer"),
     ({"training": {"eval_frequency": 5}}, "DarkHole-v0.training.eval_frequency: unknown configuration field"),

@@ -65,6 +65,13 @@ class DeformableMirror:
         """OPD map [m] of active-actuator commands ``(..., n_actuators)`` [m]."""
         return self.surface_from_grid(self.grid(commands))
 
+    def neighbourhood(self, radius: float) -> np.ndarray:
+        """``(n_actuators, n_actuators)`` bool: active actuators at most ``radius`` pitches
+        apart on the grid (0: each actuator alone; 1.5: itself and its 8 neighbours)."""
+        rows, cols = np.nonzero(self.active)
+        distance = np.hypot(rows[:, None] - rows[None, :], cols[:, None] - cols[None, :])
+        return distance <= radius + 1e-9
+
     def influence_functions(self) -> np.ndarray:
         """``(n_actuators, n_pupil, n_pupil)`` unit influence maps of the active actuators."""
         rows, cols = np.nonzero(self.active)

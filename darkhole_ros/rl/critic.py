@@ -21,6 +21,14 @@ interactions) and, from scratch, never learnt to follow the EFC proposal.
 
 Initialised with ``mu = 0``: in the residual formulation the untrained critic already
 holds PWP+EFC for best, so the actor moves only once the rewards say otherwise.
+
+``policy_kwargs: {actuator_neighbourhood: r}`` makes the actor's mean and ``mu`` local on the
+DM: actuator ``i``'s action reads the EFC proposal only of the actuators within ``r``
+pitches of it (:class:`MaskedLinear`). A DM that is not its model is wrong locally (gains,
+dead actuators, coupling, a small shift: the best action is ``(G_true^+ G_model - 1)`` times
+the proposal, a banded map), so the other weights carry only the gradients' noise; measured
+on a fine-tuning run at 10 % rms gain errors (issue 21), that noise was 4x the learned
+diagonal and zeroing it took the held-out step-5 median from 4.1e-8 to 9.1e-9.
 """
 
 from __future__ import annotations
@@ -28,18 +36,48 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
 import torch
 from stable_baselines3.common.policies import ContinuousCritic
 from stable_baselines3.common.torch_layers import FlattenExtractor, create_mlp
-from stable_baselines3.sac.policies import SACPolicy
+from stable_baselines3.sac.policies import Actor, SACPolicy
 from torch import nn
 
 from .observation import LOG_CONTRAST_CENTRE, LOG_SPAN
 
-__all__ = ["ContrastCritic", "ContrastPolicy", "PredictedContrast"]
+__all__ = ["ContrastCritic", "ContrastPolicy", "MaskedLinear", "PredictedContrast", "proposal_mask"]
 
 _LN10 = math.log(10.0)
 _LEVEL = -2  # index of (log10 C_m - LOG_CONTRAST_CENTRE) / LOG_SPAN in every observation
+
+
+class MaskedLinear(nn.Linear):
+    """``nn.Linear`` whose weight is multiplied by a fixed 0/1 ``mask`` (a buffer, saved
+    with the model): masked weights neither act nor learn."""
+
+    def __init__(self, in_features: int, out_features: int, mask: torch.Tensor) -> None:
+        super().__init__(in_features, out_features)
+        if mask.shape != (out_features, in_features):
+            raise ValueError(f"mask: expected shape {(out_features, in_features)}, got {tuple(mask.shape)}")
+        self.register_buffer("mask", mask.to(self.weight.dtype))
+
+    def forward(self, inputs: torch.Tensor) -> torch.Tensor:
+        return nn.functional.linear(inputs, self.weight * self.mask, self.bias)
+
+
+def proposal_mask(neighbours: Any, n_obs: int) -> torch.Tensor:
+    """``(n_act, n_obs)`` mask of a layer reading the observation: the EFC-proposal block
+    (entries ``n_obs - n_act - 2`` to ``n_obs - 2``, :mod:`darkhole_ros.rl.observation`)
+    restricted to ``neighbours`` ``(n_act, n_act)``, every other entry free."""
+    neighbours = torch.as_tensor(neighbours, dtype=torch.float32)
+    n_act = neighbours.shape[0]
+    mask = torch.ones(n_act, n_obs)
+    mask[:, n_obs - n_act - 2:n_obs - 2] = neighbours
+    return mask
+
+
+def _linear(n_in: int, n_out: int, mask: torch.Tensor | None) -> nn.Linear:
+    return nn.Linear(n_in, n_out) if mask is None else MaskedLinear(n_in, n_out, mask)
 
 
 class PredictedContrast(nn.Module):
@@ -52,11 +90,14 @@ class PredictedContrast(nn.Module):
         The contrast one action unit makes scales like the measured contrast (residual
         actions, in units of the EFC proposal) rather than being fixed (plain actions, in
         metres); only the initial value of ``m(s)`` differs.
+    mask : Tensor, optional
+        ``(n_act, n_obs)`` mask of ``mu``'s weights (:func:`proposal_mask`); none: dense.
     """
 
-    def __init__(self, n_obs: int, n_act: int, action_scale_follows_contrast: bool) -> None:
+    def __init__(self, n_obs: int, n_act: int, action_scale_follows_contrast: bool,
+                 mask: torch.Tensor | None = None) -> None:
         super().__init__()
-        self.best_action = nn.Linear(n_obs, n_act)
+        self.best_action = _linear(n_obs, n_act, mask)
         self.metric = nn.Parameter(torch.eye(n_act))
         self.log_scale = nn.Linear(n_obs, 1)
         self.log_floor = nn.Linear(n_obs, 1)
@@ -83,9 +124,9 @@ class _ContrastQ(nn.Module):
     """One critic: ``g(log10 C(s, a), scalars)``."""
 
     def __init__(self, n_obs: int, n_act: int, net_arch: list[int], activation_fn: type[nn.Module],
-                 action_scale_follows_contrast: bool) -> None:
+                 action_scale_follows_contrast: bool, mask: torch.Tensor | None) -> None:
         super().__init__()
-        self.contrast = PredictedContrast(n_obs, n_act, action_scale_follows_contrast)
+        self.contrast = PredictedContrast(n_obs, n_act, action_scale_follows_contrast, mask)
         self.value = nn.Sequential(*create_mlp(3, 1, net_arch, activation_fn))
 
     def forward(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
@@ -99,13 +140,14 @@ class ContrastCritic(ContinuousCritic):
     def __init__(self, observation_space: Any, action_space: Any, net_arch: list[int],
                  features_extractor: nn.Module, features_dim: int, activation_fn: type[nn.Module] = nn.ReLU,
                  normalize_images: bool = True, n_critics: int = 2, share_features_extractor: bool = True,
-                 action_scale_follows_contrast: bool = True) -> None:
+                 action_scale_follows_contrast: bool = True, mask: torch.Tensor | None = None) -> None:
         super().__init__(observation_space, action_space, net_arch, features_extractor, features_dim,
                          activation_fn, normalize_images, 0, share_features_extractor)
         self.n_critics = n_critics
         n_act = action_space.shape[0]
         for index in range(n_critics):
-            q_net = _ContrastQ(features_dim, n_act, net_arch, activation_fn, action_scale_follows_contrast)
+            q_net = _ContrastQ(features_dim, n_act, net_arch, activation_fn, action_scale_follows_contrast,
+                               mask)
             self.add_module(f"qf{index}", q_net)
             self.q_networks.append(q_net)
 
@@ -126,22 +168,49 @@ class ContrastPolicy(SACPolicy):
     The critic needs the observation's last two entries to be the contrast-level and gain
     scalars of :func:`darkhole_ros.rl.observation.observation`; use it with the default
     ``FlattenExtractor`` (the features are the observation itself).
+
+    Parameters
+    ----------
+    action_scale_follows_contrast : bool
+        See :class:`PredictedContrast`.
+    proposal_neighbours : array_like, optional
+        ``(n_act, n_act)`` bool, which actuators' EFC proposal each actuator's action and
+        best action read (``DM.neighbourhood``); none: all of them. Needs a linear actor.
     """
 
-    def __init__(self, *args: Any, action_scale_follows_contrast: bool = True, **kwargs: Any) -> None:
+    def __init__(self, *args: Any, action_scale_follows_contrast: bool = True,
+                 proposal_neighbours: Any = None, **kwargs: Any) -> None:
         extractor = kwargs.get("features_extractor_class", FlattenExtractor)
         if extractor is not FlattenExtractor:
             raise ValueError(f"ContrastPolicy: reads the observation's scalars, so it needs the default "
                              f"FlattenExtractor, got {extractor.__name__}")
         self.action_scale_follows_contrast = action_scale_follows_contrast
+        self.proposal_neighbours = (None if proposal_neighbours is None
+                                    else np.asarray(proposal_neighbours, dtype=bool))
         super().__init__(*args, **kwargs)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data["action_scale_follows_contrast"] = self.action_scale_follows_contrast
+        data["proposal_neighbours"] = self.proposal_neighbours
         return data
+
+    def _mask(self, n_obs: int) -> torch.Tensor | None:
+        return None if self.proposal_neighbours is None else proposal_mask(self.proposal_neighbours, n_obs)
+
+    def make_actor(self, features_extractor: nn.Module | None = None) -> Actor:
+        actor = super().make_actor(features_extractor)
+        n_obs = int(np.prod(self.observation_space.shape))
+        mask = self._mask(n_obs)
+        if mask is not None:
+            if actor.mu.in_features != n_obs:
+                raise ValueError("policy_kwargs.actuator_neighbourhood: needs a linear actor "
+                                 "(net_arch: {pi: []}) whose mean reads the EFC proposal")
+            actor.mu = MaskedLinear(n_obs, actor.mu.out_features, mask)
+        return actor.to(self.device)
 
     def make_critic(self, features_extractor: nn.Module | None = None) -> ContrastCritic:
         kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)
-        critic = ContrastCritic(**kwargs, action_scale_follows_contrast=self.action_scale_follows_contrast)
+        critic = ContrastCritic(**kwargs, action_scale_follows_contrast=self.action_scale_follows_contrast,
+                                mask=self._mask(int(np.prod(self.observation_space.shape))))
         return critic.to(self.device)

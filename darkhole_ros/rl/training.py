@@ -78,6 +78,15 @@ def make_sac(env: VecEnv | gym.Env, config: SacConfig, rl_config: RLConfig,
     if config.training.final_learning_rate_factor != 1.0:
         kwargs["learning_rate"] = exponential_schedule(float(kwargs.get("learning_rate", 3e-4)),
                                                        config.training.final_learning_rate_factor)
+    radius = policy_kwargs.pop("actuator_neighbourhood", None)
+    if radius is not None:
+        if policy != "ContrastPolicy":
+            raise ValueError(f"policy_kwargs.actuator_neighbourhood: needs policy ContrastPolicy, "
+                             f"got {policy}")
+        if isinstance(radius, bool) or not isinstance(radius, int | float) or not radius >= 0:
+            raise ValueError(f"policy_kwargs.actuator_neighbourhood: must be a radius >= 0 [actuator "
+                             f"pitches], got {radius!r}")
+        policy_kwargs["proposal_neighbours"] = _bench_of(env).dm.neighbourhood(float(radius))
     if policy == "ContrastPolicy":
         policy = ContrastPolicy
         policy_kwargs["action_scale_follows_contrast"] = rl_config.formulation == "residual"
@@ -95,6 +104,11 @@ def make_sac(env: VecEnv | gym.Env, config: SacConfig, rl_config: RLConfig,
     model.actor_learning_rate_factor = config.training.actor_learning_rate_factor
     initialise_actor(model, config.training.exploration_log_std, config.training.exploration_contrast_power)
     return model
+
+
+def _bench_of(env: VecEnv | gym.Env) -> Any:
+    """The (first) environment's bench."""
+    return env.get_attr("bench", [0])[0] if isinstance(env, VecEnv) else env.unwrapped.bench
 
 
 def export_policy(source: Path, destination: Path, metadata: Callable[[SAC], None] | None = None) -> None:
