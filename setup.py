@@ -15,7 +15,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(exclude=["test"]),
-    package_data={PACKAGE: ["data/*"]},
+    package_data={PACKAGE: ["data/*", "dashboard/static/*"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
@@ -32,7 +32,8 @@ setup(
     license="BSD-3-Clause",
     entry_points={"console_scripts": [
         f"{node} = {PACKAGE}.nodes.{node}:main"
-        for node in ("bench_sim", "pwp_estimator", "efc_controller", "rl_policy", "episode_recorder")
+        for node in ("bench_sim", "pwp_estimator", "efc_controller", "rl_policy", "iefc_controller",
+                     "episode_recorder", "dashboard")
     ] + [
         # the experiment commands (scripts/*.py call the same functions)
         f"darkhole-evaluate = {PACKAGE}.experiments.cli:evaluate_main",
@@ -42,6 +43,7 @@ setup(
         f"darkhole-coronagraph-sampling = {PACKAGE}.experiments.coronagraph_sampling:sampling_main",
         f"darkhole-demo = {PACKAGE}.experiments.demo:demo_main",
         f"darkhole-recover = {PACKAGE}.experiments.recover:recover_main",
+        f"darkhole-dashboard = {PACKAGE}.dashboard.replay:dashboard_main",
         f"darkhole-rl-targets = {PACKAGE}.experiments.rl_targets:rl_targets_main",
         f"darkhole-critic-divergence = {PACKAGE}.experiments.critic_divergence:critic_divergence_main",
         *(f"darkhole-benchmark-{part} = {PACKAGE}.benchmarks.{part}:main"

@@ -148,18 +148,26 @@ def set_parameter(client, node: str, name: str, value):
                         f"{node}: {name} := {value!r}").results[0]
 
 
-def rounding_bound(bench_config, seed: int, steps: int, wfsc_config, draws: int = 2) -> float:
-    """Largest relative change of a PWP + EFC episode's contrast when every image the loop
-    reads is moved by one float32 ulp, in random directions (largest of ``draws`` draws).
+def pwp_efc_episode(bench, seed: int, steps: int, wfsc_config) -> np.ndarray:
+    """The in-process PWP + EFC episode's true contrast per step (what ``--controller efc`` runs)."""
+    from darkhole_ros.wfsc import run_episode
+
+    return run_episode(bench, "pwp", seed, steps, wfsc_config).contrast
+
+
+def rounding_bound(bench_config, seed: int, steps: int, wfsc_config, draws: int = 2,
+                   episode=pwp_efc_episode) -> float:
+    """Largest relative change of an episode's contrast when every image the loop reads is
+    moved by one float32 ulp, in random directions (largest of ``draws`` draws).
 
     Two processes running the same kernels can still differ by where a 32FC1 pixel's
     rounding falls (a float64 sum whose order depends on memory alignment); this is how
     far one such ulp per pixel travels through this episode's loop, measured, not guessed.
+    ``episode(bench, seed, steps, wfsc_config)`` runs the in-process episode (default: PWP + EFC).
     """
     from darkhole_ros.optics import Bench
-    from darkhole_ros.wfsc import run_episode
 
-    reference = run_episode(Bench(bench_config), "pwp", seed, steps, wfsc_config).contrast
+    reference = episode(Bench(bench_config), seed, steps, wfsc_config)
     largest = 0.0
     for draw in range(draws):
         rng, bench = np.random.default_rng(draw), Bench(bench_config)
@@ -171,19 +179,20 @@ def rounding_bound(bench_config, seed: int, steps: int, wfsc_config, draws: int 
             return np.nextafter(frame, np.where(up, np.float32(np.inf), np.float32(-np.inf)))
 
         bench.image = nudged
-        contrast = run_episode(bench, "pwp", seed, steps, wfsc_config).contrast
+        contrast = episode(bench, seed, steps, wfsc_config)
         largest = max(largest, float(np.max(np.abs(contrast / reference - 1.0))))
     return largest
 
 
-def assert_as_in_process(contrast, bench_config, seed: int, steps: int, wfsc_config) -> None:
-    """A ROS episode's contrast equals the in-process PWP + EFC episode within
-    :func:`rounding_bound` (a wrong state, stamp or order moves it by percents)."""
+def assert_as_in_process(contrast, bench_config, seed: int, steps: int, wfsc_config,
+                         episode=pwp_efc_episode) -> None:
+    """A ROS episode's contrast equals the in-process episode (``episode``, as in
+    :func:`rounding_bound`; default PWP + EFC) within :func:`rounding_bound` (a wrong state,
+    stamp or order moves it by percents)."""
     from darkhole_ros.optics import Bench
-    from darkhole_ros.wfsc import run_episode
 
-    reference = run_episode(Bench(bench_config), "pwp", seed, steps, wfsc_config).contrast
-    bound = rounding_bound(bench_config, seed, steps, wfsc_config)
+    reference = episode(Bench(bench_config), seed, steps, wfsc_config)
+    bound = rounding_bound(bench_config, seed, steps, wfsc_config, episode=episode)
     np.testing.assert_allclose(contrast, reference, rtol=max(bound, 1e-12))
 
 

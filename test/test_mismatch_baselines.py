@@ -37,7 +37,9 @@ def test_iefc_digs_where_the_model_based_loop_diverges(bad_gains):
 def test_a_calibration_counts_its_exposures_and_is_reused_from_its_file(bad_gains, tmp_path):
     bench, calibration = bad_gains
     one = 2 * 62 * 4 + 4 + 1  # +-poke x 4 probe images per actuator, then the probe intensities
-    assert calibration.exposures == 3 * one + 2 * 5 * 5  # three calibrations and two 5-step digs
+    dig = 1 + 5 * 5  # the reset's frame, then 4 probes and the correction's frame per step
+    # the reset, three calibrations, two digs, each followed by the move to its darkest state
+    assert calibration.exposures == 1 + 3 * one + 2 * (dig + 1)
     calibration.save(tmp_path / "iefc.npz")
     loaded = IefcCalibration.load(tmp_path / "iefc.npz")
     assert loaded.exposures == calibration.exposures
@@ -71,3 +73,37 @@ def test_the_adaptive_model_learns_the_gains_from_the_loop_and_digs_past_the_nom
     assert identifier.steps == 40  # every step of every episode, no calibration exposure
     nominal = run_episode(bench, "pwp", 7, 5, CONFIG).contrast
     assert episodes[-1][-1] < 1e-2 * nominal[-1], (episodes[-1], nominal)
+
+
+def test_the_study_writes_every_number_as_json_and_the_contrast_per_step_figure(tmp_path, capsys):
+    import json
+
+    from darkhole_ros.experiments.robustness import BASELINES, robustness_main
+
+    out = tmp_path / "gain.json"
+    assert robustness_main(["--perturbation", "gain", "--levels", "0", "0.1", "--seeds", "2", "--steps", "2",
+                            "--json", str(out), "--step-plot", str(tmp_path / "steps.png")]) == 0
+    study = json.loads(out.read_text())
+    assert study["levels"] == [0.0, 0.1] and study["baselines"] == list(BASELINES)
+    assert study["seeds"] == [0, 1] and study["steps"] == [0, 1, 2]
+    assert study["truth"] == {"seed": TRUTH_SEED, "base": "",
+                              "drawn": f"one true DM for every episode (bench.truth.seed {TRUTH_SEED})"}
+    results = {(entry["level"], entry["baseline"]): entry for entry in study["results"]}
+    assert len(results) == 2 * len(BASELINES)
+    for (level, baseline), entry in results.items():
+        contrast = np.array(entry["contrast"])
+        assert contrast.shape == (2, 3), (level, baseline)
+        np.testing.assert_allclose(entry["median"], np.median(contrast, axis=0))
+        np.testing.assert_allclose(entry["q25"], np.quantile(contrast, 0.25, axis=0))
+        assert entry["truth"] == ("" if level == 0 else f"gain_rms 0.1, seed {TRUTH_SEED}")
+        calibration = {"measured": 2 * 2 * 62 * 4, "iefc": 1558}.get(baseline, 0)
+        assert entry["exposures"] == {"calibration": calibration, "loop_per_episode": 11, "loop": 22,
+                                      "total": calibration + 22}, (level, baseline)
+    # each seed's row is that seed's episode on the level's bench
+    nominal = run_episode(lab_bench(0.1), "pwp", 1, 2, CONFIG).contrast
+    np.testing.assert_array_equal(results[(0.1, "nominal")]["contrast"][1], nominal)
+    assert (tmp_path / "steps.png").stat().st_size > 0
+    assert "| 0.1 | iefc | 1558 | 11 |" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as refused:  # a result is never overwritten: refused before any work
+        robustness_main(["--perturbation", "gain", "--levels", "0", "--json", str(out)])
+    assert refused.value.code == 2 and f"--json: {out} exists" in capsys.readouterr().err

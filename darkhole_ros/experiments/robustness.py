@@ -20,6 +20,12 @@ The variants a lab would run on the same perturbed bench and seeds:
 
 Every PWP or iEFC step takes 5 exposures (4 probe images and the science frame), plus the
 final frame: ``loop_exposures`` per episode.
+
+Outputs (``darkhole-robustness``): the markdown table of medians, the final contrast against
+the level (:func:`plot_robustness`), the contrast against the step with its quartile band,
+one panel per level (:func:`plot_robustness_steps`), and every number as JSON
+(:func:`robustness_json`: each baseline at each level, the contrast per step of every seed,
+the exposures, the truth).
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from darkhole_ros.config_schema import section_to_dict
 from darkhole_ros.optics import Bench, BenchConfig
 from darkhole_ros.wfsc import (
     EFC,
@@ -43,13 +50,22 @@ from darkhole_ros.wfsc import (
 )
 from darkhole_ros.wfsc.adaptive import GainIdentifier, run_adaptive_episode
 from darkhole_ros.wfsc.calibration import calibration_exposures, measure_jacobian
-from darkhole_ros.wfsc.iefc import IefcCalibration, ImplicitEFC, calibrate_in_dark_hole, run_iefc_episode
+from darkhole_ros.wfsc.iefc import (
+    CALIBRATION_SEED,
+    IefcCalibration,
+    ImplicitEFC,
+    calibrate_in_dark_hole,
+    require_one_bench,
+    run_iefc_episode,
+)
 
+from .evaluation import summarise
 from .figures import pyplot, save_figure
 from .summary import truth_description
 
 __all__ = ["PERTURBATIONS", "BASELINES", "RobustnessRow", "base_truth", "robustness_levels",
-           "robustness_study", "format_robustness_table", "plot_robustness", "robustness_main"]
+           "robustness_study", "format_robustness_table", "plot_robustness", "plot_robustness_steps",
+           "robustness_json", "robustness_main"]
 
 # name -> (unit of the level, dotted truth fields set from a level)
 PERTURBATIONS: dict[str, tuple[str, Callable[[float, Bench], dict]]] = {
@@ -63,13 +79,30 @@ PERTURBATIONS: dict[str, tuple[str, Callable[[float, Bench], dict]]] = {
     "jitter": ("lambda/D rms tip-tilt per exposure", lambda level, b: {"truth.jitter_rms": level}),
 }
 BASELINES = ("nominal", "calibrated", "measured", "adaptive", "iefc")
-CALIBRATION_SEED = 2**32 - 1  # the aberration iEFC calibrates on; evaluations use seeds 0..N-1
 LAB_TRUTH_SEED = 424242  # the study's one true DM (issue 20's measurements use it too)
 
 
 @dataclasses.dataclass(frozen=True)
 class RobustnessRow:
-    """Median (over seeds) true contrast per step of one baseline at one level."""
+    """One baseline at one level: its true contrast per step, median over seeds and per seed.
+
+    Attributes
+    ----------
+    perturbation : str
+    level : float
+    baseline : str
+    median : list of float
+        Median over the seeds, per step.
+    calibration_exposures : int
+        Exposures every calibration of this level's episodes took together.
+    loop_exposures : int
+        Exposures per episode.
+    seeds : list of int
+    contrast : list of list of float
+        ``contrast[i][t]``: seed ``seeds[i]`` at step ``t``.
+    truth : str
+        How the level's bench differs from its model (:func:`truth_description`).
+    """
 
     perturbation: str
     level: float
@@ -77,6 +110,9 @@ class RobustnessRow:
     median: list[float]
     calibration_exposures: int
     loop_exposures: int
+    seeds: list[int] = dataclasses.field(default_factory=list)
+    contrast: list[list[float]] = dataclasses.field(default_factory=list)
+    truth: str = ""
 
 
 def _episode(bench: Bench, baseline: str, seed: int, steps: int, config: WfscConfig,
@@ -102,10 +138,7 @@ def _episode(bench: Bench, baseline: str, seed: int, steps: int, config: WfscCon
 
 def _iefc_calibration(bench: Bench, config: WfscConfig) -> IefcCalibration:
     """The bench's one iEFC calibration (on :data:`CALIBRATION_SEED`'s aberration)."""
-    truth = bench.config.truth
-    if (truth.moves_the_dm or truth.randomise) and truth.seed < 0:
-        raise ValueError("baseline iefc: calibrates one bench, but bench.truth.seed is -1 (a new true DM "
-                         "every episode): give a fixed truth, bench.truth.seed >= 0")
+    require_one_bench(bench.config, "baseline iefc")
     probes = PairwiseProbing(synthetic_model(bench.config), config.pwp).probe_commands
     return calibrate_in_dark_hole(bench, probes, config.iefc, CALIBRATION_SEED)
 
@@ -147,7 +180,8 @@ def robustness_levels(config: BenchConfig, wfsc: WfscConfig, perturbation: str, 
             cost = {"measured": calibration_exposures(bench.n_actuators) * len(seeds),
                     "iefc": iefc.exposures if iefc else 0}.get(baseline, 0)
             median = np.median(contrast, axis=0).tolist()
-            rows.append(RobustnessRow(perturbation, float(level), baseline, median, cost, 5 * steps + 1))
+            rows.append(RobustnessRow(perturbation, float(level), baseline, median, cost, 5 * steps + 1,
+                                      list(seeds), contrast.tolist(), truth_description(bench.config)))
         yield rows
 
 
@@ -214,6 +248,66 @@ def plot_robustness(rows: Sequence[RobustnessRow], path: Path, seeds: int, truth
     save_figure(figure, path, 100)
 
 
+def plot_robustness_steps(rows: Sequence[RobustnessRow], path: Path, truth: str = "",
+                          truth_seed: int = -1) -> None:
+    """Contrast against step, one panel per level, one line per baseline (median of the seeds)
+    with its 25-75 % band; each panel titled with its level's truth, the figure with how the
+    truth was drawn and the base bench's other truth (``truth``: :func:`base_truth`)."""
+    plt = pyplot()
+    levels = list(dict.fromkeys(row.level for row in rows))
+    figure, panels = plt.subplots(1, len(levels), figsize=(3.6 * len(levels) + 0.6, 4), sharey=True,
+                                  squeeze=False)
+    baselines = dict.fromkeys(row.baseline for row in rows)
+    colours = {baseline: f"C{index}" for index, baseline in enumerate(baselines)}
+    for axes, level in zip(panels[0], levels, strict=True):
+        for row in (r for r in rows if r.level == level):
+            spread = summarise(np.array(row.contrast))
+            steps = np.arange(len(row.median))
+            axes.semilogy(steps, spread["median"], "o-", color=colours[row.baseline], label=row.baseline,
+                          markersize=3)
+            axes.fill_between(steps, spread["q25"], spread["q75"], color=colours[row.baseline], alpha=0.15)
+        level_truth = next(r.truth for r in rows if r.level == level) or "the model"
+        axes.set_title(f"{rows[0].perturbation} {level:g}\ntruth: {level_truth}", fontsize=8)
+        axes.set_xlabel("correction step")
+        axes.set_xticks(np.arange(len(rows[0].median)))
+        axes.grid(True, alpha=0.3)
+    panels[0][0].set_ylabel("dark-hole contrast (true, noiseless)")
+    panels[0][0].legend(fontsize=7)
+    also = f"; base truth: {truth}" if truth else ""
+    figure.suptitle(f"median and 25-75 % of {len(rows[0].seeds)} seeds, {_drawn(truth_seed)}{also}",
+                    fontsize=9)
+    figure.tight_layout()
+    save_figure(figure, path, 100)
+
+
+def robustness_json(rows: Sequence[RobustnessRow], config: BenchConfig, wfsc: WfscConfig, truth: str = "",
+                    truth_seed: int = -1) -> dict:
+    """Every number of a study as a JSON-ready mapping.
+
+    ``results`` holds one entry per level and baseline: the level's truth, the exposures
+    (``calibration`` over all episodes, ``loop_per_episode``, ``loop`` over all episodes and
+    ``total``), the median and 25/75 % quantiles per step and ``contrast[i][t]`` of every
+    seed. ``truth`` says how the true DM was drawn and what the base bench (``config``)
+    adds to every level (:func:`base_truth`).
+    """
+    perturbation = rows[0].perturbation
+    seeds = rows[0].seeds
+    results = []
+    for row in rows:
+        loop = row.loop_exposures * len(row.seeds)
+        results.append({"level": row.level, "baseline": row.baseline, "truth": row.truth,
+                        "exposures": {"calibration": row.calibration_exposures,
+                                      "loop_per_episode": row.loop_exposures, "loop": loop,
+                                      "total": row.calibration_exposures + loop},
+                        **summarise(np.array(row.contrast)), "contrast": row.contrast})
+    return {"perturbation": perturbation, "unit": PERTURBATIONS[perturbation][0],
+            "levels": list(dict.fromkeys(row.level for row in rows)),
+            "baselines": list(dict.fromkeys(row.baseline for row in rows)), "seeds": seeds,
+            "steps": list(range(len(rows[0].median))),
+            "truth": {"seed": truth_seed, "drawn": _drawn(truth_seed), "base": truth},
+            "results": results, "bench_config": section_to_dict(config), "wfsc_config": section_to_dict(wfsc)}
+
+
 def _parser() -> argparse.ArgumentParser:
     from darkhole_ros.commandline import CONFIG_FILES_HELP, OneLineParser
 
@@ -229,11 +323,18 @@ def _parser() -> argparse.ArgumentParser:
                         help=f"bench.truth.seed of every level: one true DM for every episode, as a lab has "
                              f"(default {LAB_TRUTH_SEED}); -1: a new one each episode (iefc then refused)")
     parser.add_argument("--table", type=Path, help="markdown table (.md)")
-    parser.add_argument("--plot", type=Path, help="figure (.png/.pdf/.svg)")
+    parser.add_argument("--plot", type=Path, help="final contrast against the level (.png/.pdf/.svg)")
+    parser.add_argument("--step-plot", type=Path, help="contrast against the step with its quartile band, "
+                                                        "a panel per level (.png/.pdf/.svg)")
+    parser.add_argument("--json", type=Path,
+                        help="every number: per level and baseline, per seed and step (.json)")
     return parser
 
 
-def _write(rows: list[RobustnessRow], args: argparse.Namespace, truth: str) -> None:
+def _write(rows: list[RobustnessRow], args: argparse.Namespace, truth: str, config: BenchConfig,
+           wfsc: WfscConfig) -> None:
+    from .outputs import write_json
+
     table = format_robustness_table(rows, args.seeds, truth, args.truth_seed)
     print(table)
     if args.table is not None:
@@ -241,10 +342,14 @@ def _write(rows: list[RobustnessRow], args: argparse.Namespace, truth: str) -> N
         args.table.write_text(table + "\n")
     if args.plot is not None:
         plot_robustness(rows, args.plot, args.seeds, truth, args.truth_seed)
+    if args.step_plot is not None:
+        plot_robustness_steps(rows, args.step_plot, truth, args.truth_seed)
+    if args.json is not None:
+        write_json(args.json, robustness_json(rows, config, wfsc, truth, args.truth_seed))
 
 
 def robustness_main(argv: list[str] | None = None) -> int:
-    """``darkhole-robustness`` / ``scripts/robustness.py``: table and figure of one perturbation.
+    """``darkhole-robustness`` / ``scripts/robustness.py``: table, figures and JSON of one perturbation.
 
     Ctrl-C keeps the levels that finished: they are written, one line says so, status 130.
     """
@@ -253,7 +358,7 @@ def robustness_main(argv: list[str] | None = None) -> int:
     from darkhole_ros.wfsc import load_wfsc_config
 
     from .figures import FIGURE_SUFFIXES
-    from .outputs import check_output_file
+    from .outputs import check_new_result, check_output_file
 
     parser = _parser()
     args = parser.parse_args(argv)
@@ -264,19 +369,23 @@ def robustness_main(argv: list[str] | None = None) -> int:
         check_seeds(0, args.seeds, "--seeds")
         check_output_file(args.table, "--table", (".md",))
         check_output_file(args.plot, "--plot", FIGURE_SUFFIXES)
+        check_output_file(args.step_plot, "--step-plot", FIGURE_SUFFIXES)
+        check_output_file(args.json, "--json", (".json",))
+        check_new_result(args.json, "--json")
         config = load_config(args.bench_config).replace(**{"truth.seed": args.truth_seed})
+        wfsc = load_wfsc_config()
         truth = base_truth(config, args.perturbation)
-        for level_rows in robustness_levels(config, load_wfsc_config(), args.perturbation, args.levels,
+        for level_rows in robustness_levels(config, wfsc, args.perturbation, args.levels,
                                             range(args.seeds), args.steps, args.baselines, progress=True):
             rows += level_rows
     except ValueError as error:
         parser.error(str(error))
     except KeyboardInterrupt:
         if rows:
-            _write(rows, args, truth)
+            _write(rows, args, truth, config, wfsc)
         finished = len({row.level for row in rows})
         print(f"darkhole-robustness: interrupted: kept the {finished} finished level(s) of {len(args.levels)}"
               + ("" if rows else ", nothing written"), file=sys.stderr)
         return 130
-    _write(rows, args, truth)
+    _write(rows, args, truth, config, wfsc)
     return 0

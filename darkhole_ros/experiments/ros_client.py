@@ -1,5 +1,6 @@
 """The experiment side of the ROS contract: start the nodes, reset the bench, collect the
-step records (``run_loop``, the integration tests)."""
+step records (``run_loop``, the integration tests), and drive the DM + camera driver
+directly (:class:`RosDriver`: the iEFC calibration)."""
 
 from __future__ import annotations
 
@@ -8,28 +9,43 @@ import time
 from collections import Counter
 from collections.abc import Callable, Iterable
 
+import numpy as np
 import rclpy
+from builtin_interfaces.msg import Time
 from rclpy.client import Client
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import UInt32
 from std_srvs.srv import Trigger
 
-from darkhole_ros.nodes.contract import TOPICS, episode_seed, reader_qos, record_values, step_values
+from darkhole_ros.nodes.contract import (
+    TOPICS,
+    StampJoin,
+    actuator_vector,
+    checked_image,
+    episode_seed,
+    joint_state,
+    reader_qos,
+    record_values,
+    stamp_key,
+    step_values,
+)
 from darkhole_ros.nodes.episode_recorder import CLOSE_SERVICE
+from darkhole_ros.nodes.runtime import CommandSender
 
 from .processes import NodeProcess, ProcessGroup
 
-__all__ = ["LoopClient", "READY_TOPICS"]
+__all__ = ["LoopClient", "READY_TOPICS", "RosDriver"]
 
 RESET_RETRY = 3.0  # [s] see LoopClient.run_episode
 
 # node -> a subscription that exists once the node is up (checked in the ROS graph).
 READY_TOPICS = {"bench_sim": "bench/reset", "pwp_estimator": "camera/image",
-                "efc_controller": "wfsc/step", "rl_policy": "efc/proposal", "episode_recorder": "dm/probe"}
+                "efc_controller": "wfsc/step", "rl_policy": "efc/proposal", "iefc_controller": "wfsc/probes",
+                "episode_recorder": "dm/probe"}
 
 
 class LoopClient(Node):
@@ -226,3 +242,95 @@ class LoopClient(Node):
 
 def _nanoseconds(message: JointState) -> int:
     return message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
+
+
+class RosDriver:
+    """:class:`darkhole_ros.wfsc.iefc.DmCamera` over the DM + camera driver's topics
+    (``bench/reset``, ``dm/correction``, ``dm/probe`` in; ``bench/episode``, ``dm/surface``,
+    ``camera/image`` out: ``msg_docs/README.md``), so it drives ``bench_sim`` or a hardware
+    driver alike. No other commander may run meanwhile (``pwp_estimator`` would probe every
+    state): each call is one DM state and waits for its exposure, tied by stamp.
+
+    Parameters
+    ----------
+    client : LoopClient
+        The node it talks through (its waits abort when a node of its group dies).
+    n_actuators : int
+    dark_hole : ndarray
+        ``(m, m)`` bool, the model's dark hole (the frame shape every exposure must have).
+    timeout : float
+        [s] per exposure.
+    """
+
+    def __init__(self, client: LoopClient, n_actuators: int, dark_hole: np.ndarray, timeout: float) -> None:
+        self.n_actuators, self.dark_hole, self.timeout = n_actuators, dark_hole, timeout
+        self.surface = np.zeros(n_actuators)
+        self.exposures = 0
+        self._client = client
+        self._states: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+        self._join = StampJoin(("image", "surface"), lambda key, parts: self._states.__setitem__(
+            key, (parts["image"], parts["surface"])))
+        self._subscriptions = [
+            client.create_subscription(Image, "camera/image", self._on_image, reader_qos("camera/image")),
+            client.create_subscription(JointState, "dm/surface", self._on_surface, reader_qos("dm/surface"))]
+        self._publishers = {channel: client.create_publisher(JointState, f"dm/{channel}",
+                                                             TOPICS[f"dm/{channel}"][1])
+                            for channel in ("correction", "probe")}
+        self._senders = {channel: CommandSender(client, publisher)
+                         for channel, publisher in self._publishers.items()}
+
+    def _on_image(self, message: Image) -> None:
+        try:
+            image = checked_image("camera/image", message, ("32FC1", "64FC1"), self.dark_hole.shape)
+        except ValueError as error:
+            self._client.get_logger().error(f"camera/image: image dropped: {error}")
+            return
+        self._join.add("image", stamp_key(message.header.stamp), image)
+
+    def _on_surface(self, message: JointState) -> None:
+        try:
+            surface = actuator_vector(message, self.n_actuators)
+        except ValueError as error:
+            self._client.get_logger().error(f"dm/surface: surface dropped: {error}")
+            return
+        self._join.add("surface", stamp_key(message.header.stamp), surface)
+
+    def _state(self, key: tuple[int, int], what: str) -> tuple[np.ndarray, np.ndarray]:
+        self._client.wait_for(lambda: key in self._states, self.timeout, what)
+        self.exposures += 1
+        return self._states.pop(key)
+
+    def reset(self, seed: int) -> np.ndarray:
+        """``bench/reset`` with ``seed``; the exposure of the flat state."""
+        client = self._client
+        requested = client.get_clock().now().nanoseconds
+        client._reset.publish(UInt32(data=seed))
+        client.wait_for(lambda: client._episode_start(seed, requested) is not None, self.timeout,
+                        f"bench/episode of seed {seed}")
+        start = client._episode_start(seed, requested)
+        image, self.surface = self._state((start // 1_000_000_000, start % 1_000_000_000),
+                                          f"the exposure of the reset to seed {seed}")
+        return image
+
+    def correct(self, command: np.ndarray) -> np.ndarray:
+        """``dm/correction`` ``command`` [m]; the exposure of the state it makes."""
+        image, self.surface = self._command("correction", command)
+        return image
+
+    def probe(self, offset: np.ndarray) -> np.ndarray:
+        """``dm/probe`` ``offset`` [m] around the correction; its exposure."""
+        return self._command("probe", offset)[0]
+
+    def _command(self, channel: str, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        stamp: Time = self._client.get_clock().now().to_msg()
+        self._senders[channel].send(joint_state(stamp, [], values))
+        return self._state(stamp_key(stamp), f"the exposure of a dm/{channel} command")
+
+    def close(self) -> None:
+        """Destroy its publishers and subscriptions (the loop's nodes take over)."""
+        for sender in self._senders.values():
+            sender.destroy()
+        for publisher in self._publishers.values():
+            self._client.destroy_publisher(publisher)
+        for subscription in self._subscriptions:
+            self._client.destroy_subscription(subscription)

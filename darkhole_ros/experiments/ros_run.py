@@ -2,8 +2,12 @@
 
 ``OUT`` receives ``results.json`` (the evaluation schema of
 :mod:`darkhole_ros.experiments.evaluation`, rewritten atomically after every finished
-episode), ``bag/`` (one MCAP bag per episode), ``episodes.yaml``, the parameter files,
-``run.json`` (command lines and overrides) and ``logs/``. Every argument is checked before
+episode, with the exposures spent), ``bag/`` (one MCAP bag per episode), ``episodes.yaml``,
+the parameter files, ``run.json`` (command lines and overrides), ``logs/`` and, for
+``--controller iefc``, ``iefc_calibration.npz``: the calibration the loop used, measured
+over ROS before the loop's nodes start (through the DM + camera driver's topics only,
+:class:`~darkhole_ros.experiments.ros_client.RosDriver`) or copied from
+``--iefc-calibration``. Every argument is checked before
 a node starts; every node is stopped on exit, on an error, on SIGINT/SIGTERM and when one
 of them dies: the run then exits non-zero with one line saying why, and the finished
 episodes stay in ``results.json`` and in their bags.
@@ -21,21 +25,30 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from darkhole_ros.commandline import OneLineParser, check_episodes, check_policy
 from darkhole_ros.config_schema import merge_parameter_files, section_to_dict, shipped_config
+from darkhole_ros.dashboard.server import DEFAULT_PORT, check_port
 from darkhole_ros.optics import BenchConfig, load_config
-from darkhole_ros.wfsc import load_wfsc_config
+from darkhole_ros.wfsc import PairwiseProbing, WfscConfig, load_wfsc_config, synthetic_model
+from darkhole_ros.wfsc.iefc import IefcCalibration, require_one_bench
 
 from .evaluation import summarise
 from .outputs import check_new_result, check_output_dir, write_json
 from .summary import truth_description
 
+if TYPE_CHECKING:
+    from .processes import NodeProcess
+    from .ros_client import LoopClient
+
 __all__ = ["CONTROLLER_NODES", "run_loop_main", "node_arguments", "loop_results"]
 
-CONTROLLER_NODES = {"efc": ("efc_controller",), "rl": ("efc_controller", "rl_policy")}
+CONTROLLER_NODES = {"efc": ("efc_controller",), "rl": ("efc_controller", "rl_policy"),
+                    "iefc": ("iefc_controller",)}
+CALIBRATION_FILE = "iefc_calibration.npz"  # in OUT: the iEFC calibration the loop ran with
 
 
 def _parser() -> OneLineParser:
@@ -50,6 +63,10 @@ def _parser() -> OneLineParser:
                         help="ROS 2 parameter files given to every node (default: the shipped bench.yaml and "
                              "wfsc.yaml); one of them must hold the wfsc section")
     parser.add_argument("--policy", type=Path, help="SAC policy zip for --controller rl (default: shipped)")
+    parser.add_argument("--iefc-calibration", type=Path, metavar="NPZ",
+                        help="--controller iefc: reuse this calibration (an earlier run's "
+                             f"{CALIBRATION_FILE}, or IefcCalibration.save); default: measure one over ROS "
+                             "first (wfsc.iefc settings, the aberration of seed 2**32-1)")
     parser.add_argument("--domain-id", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "0")))
     parser.add_argument("--timeout", type=float, default=120.0, help="seconds per wait")
     parser.add_argument("--hosts", choices=("one", "bench,control"), default="one",
@@ -58,11 +75,15 @@ def _parser() -> OneLineParser:
                              "network namespace, every other node and "
                              "this command on another, joined by a bridge (needs root; DDS multicast on "
                              "198.18.0.0/24 only)")
+    parser.add_argument("--dashboard", type=int, nargs="?", const=DEFAULT_PORT, metavar="PORT",
+                        help="serve the live page (the dashboard node) on http://127.0.0.1:PORT/ "
+                             f"(default {DEFAULT_PORT}) while the run lasts")
     return parser
 
 
 def _checked(args: argparse.Namespace) -> tuple[int, BenchConfig]:
-    """Validate ``args`` before any work; return the steps per episode and the bench configuration.
+    """Validate ``args`` before any work; return the steps per episode and the bench configuration
+    (a ``--iefc-calibration`` is read and checked against the loop's probes and dark hole).
 
     Paths become absolute, so that ``run.json`` names the files whatever the directory
     it is read from.
@@ -73,8 +94,13 @@ def _checked(args: argparse.Namespace) -> tuple[int, BenchConfig]:
     if not args.timeout > 0:
         raise ValueError(f"--timeout: must be > 0 s, got {args.timeout}")
     check_policy(args.policy, args.controller)
+    if args.dashboard is not None:
+        if args.hosts != "one" or args.dashboard == 0:
+            raise ValueError("--dashboard: needs a port in 1-65535 and --hosts one (the page is served on "
+                             "this host's 127.0.0.1)")
+        check_port(args.dashboard, "--dashboard")
     check_output_dir(args.out, "--out")
-    for result in (args.out / "bag", args.out / "results.json"):
+    for result in (args.out / "bag", args.out / "results.json", args.out / CALIBRATION_FILE):
         check_new_result(result, "--out")
     names = [path.name for path in args.params]
     if len(set(names)) != len(names):
@@ -84,7 +110,18 @@ def _checked(args: argparse.Namespace) -> tuple[int, BenchConfig]:
     if "wfsc" not in merge_parameter_files(args.params):
         raise ValueError("--params: no file holds a 'wfsc' section (PWP+EFC settings)")
     wfsc = load_wfsc_config(args.params)
-    return (wfsc.steps if args.steps is None else args.steps), _bench_config(args.params)
+    bench = _bench_config(args.params)
+    if args.iefc_calibration is not None and args.controller != "iefc":
+        raise ValueError("--iefc-calibration: only with --controller iefc")
+    if args.controller == "iefc":
+        require_one_bench(bench, "--controller iefc")
+    if args.iefc_calibration is not None:
+        args.iefc_calibration = args.iefc_calibration.absolute()
+        model = synthetic_model(bench)
+        IefcCalibration.load(args.iefc_calibration).check_bench(
+            PairwiseProbing(model, wfsc.pwp).probe_commands, int(model.dark_hole.sum()),
+            f"--iefc-calibration: {args.iefc_calibration}")
+    return (wfsc.steps if args.steps is None else args.steps), bench
 
 
 def _bench_config(params: list[Path]) -> BenchConfig:
@@ -104,6 +141,7 @@ def node_arguments(args: argparse.Namespace, steps: int) -> dict[str, list[str]]
         # rcl cannot parse an empty override ("policy:="): the node's default is the shipped policy
         "rl_policy": [*files, "-p", f"active:={str(active['rl']).lower()}",
                       *(["-p", f"policy:={args.policy}"] if args.policy else [])],
+        "iefc_controller": [*files, "-p", f"calibration:={args.out / CALIBRATION_FILE}"],
         "episode_recorder": ["-p", f"output:={args.out}", "-p",
                              f"config_files:=[{','.join(str(args.out / p.name) for p in args.params)}]"],
     }
@@ -112,16 +150,55 @@ def node_arguments(args: argparse.Namespace, steps: int) -> dict[str, list[str]]
 
 
 def loop_results(controller: str, seeds: list[int], steps: int, contrast: list[list[float]],
-                 bench_config: BenchConfig) -> dict:
+                 bench_config: BenchConfig, calibration_exposures: int = 0,
+                 calibration_source: str | None = None) -> dict:
     """The evaluation result schema for episodes run over ROS (the label names a truth that is not
-    the model)."""
+    the model), with ``exposures``: the calibration's (and where it was measured) and the
+    loop's, per episode and over the finished episodes."""
     snr = bench_config.noise.snr
     truth = truth_description(bench_config)
     label = f"{controller} over ROS 2" + (f", truth: {truth}" if truth else "")
+    per_episode = 5 * steps + 1  # the reset's exposure, then 4 probes and the correction's per step
+    exposures = {"calibration": calibration_exposures,
+                 **({"calibration_source": calibration_source} if calibration_source else {}),
+                 "loop_per_episode": per_episode, "loop": per_episode * len(contrast)}
     return {"controller": controller, "label": label, "transport": "ros2",
             "snr": None if math.isinf(snr) else snr, "seeds": seeds, "steps": list(range(steps + 1)),
-            "contrast": contrast, **summarise(np.array(contrast)),
+            "contrast": contrast, **summarise(np.array(contrast)), "exposures": exposures,
             "bench_config": section_to_dict(bench_config)}
+
+
+def _iefc_calibration(args: argparse.Namespace, client: LoopClient, bench_config: BenchConfig,
+                      wfsc: WfscConfig) -> tuple[int, str]:
+    """Write ``OUT/iefc_calibration.npz``: a copy of ``--iefc-calibration``, or measured over ROS
+    through the DM + camera driver alone (no other node may run yet). Returns its exposures
+    and where it was measured."""
+    from threadpoolctl import threadpool_limits
+
+    from darkhole_ros.wfsc.iefc import CALIBRATION_SEED, calibrate_in_dark_hole
+
+    from .ros_client import RosDriver
+
+    target = args.out / CALIBRATION_FILE
+    if args.iefc_calibration is not None:
+        shutil.copy(args.iefc_calibration, target)
+        return IefcCalibration.load(target).exposures, f"{args.iefc_calibration} (reused)"
+    model = synthetic_model(bench_config)
+    driver = RosDriver(client, model.n_actuators, model.dark_hole, args.timeout)
+    try:
+        client.wait_matched(args.timeout)
+        print("measuring the iEFC calibration over ROS", flush=True)
+        start = time.monotonic()
+        # one BLAS thread, as in the nodes and the in-process references: the same sums
+        with threadpool_limits(1, user_api="blas"):
+            calibration = calibrate_in_dark_hole(driver, PairwiseProbing(model, wfsc.pwp).probe_commands,
+                                                 wfsc.iefc, CALIBRATION_SEED)
+    finally:
+        driver.close()
+    calibration.save(target)
+    print(f"iEFC calibration: {calibration.exposures} exposures over ROS in {time.monotonic() - start:.1f} s "
+          f"-> {target}", flush=True)
+    return calibration.exposures, "measured over ROS at the start of this run"
 
 
 class InterruptedRunError(RuntimeError):
@@ -155,11 +232,16 @@ def _run(args: argparse.Namespace, steps: int, bench_config: BenchConfig, finish
     (args.out / "run.json").write_text(json.dumps(record, indent=1))
     rclpy.init(domain_id=args.domain_id, signal_handler_options=SignalHandlerOptions.NO)
     contrast: list[list[float]] = []
+    calibration: tuple[int, str | None] = (0, None)
     with ProcessGroup(ros_environment(args.domain_id), args.out / "logs") as group:
         client = LoopClient(group)
+        dashboard = None if args.dashboard is None else _start_dashboard(args, arguments["pwp_estimator"])
         try:
-            # Nothing runs until the first bench/reset: starting order is only discovery.
+            # Nothing runs until the first bench/reset: starting order is only discovery. An iEFC
+            # calibration drives bench_sim alone, before any other node starts.
             for name, ros_args in arguments.items():
+                if name == "pwp_estimator" and args.controller == "iefc":
+                    calibration = _iefc_calibration(args, client, bench_config, load_wfsc_config(args.params))
                 start = time.monotonic()
                 print(f"starting {name}", flush=True)
                 client.start(name, ros_args, args.timeout)
@@ -170,15 +252,32 @@ def _run(args: argparse.Namespace, steps: int, bench_config: BenchConfig, finish
                 contrast.append(episode)
                 finished_seeds = seeds[:len(contrast)]
                 write_json(args.out / "results.json",
-                           loop_results(args.controller, finished_seeds, steps, contrast, bench_config))
+                           loop_results(args.controller, finished_seeds, steps, contrast, bench_config,
+                                        *calibration))
                 finished.append(seed)
                 values = " ".join(f"{c:.2e}" for c in contrast[-1])
                 print(f"seed {seed}: dark-hole contrast per step {values} "
                       f"(episode {len(contrast)}/{len(seeds)})", flush=True)
         finally:
+            if dashboard is not None:
+                if not dashboard.alive:
+                    print(f"run_loop: the dashboard exited during the run (log: {dashboard.log}); the loop "
+                          "went on without it", file=sys.stderr, flush=True)
+                dashboard.stop()
             client.destroy_node()
             rclpy.try_shutdown()
-    return loop_results(args.controller, seeds, steps, contrast, bench_config)
+    return loop_results(args.controller, seeds, steps, contrast, bench_config, *calibration)
+
+
+def _start_dashboard(args: argparse.Namespace, ros_args: list[str]) -> NodeProcess:
+    """Start the ``dashboard`` node first (its page shows the nodes coming up), outside the loop's
+    process group: a dashboard that exits never stops the run."""
+    from .processes import NodeProcess, ros_environment
+
+    process = NodeProcess("dashboard", [*ros_args, "-p", f"port:={args.dashboard}"],
+                          ros_environment(args.domain_id), args.out / "logs" / "dashboard.log")
+    print(f"dashboard: http://127.0.0.1:{args.dashboard}/ (log: {process.log})", flush=True)
+    return process
 
 
 def _terminate(number: int, frame: object) -> None:
@@ -238,6 +337,9 @@ def run_loop_main(argv: list[str] | None = None) -> int:
         print(f"run_loop: aborted: {error}; {kept}", file=sys.stderr, flush=True)
         return getattr(error, "status", 1)
     print(step_table(summary))
+    exposures = summary["exposures"]
+    print(f"exposures: calibration {exposures['calibration']}, loop {exposures['loop_per_episode']} "
+          f"per episode ({exposures['loop']} in all)")
     return 0
 
 

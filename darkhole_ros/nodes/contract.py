@@ -20,7 +20,7 @@ from std_msgs.msg import Header, UInt32
 __all__ = [
     "COMMAND_QOS", "LATCHED_QOS", "LATCHED_READER_QOS", "STREAM_QOS", "Topic", "TOPICS", "IMAGE_ENCODINGS",
     "reader_qos",
-    "StampJoin", "actuator_names", "array_to_image", "image_to_array", "joint_state",
+    "StampJoin", "actuator_names", "array_to_image", "frames_to_image", "image_to_array", "joint_state",
     "record_values", "stamp_key", "actuator_vector", "checked_image", "episode_seed", "step_values",
 ]
 
@@ -57,7 +57,7 @@ _WFSC = ("pwp_estimator",)
 # The one table of topics (msg_docs/README.md describes it; test_contract_docs checks the two
 # agree); relative names so that a namespace or remapping moves them all.
 TOPICS: dict[str, Topic] = {
-    "dm/correction": Topic(JointState, COMMAND_QOS, ("efc_controller", "rl_policy")),
+    "dm/correction": Topic(JointState, COMMAND_QOS, ("efc_controller", "rl_policy", "iefc_controller")),
     "dm/probe": Topic(JointState, COMMAND_QOS, _WFSC),
     "dm/surface": Topic(JointState, STREAM_QOS, ("bench_sim",)),
     "dm/saturation": Topic(JointState, STREAM_QOS, ("bench_sim",)),
@@ -69,6 +69,7 @@ TOPICS: dict[str, Topic] = {
     "wfsc/valid": Topic(Image, LATCHED_QOS, _WFSC),
     "wfsc/conditioning": Topic(Image, LATCHED_QOS, _WFSC),
     "wfsc/step": Topic(JointState, LATCHED_QOS, _WFSC),
+    "wfsc/probes": Topic(Image, LATCHED_QOS, _WFSC),
     "efc/proposal": Topic(JointState, LATCHED_QOS, ("efc_controller",)),
 }
 
@@ -76,7 +77,8 @@ TOPICS: dict[str, Topic] = {
 INFINITE_ALLOWED = frozenset({"wfsc/conditioning"})
 # encoding -> (numpy dtype, channels); 64-bit encodings are lossless for float64 data.
 IMAGE_ENCODINGS: dict[str, tuple[type, int]] = {
-    "32FC1": (np.float32, 1), "64FC1": (np.float64, 1), "64FC2": (np.float64, 2), "mono8": (np.uint8, 1),
+    "32FC1": (np.float32, 1), "64FC1": (np.float64, 1), "64FC2": (np.float64, 2), "64FC4": (np.float64, 4),
+    "mono8": (np.uint8, 1),
 }
 
 
@@ -107,12 +109,18 @@ def record_values(message: JointState) -> dict[str, float]:
 
 
 def array_to_image(array: np.ndarray, stamp: Time, encoding: str, frame_id: str = "camera") -> Image:
-    """``sensor_msgs/Image`` of a 2-D (or 2-D x channels) array in one of :data:`IMAGE_ENCODINGS`."""
+    """``sensor_msgs/Image`` of a 2-D (or 2-D x channels) array in one of :data:`IMAGE_ENCODINGS`
+    (a stack of frames, ``(channels, height, width)``: :func:`frames_to_image`)."""
     dtype, channels = IMAGE_ENCODINGS[encoding]
     data = np.ascontiguousarray(array, dtype=dtype)
     height, width = data.shape[:2]
     return Image(header=_header(stamp, frame_id), height=height, width=width, encoding=encoding,
                  is_bigendian=0, step=width * channels * data.itemsize, data=data.tobytes())
+
+
+def frames_to_image(frames: np.ndarray, stamp: Time) -> Image:
+    """``64FC4`` Image of four ``(height, width)`` frames, channel ``k`` = frame ``k`` (lossless)."""
+    return array_to_image(np.moveaxis(np.asarray(frames, dtype=np.float64), 0, -1), stamp, "64FC4")
 
 
 def episode_seed(message: JointState) -> int:
@@ -148,7 +156,8 @@ def step_values(message: JointState) -> tuple[int, float]:
 
 
 def image_to_array(message: Image, accepted: Iterable[str]) -> np.ndarray:
-    """Float64 (or complex128 for ``64FC2``) array of an Image.
+    """Float64 array of an Image: ``(height, width)``, complex128 for ``64FC2``, and
+    ``(channels, height, width)`` for ``64FC4`` (a stack of frames).
 
     Raises
     ------
@@ -166,6 +175,8 @@ def image_to_array(message: Image, accepted: Iterable[str]) -> np.ndarray:
     array = np.frombuffer(bytes(message.data), dtype=dtype).reshape(message.height, message.width, channels)
     if message.encoding == "64FC2":
         return array[..., 0] + 1j * array[..., 1]
+    if channels > 1:
+        return array.transpose(2, 0, 1).copy()
     return array[..., 0].astype(np.float64)
 
 
@@ -197,8 +208,8 @@ def checked_image(topic: str, message: Image, encodings: tuple[str, ...],
         On another encoding or shape, a NaN, or an infinity (but in :data:`INFINITE_ALLOWED`).
     """
     array = image_to_array(message, encodings)
-    if array.shape != tuple(shape):
-        raise ValueError(f"image is {array.shape[1]}x{array.shape[0]}, expected {shape[1]}x{shape[0]} "
+    if array.shape[-2:] != tuple(shape):
+        raise ValueError(f"image is {array.shape[-1]}x{array.shape[-2]}, expected {shape[1]}x{shape[0]} "
                          "(the dark-hole camera frame)")
     finite = ~np.isnan(array) if topic in INFINITE_ALLOWED else np.isfinite(array)
     if not np.all(finite):

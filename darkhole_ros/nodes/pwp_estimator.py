@@ -2,8 +2,9 @@
 
 For every science state (a DM state that is not one of its own probes: a reset or a
 correction) it publishes the science image and the step record, then applies the four
-probes through ``dm/probe``, one exposure each, and publishes the PWP estimate. Images
-are paired with their DM surface by stamp.
+probes through ``dm/probe``, one exposure each, and publishes the four probe images
+(``wfsc/probes``, what implicit EFC reads) and the PWP estimate. Images are paired with
+their DM surface by stamp.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from .contract import (
     actuator_vector,
     array_to_image,
     checked_image,
+    frames_to_image,
     joint_state,
     reader_qos,
     stamp_key,
@@ -33,7 +35,8 @@ __all__ = ["PwpEstimator", "main"]
 CAMERA_ENCODINGS = ("32FC1", "64FC1")
 # Applied at run time (the others are read-only: the model and the probes are built at start-up).
 LIVE = ("wfsc.steps",)
-OUTPUTS = ("dm/probe", "wfsc/science", "wfsc/estimate", "wfsc/valid", "wfsc/conditioning", "wfsc/step")
+OUTPUTS = ("dm/probe", "wfsc/science", "wfsc/probes", "wfsc/estimate", "wfsc/valid", "wfsc/conditioning",
+           "wfsc/step")
 
 
 class PwpEstimator(Node):
@@ -119,6 +122,7 @@ class PwpEstimator(Node):
             self._probe.send(joint_state(request, [], probe))
             return
         self._waiting = None
+        self._pubs["wfsc/probes"].publish(frames_to_image(np.stack(self._probes), stamp))
         try:
             estimate = self._pwp.estimate(np.stack(self._probes), command)
         except ValueError as error:

@@ -172,6 +172,10 @@ class CommandSender:
         self._held.append(message)
         self._flush()
 
+    def destroy(self) -> None:
+        """Destroy the timer that flushes held commands (the publisher stays the caller's)."""
+        self._node.destroy_timer(self._timer)
+
     def driver_matched(self) -> bool:
         """Whether the writer has matched the DM driver (see the class docstring).
 

@@ -22,39 +22,145 @@ Two measured refinements (no model either):
   ``4 Re(conj(E) d(dE_k)/du)``: around an undug state that term is as large as the
   wanted one and belongs to that state's aberration, and a loop on it diverged after two
   steps at 10 % gain errors. :func:`calibrate_in_dark_hole` calibrates at flat, digs with
-  that calibration, and calibrates again around the state reached (``E ~ 0``), as
-  Haffert et al. calibrate in the dark hole.
+  that calibration, and calibrates again around the dig's darkest state (``E ~ 0``; chosen
+  by its science frame, as a lab sees it), as Haffert et al. calibrate in the dark hole.
 
-Exposures: calibration ``n_modes x 2 signs x n_probe_images`` (62 x 2 x 4 = 496 on this
-bench), each step ``n_probe_images`` (4) plus the science frame.
+Every measurement goes through the DM + camera driver contract of ``msg_docs/README.md``
+(:class:`DmCamera`): a reset, a correction (the DM moves, one exposure) or a probe (an
+offset on the probe channel around the correction, one exposure). :class:`SimulatedDriver`
+is that contract on a :class:`Bench`, as ``bench_sim`` implements it, so a calibration
+measured over ROS (``darkhole_ros.experiments.ros_client.RosDriver``, which works with a
+hardware driver too) takes the same exposures in the same order as in process.
+
+Exposures: a calibration round ``n_modes x 2 signs x n_probe_images`` plus the probe
+intensities (``n_probe_images + 1``): 62 x 2 x 4 + 5 = 501 on this bench; each loop step
+``n_probe_images`` (4) plus the science frame. :attr:`IefcCalibration.exposures` counts
+every exposure the driver took, resets and digs included.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import zipfile
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
-from darkhole_ros.optics import Bench
+from darkhole_ros.optics import Bench, BenchConfig
 
 from .config import EfcConfig, IefcConfig
 from .control import control_matrix
-from .loop import EpisodeRecord, apply_increment, within_stroke
+from .loop import EpisodeRecord, within_stroke
 
-__all__ = ["IefcCalibration", "ImplicitEFC", "calibrate_iefc", "calibrate_in_dark_hole", "probe_differences",
-           "run_iefc_episode"]
+__all__ = ["CALIBRATION_SEED", "DmCamera", "IefcCalibration", "IefcDig", "ImplicitEFC", "SimulatedDriver",
+           "calibrate_iefc", "calibrate_in_dark_hole", "calibration_offsets", "image_differences", "iefc_dig",
+           "require_one_bench", "run_iefc_episode"]
+
+CALIBRATION_SEED = 2**32 - 1  # the aberration iEFC calibrates on (bench/reset's largest seed)
 
 
-def probe_differences(bench: Bench, command: np.ndarray, probe_commands: np.ndarray) -> np.ndarray:
-    """``(n_pairs * n_dh,)`` probe-difference images on the dark hole [contrast] at ``command``.
+class DmCamera(Protocol):
+    """The DM + camera driver contract (``msg_docs/README.md``) as calls: each call is one
+    DM state and returns its one exposure ``(m, m)`` [contrast].
 
-    ``probe_commands`` are ordered ``+p1, -p1, +p2, -p2, ...`` (as
-    :attr:`PairwiseProbing.probe_commands`); one exposure each, stroke-limited like the DM.
+    Attributes
+    ----------
+    n_actuators : int
+        Length of every DM vector.
+    dark_hole : ndarray
+        ``(m, m)`` bool, the dark-hole pixels.
+    surface : ndarray
+        ``(n_actuators,)`` applied correction surface [m] (probe channel excluded) of the
+        current state.
+    exposures : int
+        Exposures taken so far.
     """
-    images = [bench.image(within_stroke(bench, command + probe))[bench.dark_hole].astype(np.float64)
-              for probe in probe_commands]
-    return np.concatenate([plus - minus for plus, minus in zip(images[::2], images[1::2], strict=True)])
+
+    n_actuators: int
+    dark_hole: np.ndarray
+    surface: np.ndarray
+    exposures: int
+
+    def reset(self, seed: int) -> np.ndarray:
+        """``bench/reset``: flat DM (both channels zero), new aberration on a simulator."""
+
+    def correct(self, command: np.ndarray) -> np.ndarray:
+        """``dm/correction``: correction channel ``command`` [m], probe channel zeroed."""
+
+    def probe(self, offset: np.ndarray) -> np.ndarray:
+        """``dm/probe``: probe channel ``offset`` [m], added to the correction."""
+
+
+class SimulatedDriver:
+    """:class:`DmCamera` on a :class:`Bench`, as ``bench_sim`` drives it: the channels are
+    summed and clamped to the stroke limit, a correction is a bench step (drift, exposure
+    adaptation).
+
+    Parameters
+    ----------
+    bench : Bench
+
+    Attributes
+    ----------
+    true_contrast : list of float
+        Noiseless dark-hole contrast of every reset and correction state, when exposed
+        (what only a simulator knows).
+    """
+
+    def __init__(self, bench: Bench) -> None:
+        self.bench, self.n_actuators, self.dark_hole = bench, bench.n_actuators, bench.dark_hole
+        self._correction = np.zeros(bench.n_actuators)
+        self.surface = self._correction
+        self.exposures = 0
+        self.true_contrast: list[float] = []
+
+    def reset(self, seed: int) -> np.ndarray:
+        """Flat DM, ``bench.reset(seed)``; its exposure."""
+        self.bench.reset(seed=seed)
+        self._correction = np.zeros(self.n_actuators)
+        return self._state()
+
+    def correct(self, command: np.ndarray) -> np.ndarray:
+        """Correction channel ``command``, probe channel zero, ``bench.step``; its exposure."""
+        self._correction = self.bench.check_command(command)
+        return self._state(step=True)
+
+    def probe(self, offset: np.ndarray) -> np.ndarray:
+        """Probe channel ``offset`` around the correction; its exposure."""
+        self.exposures += 1
+        return self.bench.image(within_stroke(self.bench, self._correction + offset))
+
+    def _state(self, step: bool = False) -> np.ndarray:
+        self.surface = within_stroke(self.bench, self._correction)
+        if step:
+            self.bench.step(self.surface)
+        self.true_contrast.append(self.bench.noiseless_contrast(self.surface))
+        self.exposures += 1
+        return self.bench.image(self.surface)
+
+
+def _driver(bench: Bench | DmCamera) -> DmCamera:
+    return SimulatedDriver(bench) if isinstance(bench, Bench) else bench
+
+
+def image_differences(images: np.ndarray, dark_hole: np.ndarray) -> np.ndarray:
+    """``(n_pairs * n_dh,)`` probe-difference images on the dark hole [contrast].
+
+    ``images`` are ``(2 n_pairs, m, m)``, exposed with the probes ``+p1, -p1, +p2, -p2, ...``
+    (:attr:`PairwiseProbing.probe_commands`).
+    """
+    frames = np.asarray(images)[:, dark_hole].astype(np.float64)
+    return (frames[0::2] - frames[1::2]).ravel()
+
+
+def calibration_offsets(probe_commands: np.ndarray, amplitude: float, modes: np.ndarray) -> np.ndarray:
+    """``(2 n_modes n_probes + n_probes + 1, n_act)`` probe-channel offsets [m] a calibration
+    round exposes, in order: for each mode ``m_j``, ``+a m_j + p_k`` for every probe, then
+    ``-a m_j + p_k``; the probes alone; nothing (the state itself)."""
+    probes = np.asarray(probe_commands, dtype=np.float64)
+    pokes = [sign * amplitude * mode + probe for mode in modes for sign in (1.0, -1.0) for probe in probes]
+    return np.array([*pokes, *probes, np.zeros(probes.shape[1])])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,24 +202,65 @@ class IefcCalibration:
         Raises
         ------
         ValueError
-            When the file lacks a field or its shapes disagree.
+            When the file cannot be read, is no ``.npz``, lacks a field or its shapes disagree
+            (one line, naming the file).
         """
-        with np.load(path) as data:
+        try:
+            data = np.load(path)
+        except OSError as error:
+            raise ValueError(f"{path}: iEFC calibration not readable ({error.strerror or error})") from None
+        except (ValueError, EOFError, zipfile.BadZipFile):  # a pickle, text, or a file cut short
+            raise ValueError(f"{path}: not an iEFC calibration (not an .npz file)") from None
+        if not isinstance(data, np.lib.npyio.NpzFile):  # a bare .npy array
+            raise ValueError(f"{path}: not an iEFC calibration (not an .npz file)")
+        with data:
             missing = {field.name for field in dataclasses.fields(cls)} - set(data.files)
             if missing:
                 raise ValueError(f"{path}: not an iEFC calibration (missing {sorted(missing)})")
-            calibration = cls(data["response"], data["modes"], data["probe_commands"],
-                              float(data["amplitude"]), data["weights"], int(data["exposures"]))
-        if calibration.response.shape[1] != calibration.modes.shape[0] or \
+            try:
+                calibration = cls(data["response"], data["modes"], data["probe_commands"],
+                                  float(data["amplitude"]), data["weights"], int(data["exposures"]))
+            except (ValueError, TypeError, EOFError, zipfile.BadZipFile) as error:
+                raise ValueError(f"{path}: not an iEFC calibration ({error})") from None
+        if calibration.response.ndim != 2 or calibration.modes.ndim != 2 or \
+                calibration.response.shape[1] != calibration.modes.shape[0] or \
+                calibration.probe_commands.ndim != 2 or \
                 calibration.modes.shape[1] != calibration.probe_commands.shape[1] or \
                 calibration.weights.shape != calibration.response.shape[:1]:
             raise ValueError(f"{path}: response, modes and probes have inconsistent shapes")
         return calibration
 
+    def check_bench(self, probe_commands: np.ndarray, dark_hole_pixels: int, source: str) -> None:
+        """Refuse a calibration measured with other probes or another dark hole.
 
-def calibrate_iefc(bench: Bench, probe_commands: np.ndarray, amplitude: float,
-                   modes: np.ndarray | None = None, command: np.ndarray | None = None) -> IefcCalibration:
-    """Measure the iEFC response on ``bench`` around the DM state ``command`` (module docstring).
+        Parameters
+        ----------
+        probe_commands : ndarray
+            ``(2 n_pairs, n_act)`` the probes the loop will apply (``wfsc.pwp``) [m].
+        dark_hole_pixels : int
+            Pixels of the loop's dark hole.
+        source : str
+            What to name in the message (the file).
+
+        Raises
+        ------
+        ValueError
+            Naming what differs.
+        """
+        probes = np.asarray(probe_commands)
+        if self.probe_commands.shape != probes.shape or not np.array_equal(self.probe_commands, probes):
+            raise ValueError(f"{source}: measured with other probes ({self.probe_commands.shape[0]} x "
+                             f"{self.probe_commands.shape[1]}) than wfsc.pwp's ({probes.shape[0]} x "
+                             f"{probes.shape[1]}, actuators and amplitude must agree): calibrate again")
+        pairs = len(probes) // 2
+        if self.response.shape[0] != pairs * dark_hole_pixels:
+            raise ValueError(f"{source}: measured on a dark hole of {self.response.shape[0] // pairs} "
+                             f"pixels, the bench's has {dark_hole_pixels}: calibrate again")
+
+
+def calibrate_iefc(bench: Bench | DmCamera, probe_commands: np.ndarray, amplitude: float,
+                   modes: np.ndarray | None = None) -> IefcCalibration:
+    """Measure the iEFC response around the current DM state (module docstring).
 
     The difference images respond to a mode through the field's change *and* through the
     probe field's change weighted by the field itself, ``4 Re(conj(E) d(dE_k)/du)``: around
@@ -123,41 +270,40 @@ def calibrate_iefc(bench: Bench, probe_commands: np.ndarray, amplitude: float,
 
     Parameters
     ----------
-    bench : Bench
-        The bench, reset (its aberration cancels in the central difference).
+    bench : Bench or DmCamera
+        The driver, in the state to poke around (its aberration cancels in the central
+        difference); a :class:`Bench` (reset) is driven at flat DM.
     probe_commands : ndarray
         ``(2 n_pairs, n_act)`` probes, ``+p1, -p1, ...`` [m].
     amplitude : float
         Poke OPD of each sign [m].
     modes : ndarray, optional
         ``(n_modes, n_act)`` DM modes (default: one per actuator).
-    command : ndarray, optional
-        DM state [m] to poke around (flat when omitted).
     """
     if not amplitude > 0:
         raise ValueError(f"amplitude: must be > 0 m, got {amplitude!r}")
-    modes = np.eye(bench.n_actuators) if modes is None else np.asarray(modes, dtype=np.float64)
-    centre = np.zeros(bench.n_actuators) if command is None else bench.check_command(command)
-    columns = [(probe_differences(bench, centre + amplitude * mode, probe_commands)
-                - probe_differences(bench, centre - amplitude * mode, probe_commands)) / (2 * amplitude)
-               for mode in modes]
-    return IefcCalibration(np.array(columns).T, modes, np.asarray(probe_commands), amplitude,
-                           _probe_weights(bench, centre, probe_commands),
-                           exposures=2 * len(modes) * len(probe_commands) + len(probe_commands) + 1)
+    driver = _driver(bench)
+    modes = np.eye(driver.n_actuators) if modes is None else np.asarray(modes, dtype=np.float64)
+    probes = np.asarray(probe_commands, dtype=np.float64)
+    before = driver.exposures
+    images = np.array([driver.probe(offset) for offset in calibration_offsets(probes, amplitude, modes)])
+    n_pokes = 2 * len(probes)
+    differences = np.array([image_differences(images[start:start + len(probes)], driver.dark_hole)
+                            for start in range(0, n_pokes * len(modes), len(probes))])
+    response = (differences[0::2] - differences[1::2]).T / (2 * amplitude)
+    frames = images[n_pokes * len(modes):, driver.dark_hole].astype(np.float64)
+    return IefcCalibration(response, modes, probes, amplitude, _probe_weights(frames[:-1], frames[-1]),
+                           exposures=driver.exposures - before)
 
 
-def _probe_weights(bench: Bench, command: np.ndarray, probe_commands: np.ndarray) -> np.ndarray:
-    """``1 / sqrt(sum_k |dE_k|^2)`` per dark-hole pixel, repeated for each probe pair's rows."""
-    def frame(offset: np.ndarray) -> np.ndarray:
-        return bench.image(within_stroke(bench, command + offset))[bench.dark_hole].astype(np.float64)
-
-    images = [frame(probe) for probe in probe_commands]
-    centre = frame(np.zeros_like(command))
-    intensity = sum((plus + minus - 2.0 * centre) / 2.0 for plus, minus in zip(images[::2], images[1::2],
+def _probe_weights(probed: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """``1 / sqrt(sum_k |dE_k|^2)`` per dark-hole pixel, repeated for each probe pair's rows, from the
+    ``(2 n_pairs, n_dh)`` probe images and the ``(n_dh,)`` image of the state itself."""
+    intensity = sum((plus + minus - 2.0 * centre) / 2.0 for plus, minus in zip(probed[::2], probed[1::2],
                                                                                strict=True))
     # a pixel the probes barely reach (or noise pushes negative) must not dominate
     intensity = np.maximum(intensity, 1e-3 * np.median(intensity))
-    return np.tile(1.0 / np.sqrt(intensity), len(probe_commands) // 2)
+    return np.tile(1.0 / np.sqrt(intensity), len(probed) // 2)
 
 
 class ImplicitEFC:
@@ -186,47 +332,114 @@ class ImplicitEFC:
         return -self.config.gain * (self._matrices[beta] @ (self.calibration.weights * differences))
 
 
-def calibrate_in_dark_hole(bench: Bench, probe_commands: np.ndarray, config: IefcConfig,
+@dataclasses.dataclass(frozen=True)
+class IefcDig:
+    """What an iEFC dig measured: index ``t`` is the DM state ``u_t``.
+
+    Attributes
+    ----------
+    science : ndarray
+        ``(N+1, m, m)`` science frames [contrast].
+    commands : ndarray
+        ``(N+1, n_act)`` applied DM surfaces [m].
+    increments : ndarray
+        ``(N, n_act)`` increments [m].
+    """
+
+    science: np.ndarray
+    commands: np.ndarray
+    increments: np.ndarray
+
+
+def iefc_dig(bench: Bench | DmCamera, controller: ImplicitEFC, seed: int, steps: int) -> IefcDig:
+    """Reset with ``seed`` and run ``steps`` iEFC corrections from a flat DM.
+
+    Each step: the probe images around ``u_t`` (4 exposures), the increment, the correction
+    to ``u_t + increment`` (its exposure is the next science frame): the calls of
+    :func:`darkhole_ros.wfsc.run_episode`, in its order.
+
+    Parameters
+    ----------
+    bench : Bench or DmCamera
+        The driver (a :class:`Bench` is driven in process by a :class:`SimulatedDriver`).
+    controller : ImplicitEFC
+    seed : int
+        The reset's seed (aberration and noise on a simulator).
+    steps : int
+        Corrections.
+    """
+    driver = _driver(bench)
+    science, commands, increments = [driver.reset(seed)], [driver.surface], []
+    probes = controller.calibration.probe_commands
+    for step in range(steps):
+        images = np.array([driver.probe(probe) for probe in probes])
+        increment = controller.increment(image_differences(images, driver.dark_hole), step)
+        science.append(driver.correct(commands[-1] + increment))
+        commands.append(driver.surface)
+        increments.append(increment)
+    return IefcDig(np.array(science), np.array(commands),
+                   np.array(increments).reshape(steps, driver.n_actuators))
+
+
+def calibrate_in_dark_hole(bench: Bench | DmCamera, probe_commands: np.ndarray, config: IefcConfig,
                            seed: int) -> IefcCalibration:
     """Calibrate at flat, then ``config.calibration_rounds - 1`` times: dig
-    ``config.calibration_steps`` iEFC steps on the aberration of ``seed`` and calibrate again
-    around the deepest state reached (module docstring). The returned calibration's
-    ``exposures`` counts every round, digs included."""
-    bench.reset(seed=seed)
-    calibration = calibrate_iefc(bench, probe_commands, config.poke_amplitude)
-    spent = calibration.exposures
-    steps = config.calibration_steps
+    ``config.calibration_steps`` iEFC steps on the aberration of ``seed``, move the DM to the
+    state whose science frame was darkest and calibrate again around it (module docstring).
+
+    Parameters
+    ----------
+    bench : Bench or DmCamera
+        The driver (a :class:`Bench` is driven in process by a :class:`SimulatedDriver`).
+    probe_commands : ndarray
+        ``(2 n_pairs, n_act)`` the loop's probes, ``+p1, -p1, ...`` [m].
+    config : IefcConfig
+        Poke amplitude, rounds, dig steps and their regularisation.
+    seed : int
+        The aberration calibrated on (:data:`CALIBRATION_SEED` in the study and ``run_loop``).
+
+    Returns
+    -------
+    IefcCalibration
+        The last round's, its ``exposures`` counting every exposure: resets, rounds, digs
+        and the moves to their darkest states.
+    """
+    driver = _driver(bench)
+    before = driver.exposures
+    driver.reset(seed)
+    calibration = calibrate_iefc(driver, probe_commands, config.poke_amplitude)
     for _ in range(config.calibration_rounds - 1):
-        dug = run_iefc_episode(bench, ImplicitEFC(calibration, config.efc(calibration=True)), seed, steps)
-        spent += steps * (len(probe_commands) + 1)
-        calibration = calibrate_iefc(bench, probe_commands, config.poke_amplitude,
-                                     command=dug.commands[int(np.argmin(dug.contrast))])
-        spent += calibration.exposures
-    return dataclasses.replace(calibration, exposures=spent)
+        dug = iefc_dig(driver, ImplicitEFC(calibration, config.efc(calibration=True)), seed,
+                       config.calibration_steps)
+        measured = dug.science[:, driver.dark_hole].astype(np.float64).mean(axis=1)  # what a lab sees
+        driver.correct(dug.commands[int(np.argmin(measured))])
+        calibration = calibrate_iefc(driver, probe_commands, config.poke_amplitude)
+    return dataclasses.replace(calibration, exposures=driver.exposures - before)
 
 
 def run_iefc_episode(bench: Bench, controller: ImplicitEFC, seed: int, steps: int) -> EpisodeRecord:
-    """Reset ``bench`` with ``seed`` and run ``steps`` iEFC corrections from a flat DM.
-
-    Each step: the science frame at ``u_t``, the probe differences (4 exposures), the
-    increment, then ``bench.step`` (as :func:`darkhole_ros.wfsc.run_episode` does).
-    """
-    bench.reset(seed=seed)
-    command = np.zeros(bench.n_actuators)
-    commands, increments, images, contrasts = [command], [], [], []
-    probes = controller.calibration.probe_commands
-    for step in range(steps):
-        contrasts.append(bench.noiseless_contrast(command))
-        images.append(bench.image(command))
-        increment = controller.increment(probe_differences(bench, command, probes), step)
-        command = apply_increment(bench, command, increment)
-        increments.append(increment)
-        commands.append(command)
-    contrasts.append(bench.noiseless_contrast(command))
-    images.append(bench.image(command))
+    """:func:`iefc_dig` on ``bench`` in process, with the noiseless contrast of every state."""
+    driver = SimulatedDriver(bench)
+    dug = iefc_dig(driver, controller, seed, steps)
     return EpisodeRecord(
-        seed=seed, estimator="iefc", controller="iefc", contrast=np.array(contrasts),
-        measured_contrast=np.asarray(bench.contrast(np.array(images)), dtype=np.float64),
-        science_images=np.array(images), estimates=[], commands=np.array(commands),
-        increments=np.array(increments).reshape(steps, bench.n_actuators),
+        seed=seed, estimator="iefc", controller="iefc", contrast=np.array(driver.true_contrast),
+        measured_contrast=np.asarray(bench.contrast(dug.science), dtype=np.float64),
+        science_images=dug.science, estimates=[], commands=dug.commands, increments=dug.increments,
         entrance_phase=bench.entrance_phase.copy())
+
+
+def require_one_bench(config: BenchConfig, who: str) -> None:
+    """Refuse iEFC on a simulated bench whose true DM changes every episode.
+
+    A calibration belongs to one DM; with ``bench.truth.seed`` -1 and a truth that moves
+    the DM, each episode's DM is drawn anew.
+
+    Raises
+    ------
+    ValueError
+        Starting with ``who``.
+    """
+    truth = config.truth
+    if (truth.moves_the_dm or truth.randomise) and truth.seed < 0:
+        raise ValueError(f"{who}: calibrates one bench, but bench.truth.seed is -1 (a new true DM every "
+                         "episode): give a fixed truth, bench.truth.seed >= 0")

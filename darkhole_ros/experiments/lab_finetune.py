@@ -1,0 +1,211 @@
+"""SAC fine-tuned on one lab's bench (issue 21): each run's held-out curve against SAC
+interactions and against the bench exposures they cost, its learned map against the
+model-correcting one (:mod:`darkhole_ros.rl.diagnostics`), beside the classical baselines
+of the robustness study (``darkhole-robustness --json``) on the same truth::
+
+    .venv/bin/python scripts/lab_finetune.py --run local=runs/lab_gain10_local \\
+        --baselines docs/robustness_lab_gain10.json --table docs/rl_lab_gain10.md \
+        --plot docs/rl_lab_gain10.png
+
+Exposures: every SAC interaction is one correction step, measured with the science frame
+and the probe images (``1 + 2 n_pairs`` = 5 here), and every episode's reset measures the
+flat DM once more, so a 5-step episode costs 6 measurements for 5 interactions. The held-out
+evaluations are not counted (2 % of a run's exposures with 20 seeds every 1e4).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+import yaml
+from stable_baselines3 import SAC
+
+from darkhole_ros.commandline import OneLineParser
+from darkhole_ros.optics import Bench, config_from_dict
+from darkhole_ros.rl.config import rl_config_from_dict
+from darkhole_ros.rl.diagnostics import MapError, actor_proposal_weights, map_error, model_correcting_map
+from darkhole_ros.wfsc import wfsc_config_from_dict
+
+from .figures import pyplot, save_figure
+from .outputs import check_output_file
+from .summary import truth_description
+
+__all__ = ["CurvePoint", "exposures_per_interaction", "fine_tuning_curve", "format_fine_tuning_table",
+           "lab_finetune_main", "plot_fine_tuning"]
+
+
+@dataclasses.dataclass(frozen=True)
+class CurvePoint:
+    """One held-out evaluation of a fine-tuning run.
+
+    Attributes
+    ----------
+    interactions : int
+        SAC interactions (correction steps on the bench) before it.
+    exposures : int
+        Bench exposures those interactions cost (module docstring).
+    median : list of float
+        Held-out median true contrast per step (step 0: the aberration).
+    map : MapError or None
+        The actor's map at that checkpoint against the model-correcting one (``None``
+        without a checkpoint or for a truth that does not move the DM).
+    """
+
+    interactions: int
+    exposures: int
+    median: list[float]
+    map: MapError | None
+
+
+def exposures_per_interaction(run: dict) -> float:
+    """Bench exposures per SAC interaction of a run (``run.yaml``): ``(1 + 2 n_pairs)`` per
+    measurement, ``steps + 1`` measurements per ``steps``-step episode."""
+    measurements = 1 + 2 * len(wfsc_config_from_dict(run["wfsc"]).pwp.probe_actuators)
+    steps = rl_config_from_dict(run["rl"]).episode_steps
+    return measurements * (steps + 1) / steps
+
+
+def _correcting_map(run: dict):
+    bench = Bench(config_from_dict(run["bench"]))
+    if bench.truth_draw is None:
+        return None
+    if bench.config.truth.seed < 0:
+        raise ValueError("the run's bench draws a new truth each episode (bench.truth.seed -1): no one map")
+    return model_correcting_map(bench)
+
+
+def fine_tuning_curve(run_dir: Path) -> list[CurvePoint]:
+    """The evaluations of a run folder (``eval.csv``, ``run.yaml``, ``checkpoints/``)."""
+    run = yaml.safe_load((run_dir / "run.yaml").read_text())
+    per_interaction = exposures_per_interaction(run)
+    correcting = _correcting_map(run)
+    with (run_dir / "eval.csv").open() as handle:
+        rows = list(csv.DictReader(handle))
+    points = []
+    for row in rows:
+        interactions = int(row["sac_interactions"])
+        checkpoint = run_dir / "checkpoints" / f"sac_{interactions}_steps.zip"
+        error = None
+        if correcting is not None and (interactions == 0 or checkpoint.is_file()):
+            weights = (0 * correcting if interactions == 0
+                       else actor_proposal_weights(SAC.load(checkpoint, device="cpu")))
+            error = map_error(weights, correcting)
+        medians = [float(row[key]) for key in row if key.startswith("median_c")]
+        points.append(CurvePoint(interactions, round(per_interaction * interactions), medians, error))
+    return points
+
+
+def format_fine_tuning_table(curves: dict[str, list[CurvePoint]], truth: str) -> str:
+    """Markdown: one row per evaluation of each run."""
+    steps = len(next(iter(curves.values()))[0].median)
+    lines = [f"Bench: {truth}. Held-out median true contrast per step; map error: the actor's map "
+             "against the model-correcting one (1 = PWP+EFC, 0 = ideal), its diagonal slope and the "
+             "off-diagonal weight (both relative to the needed diagonal).", "",
+             "| run | interactions | exposures | " + " | ".join(f"step {t}" for t in range(1, steps))
+             + " | map error | diag slope | off-diag |",
+             "|---|---|---|" + "---|" * (steps - 1) + "---|---|---|"]
+    for label, points in curves.items():
+        for point in points:
+            error = ("| | |" if point.map is None else
+                     f"{point.map.relative:.2f} | {point.map.diagonal_slope:.2f} | "
+                     f"{point.map.off_diagonal:.2f} |")
+            lines.append(f"| {label} | {point.interactions} | {point.exposures} | "
+                         + " | ".join(f"{value:.2g}" for value in point.median[1:]) + f" | {error}")
+    return "\n".join(lines) + "\n"
+
+
+def plot_fine_tuning(curves: dict[str, list[CurvePoint]], references: dict[str, tuple[float, int]],
+                     path: Path, truth: str) -> None:
+    """Held-out final-step median against SAC interactions (left) and against bench exposures
+    (right, log), with ``references`` ``label -> (final median, exposures spent)`` as lines
+    and marks."""
+    figure, (by_interaction, by_exposure) = pyplot().subplots(1, 2, figsize=(10, 3.8), sharey=True)
+    for label, points in curves.items():
+        final = [point.median[-1] for point in points]
+        by_interaction.semilogy([point.interactions for point in points], final, "o-", markersize=3,
+                                label=label)
+        spent = [(point.exposures, value) for point, value in zip(points, final, strict=True)
+                 if point.exposures]
+        if spent:
+            by_exposure.loglog(*zip(*spent, strict=True), "o-", markersize=3, label=label)
+    for index, (label, (value, exposures)) in enumerate(references.items()):
+        colour = f"C{len(curves) + index}"
+        by_interaction.axhline(value, color=colour, linestyle="--", linewidth=1, label=label)
+        by_exposure.axhline(value, color=colour, linestyle="--", linewidth=1)
+        if exposures > 0:
+            by_exposure.plot([exposures], [value], "s", color=colour)
+    by_interaction.set_xlabel("SAC interactions")
+    by_exposure.set_xlabel("bench exposures spent (training, calibration)")
+    by_interaction.set_ylabel(f"held-out median contrast, step {len(points[0].median) - 1}")
+    by_interaction.legend(fontsize=7)
+    figure.suptitle(truth, fontsize=9)
+    figure.tight_layout()
+    for axes in (by_interaction, by_exposure):
+        axes.grid(True, which="both", alpha=0.3)
+    save_figure(figure, path, 100)
+
+
+def _references(path: Path, steps: int) -> tuple[dict[str, tuple[float, int]], str]:
+    """``label -> (final median, calibration exposures)`` of a robustness JSON's one level."""
+    data = json.loads(path.read_text())
+    if len(data["levels"]) != 1:
+        raise ValueError(f"--baselines: {path} holds levels {data['levels']}: give a study of the runs' "
+                         "one level")
+    if len(data["steps"]) != steps:
+        raise ValueError(f"--baselines: {path} has {len(data['steps']) - 1} steps, the runs {steps - 1}")
+    references = {result["baseline"]: (result["median"][-1], result["exposures"]["calibration"])
+                  for result in data["results"]}
+    return references, data["results"][0]["truth"]
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = OneLineParser(prog="darkhole-lab-finetune", description=__doc__.splitlines()[0])
+    parser.add_argument("--run", nargs="+", required=True, metavar="LABEL=DIR",
+                        help="fine-tuning run folders")
+    parser.add_argument("--baselines", type=Path, help="robustness study JSON of the same truth and seeds")
+    parser.add_argument("--table", type=Path, help="markdown table (.md)")
+    parser.add_argument("--plot", type=Path, help="figure (.png/.pdf/.svg)")
+    return parser
+
+
+def _runs(specs: Sequence[str]) -> dict[str, Path]:
+    runs = {}
+    for spec in specs:
+        label, _, folder = spec.rpartition("=")
+        folder = Path(folder)
+        if not label or not (folder / "eval.csv").is_file() or not (folder / "run.yaml").is_file():
+            raise ValueError(f"--run: {spec!r} is not LABEL=DIR of a run folder (eval.csv, run.yaml)")
+        runs[label] = folder
+    return runs
+
+
+def lab_finetune_main(argv: list[str] | None = None) -> int:
+    """``darkhole-lab-finetune``: the table and figure of the module docstring."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    try:
+        runs = _runs(args.run)
+        check_output_file(args.table, "--table", (".md",))
+        check_output_file(args.plot, "--plot", (".png", ".pdf", ".svg"))
+        truths = {truth_description(config_from_dict(yaml.safe_load((run / "run.yaml").read_text())["bench"]))
+                  for run in runs.values()}
+        if len(truths) != 1:
+            raise ValueError(f"--run: the runs are on different benches: {sorted(truths)}")
+        curves = {label: fine_tuning_curve(run) for label, run in runs.items()}
+        steps = len(next(iter(curves.values()))[0].median)
+        references, truth = (({}, truths.pop()) if args.baselines is None
+                             else _references(args.baselines, steps))
+    except (ValueError, OSError, KeyError) as error:
+        parser.error(str(error))
+    table = format_fine_tuning_table(curves, truth)
+    print(table, end="")
+    if args.table is not None:
+        args.table.write_text(table)
+    if args.plot is not None:
+        plot_fine_tuning(curves, references, args.plot, truth)
+    return 0

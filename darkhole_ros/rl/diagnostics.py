@@ -1,0 +1,86 @@
+"""What a residual policy should learn on a bench that is not its model, and how far it is.
+
+In the residual formulation the increment is ``u_efc + kappa rms(u_efc) a`` with ``u_efc``
+the EFC proposal of the nominal model. To first order a DM error changes the field's
+response from the model's ``G_m`` to the bench's ``G_t``, so the increment that does on
+the bench what EFC asked of the model is ``M u_efc`` with
+
+    M = argmin_M |G_t M - G_m|_F = G_t^+ G_m
+
+(real and imaginary parts stacked; ``diag(1/g)`` for per-actuator gains ``g``). A linear
+actor whose mean reads the proposal block with weights ``W`` (action units per action
+unit, :mod:`darkhole_ros.rl.observation`) makes, for actions well inside tanh's linear
+range, the increment ``(1 + W) u_efc``: its map error relative to the correction needed is
+``|W - (M - 1)|_F / |M - 1|_F`` (1 for PWP+EFC, 0 for the ideal map).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from stable_baselines3 import SAC
+
+from darkhole_ros.optics import Bench
+from darkhole_ros.wfsc import dark_hole_jacobian, synthetic_model
+
+__all__ = ["MapError", "actor_proposal_weights", "map_error", "model_correcting_map"]
+
+
+def _real(jacobian: np.ndarray) -> np.ndarray:
+    return np.concatenate([jacobian.real, jacobian.imag])
+
+
+def model_correcting_map(bench: Bench) -> np.ndarray:
+    """``(n_act, n_act)`` ``M = G_t^+ G_m`` of the module docstring for the bench's current
+    true DM (:meth:`Bench.calibrated_model`) and its nominal model."""
+    true = _real(dark_hole_jacobian(bench.calibrated_model()))
+    nominal = _real(dark_hole_jacobian(synthetic_model(bench.config)))
+    return np.linalg.lstsq(true, nominal, rcond=None)[0]
+
+
+def actor_proposal_weights(model: SAC) -> np.ndarray:
+    """``(n_act, n_act)`` weights of a linear actor's mean on the observation's EFC-proposal
+    block (masked weights, :class:`darkhole_ros.rl.critic.MaskedLinear`, count as 0)."""
+    mu = model.actor.mu
+    weight = mu.weight.detach().cpu().numpy().astype(np.float64)
+    if hasattr(mu, "mask"):
+        weight = weight * mu.mask.cpu().numpy()
+    n_act, n_obs = weight.shape
+    if n_obs < n_act + 2:
+        raise ValueError("actor_proposal_weights: needs a linear actor (net_arch: {pi: []}) reading the "
+                         "observation")
+    return weight[:, n_obs - n_act - 2:n_obs - 2]
+
+
+@dataclasses.dataclass(frozen=True)
+class MapError:
+    """A learned residual map against the model-correcting one.
+
+    Attributes
+    ----------
+    relative : float
+        ``|W - (M - 1)|_F / |M - 1|_F``: 1 for PWP+EFC, 0 for the ideal map.
+    diagonal_slope : float
+        Least-squares slope of ``diag(W)`` on ``diag(M) - 1`` (1: the diagonal learnt).
+    diagonal_correlation : float
+    off_diagonal : float
+        Frobenius norm of ``W`` off its diagonal over that of ``M - 1`` on its diagonal.
+    """
+
+    relative: float
+    diagonal_slope: float
+    diagonal_correlation: float
+    off_diagonal: float
+
+
+def map_error(weights: np.ndarray, correcting_map: np.ndarray) -> MapError:
+    """:class:`MapError` of proposal weights ``W`` against ``M`` (both ``(n_act, n_act)``)."""
+    needed = correcting_map - np.eye(len(correcting_map))
+    wanted, learnt = np.diag(needed), np.diag(weights)
+    scale = float(np.linalg.norm(wanted))
+    return MapError(
+        relative=float(np.linalg.norm(weights - needed) / np.linalg.norm(needed)),
+        diagonal_slope=float(learnt @ wanted / scale**2),
+        diagonal_correlation=float(np.corrcoef(learnt, wanted)[0, 1]) if np.any(learnt) else 0.0,
+        off_diagonal=float(np.linalg.norm(weights - np.diag(learnt)) / scale))
