@@ -22,14 +22,15 @@ PARAMS = [str(ROOT / "config" / "bench.yaml"), str(ROOT / "config" / "wfsc.yaml"
 # Every integration test has its own DDS domain, ``DOMAIN_BASE + offset``; a second suite on
 # the same machine moves its base (``DARKHOLE_TEST_DOMAIN_BASE=120 make test``) to stay apart.
 DOMAIN_BASE = int(os.environ.get("DARKHOLE_TEST_DOMAIN_BASE", "40"))
-if not 0 <= DOMAIN_BASE <= 232 - 50:
-    raise ValueError(f"DARKHOLE_TEST_DOMAIN_BASE: must be in [0, 182], got {DOMAIN_BASE}")
+DOMAIN_OFFSETS = 64  # DDS domain ids end at 232; the default suite takes 40..103
+if not 0 <= DOMAIN_BASE <= 232 - DOMAIN_OFFSETS:
+    raise ValueError(f"DARKHOLE_TEST_DOMAIN_BASE: must be in [0, {232 - DOMAIN_OFFSETS}], got {DOMAIN_BASE}")
 
 
 def domain(offset: int) -> int:
-    """The DDS domain id of the integration test numbered ``offset`` (0..49)."""
-    if not 0 <= offset < 50:
-        raise ValueError(f"domain offset must be in [0, 50), got {offset}")
+    """The DDS domain id of the integration test numbered ``offset`` (0..63)."""
+    if not 0 <= offset < DOMAIN_OFFSETS:
+        raise ValueError(f"domain offset must be in [0, {DOMAIN_OFFSETS}), got {offset}")
     return DOMAIN_BASE + offset
 
 

@@ -201,6 +201,10 @@ def test_a_local_policy_reads_only_the_neighbours_proposal_in_actor_and_critic(t
             changed = (after - before).abs() > 0
             assert not changed[0] and changed[far]  # actuator 0 ignores it, the far one reads its own
             assert np.array_equal(changed.numpy(), neighbours[:, far])
+            scalars = obs.copy()
+            scalars[-2:] += 1.0  # no offset and no scalar input: a linear map of the proposal alone
+            assert torch.equal(network(torch.as_tensor(scalars)[None]), before[None])
+            assert torch.equal(network(torch.zeros(1, obs.size)), torch.zeros(1, env.bench.n_actuators))
 
 
 @pytest.mark.parametrize("changes, message", [

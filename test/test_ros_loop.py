@@ -25,8 +25,11 @@ from darkhole_ros.experiments.kill_study import episode_counts, recorded_counts
 from darkhole_ros.experiments.recover import recover_main
 from darkhole_ros.nodes.contract import TOPICS, actuator_names, array_to_image, joint_state, reader_qos
 from darkhole_ros.optics import Bench, load_config
-from darkhole_ros.rl import PolicyController
+from darkhole_ros.rl import DarkHoleEnv, PolicyController
+from darkhole_ros.rl.config import load_rl_config, load_sac_config, sac_config_from_dict
 from darkhole_ros.rl.episode import run_policy_episode
+from darkhole_ros.rl.policy import attach_metadata
+from darkhole_ros.rl.training import make_sac
 from darkhole_ros.wfsc import load_wfsc_config, run_episode, synthetic_model
 
 STEPS, SEEDS = 3, [4, 5]  # run_loop runs consecutive seeds from --seed-start
@@ -107,6 +110,41 @@ def test_ros_loop_with_the_shipped_policy_matches_the_in_process_policy(tmp_path
         torch.set_num_threads(threads)
     np.testing.assert_allclose(contrast, reference, rtol=1e-6)
     assert contrast[1] < 1e-3 * contrast[0]
+
+
+def test_ros_loop_with_a_local_policy_on_a_lab_bench_matches_the_in_process_policy(tmp_path):
+    # issue 21: a fine-tuned policy (here a local actor with random weights, so that every
+    # actuator's action depends on its neighbours' proposal) on one fixed mismatched bench
+    params = [ROOT / "config" / name for name in ("bench.yaml", "wfsc.yaml", "lab_gain10.yaml")]
+    bench_config, wfsc_config = load_config([params[0], params[2]]), load_wfsc_config(params[1])
+    rl_config = load_rl_config()
+    sac = load_sac_config(ROOT / "config" / "sac_lab.yaml").to_dict()
+    sac.update(buffer_size=100, learning_starts=10)
+    model = make_sac(DarkHoleEnv(bench_config, wfsc_config, rl_config), sac_config_from_dict(sac), rl_config,
+                     seed=0)
+    with torch.no_grad():
+        model.actor.mu.weight.normal_(0.0, 0.05)
+    attach_metadata(model, bench_config, wfsc_config, rl_config)
+    model.save(tmp_path / "local.zip")
+    process = run_loop(tmp_path / "out", domain(50), "--controller", "rl", "--policy",
+                       str(tmp_path / "local.zip"), "--episodes", "1", "--seed-start", "2", "--steps", "3",
+                       "--timeout", "60", "--params", *map(str, params))
+    output, _ = process.communicate(timeout=120)
+    assert process.returncode == 0, output
+    contrast = json.loads((tmp_path / "out" / "results.json").read_text())["contrast"][0]
+    controller = PolicyController.load(tmp_path / "local.zip")
+
+    def policy_episode(bench, seed, steps, config):
+        return run_policy_episode(bench, controller, seed, steps, config).contrast
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as in the node processes: float32 sums in the same order
+    try:
+        assert_as_in_process(contrast, bench_config, 2, 3, wfsc_config, episode=policy_episode)
+    finally:
+        torch.set_num_threads(threads)
+    nominal = run_episode(Bench(bench_config), "pwp", 2, 3, wfsc_config).contrast
+    assert np.all(np.abs(np.array(contrast[1:]) / nominal[1:] - 1) > 1e-3)  # the actor acted
 
 
 def read_bags(output):

@@ -22,13 +22,17 @@ interactions) and, from scratch, never learnt to follow the EFC proposal.
 Initialised with ``mu = 0``: in the residual formulation the untrained critic already
 holds PWP+EFC for best, so the actor moves only once the rewards say otherwise.
 
-``policy_kwargs: {actuator_neighbourhood: r}`` makes the actor's mean and ``mu`` local on the
-DM: actuator ``i``'s action reads the EFC proposal only of the actuators within ``r``
-pitches of it (:class:`MaskedLinear`). A DM that is not its model is wrong locally (gains,
-dead actuators, coupling, a small shift: the best action is ``(G_true^+ G_model - 1)`` times
-the proposal, a banded map), so the other weights carry only the gradients' noise; measured
-on a fine-tuning run at 10 % rms gain errors (issue 21), that noise was 4x the learned
-diagonal and zeroing it took the held-out step-5 median from 4.1e-8 to 9.1e-9.
+``policy_kwargs: {actuator_neighbourhood: r}`` makes the actor's mean and ``mu`` a local
+linear map of the EFC proposal: actuator ``i``'s action reads the proposal only of the
+actuators within ``r`` pitches of it, with no offset and no other input
+(:class:`MaskedLinear`). To first order that is the whole answer to a DM that is not its
+model: the best increment is ``G_true^+ G_model`` times the proposal
+(:mod:`darkhole_ros.rl.diagnostics`), a banded map for gains, dead actuators, coupling or
+a small shift, so every other weight carries only the gradients' noise. Measured on
+fine-tuning runs at 10 % rms gain errors (issue 21): a dense actor's off-diagonal weights
+grew to 4x its learnt diagonal (zeroing them took the held-out step-5 median from 4.1e-8 to
+9.1e-9), and a diagonal one's offset and scalar weights cost 5x (1.1e-7 with them, 2.3e-8
+without).
 """
 
 from __future__ import annotations
@@ -52,26 +56,26 @@ _LEVEL = -2  # index of (log10 C_m - LOG_CONTRAST_CENTRE) / LOG_SPAN in every ob
 
 
 class MaskedLinear(nn.Linear):
-    """``nn.Linear`` whose weight is multiplied by a fixed 0/1 ``mask`` (a buffer, saved
-    with the model): masked weights neither act nor learn."""
+    """``nn.Linear`` without offset whose weight is multiplied by a fixed 0/1 ``mask`` (a
+    buffer, saved with the model): masked weights neither act nor learn."""
 
     def __init__(self, in_features: int, out_features: int, mask: torch.Tensor) -> None:
-        super().__init__(in_features, out_features)
+        super().__init__(in_features, out_features, bias=False)
         if mask.shape != (out_features, in_features):
             raise ValueError(f"mask: expected shape {(out_features, in_features)}, got {tuple(mask.shape)}")
         self.register_buffer("mask", mask.to(self.weight.dtype))
 
     def forward(self, inputs: torch.Tensor) -> torch.Tensor:
-        return nn.functional.linear(inputs, self.weight * self.mask, self.bias)
+        return nn.functional.linear(inputs, self.weight * self.mask)
 
 
 def proposal_mask(neighbours: Any, n_obs: int) -> torch.Tensor:
     """``(n_act, n_obs)`` mask of a layer reading the observation: the EFC-proposal block
     (entries ``n_obs - n_act - 2`` to ``n_obs - 2``, :mod:`darkhole_ros.rl.observation`)
-    restricted to ``neighbours`` ``(n_act, n_act)``, every other entry free."""
+    restricted to ``neighbours`` ``(n_act, n_act)``, every other entry 0."""
     neighbours = torch.as_tensor(neighbours, dtype=torch.float32)
     n_act = neighbours.shape[0]
-    mask = torch.ones(n_act, n_obs)
+    mask = torch.zeros(n_act, n_obs)
     mask[:, n_obs - n_act - 2:n_obs - 2] = neighbours
     return mask
 
@@ -104,7 +108,8 @@ class PredictedContrast(nn.Module):
         with torch.no_grad():
             for layer in (self.best_action, self.log_scale, self.log_floor):
                 layer.weight.zero_()
-                layer.bias.zero_()
+                if layer.bias is not None:  # a local best action has none (MaskedLinear)
+                    layer.bias.zero_()
             # floor: 1/30 of the measured contrast; unit action: the measured contrast / n_act
             # (residual) or a 30 nm rms DM error, ~3e-3 contrast in all (plain)
             self.log_floor.bias.fill_(-1.5)

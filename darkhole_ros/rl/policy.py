@@ -96,7 +96,8 @@ def initialise_actor(model: SAC, log_std: float, contrast_power: float = 0.0) ->
     with torch.no_grad():
         for layer in (actor.mu, actor.log_std):
             layer.weight.zero_()
-            layer.bias.zero_()
+            if layer.bias is not None:  # a local actor's mean has none (rl/critic.py MaskedLinear)
+                layer.bias.zero_()
         actor.log_std.bias.fill_(log_std - slope * reference)
         if slope:
             actor.log_std.weight[:, -2] = slope
