@@ -6,6 +6,7 @@ Dependency versions are pinned in requirements.txt (pip) and named in package.xm
 """
 
 from glob import glob
+from runpy import run_path
 
 from setuptools import find_packages, setup
 
@@ -31,15 +32,15 @@ setup(
     description="PWP+EFC and RL dark-hole control of a coronagraphic testbed over ROS 2",
     license="BSD-3-Clause",
     entry_points={"console_scripts": [
-        f"{node} = {PACKAGE}.nodes.{node}:main"
-        for node in ("bench_sim", "pwp_estimator", "efc_controller", "rl_policy", "iefc_controller",
-                     "episode_recorder", "dashboard")
+        # every node of the roster (darkhole_ros/roster.py, read without importing the package)
+        f"{node.name} = {PACKAGE}.nodes.{node.name}:main" for node in run_path(f"{PACKAGE}/roster.py")["NODES"]
     ] + [
         # the experiment commands (scripts/*.py call the same functions)
         f"darkhole-evaluate = {PACKAGE}.experiments.cli:evaluate_main",
         f"darkhole-train = {PACKAGE}.rl.pipeline:train_main",
         f"darkhole-run-loop = {PACKAGE}.experiments.ros_run:run_loop_main",
         f"darkhole-robustness = {PACKAGE}.experiments.robustness:robustness_main",
+        f"darkhole-lab-finetune = {PACKAGE}.experiments.lab_finetune:lab_finetune_main",
         f"darkhole-coronagraph-sampling = {PACKAGE}.experiments.coronagraph_sampling:sampling_main",
         f"darkhole-demo = {PACKAGE}.experiments.demo:demo_main",
         f"darkhole-recover = {PACKAGE}.experiments.recover:recover_main",

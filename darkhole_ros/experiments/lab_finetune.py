@@ -4,7 +4,7 @@ model-correcting one (:mod:`darkhole_ros.rl.diagnostics`), beside the classical 
 of the robustness study (``darkhole-robustness --json``) on the same truth::
 
     .venv/bin/python scripts/lab_finetune.py --run local=runs/lab_gain10_local \\
-        --baselines docs/robustness_lab_gain10.json --table docs/rl_lab_gain10.md \
+        --baselines docs/lab_gain10_baselines.json --table docs/rl_lab_gain10.md \
         --plot docs/rl_lab_gain10.png
 
 Exposures: every SAC interaction is one correction step, measured with the science frame
@@ -29,14 +29,17 @@ from darkhole_ros.commandline import OneLineParser
 from darkhole_ros.optics import Bench, config_from_dict
 from darkhole_ros.rl.config import rl_config_from_dict
 from darkhole_ros.rl.diagnostics import MapError, actor_proposal_weights, map_error, model_correcting_map
+from darkhole_ros.rl.training import latest_checkpoint
 from darkhole_ros.wfsc import wfsc_config_from_dict
 
+from .evaluation import evaluate
 from .figures import pyplot, save_figure
 from .outputs import check_output_file
 from .summary import truth_description
 
-__all__ = ["CurvePoint", "exposures_per_interaction", "fine_tuning_curve", "format_fine_tuning_table",
-           "lab_finetune_main", "plot_fine_tuning"]
+__all__ = ["ComparisonRow", "CurvePoint", "compare_with_baselines", "exposures_per_interaction",
+           "fine_tuning_curve", "format_comparison", "format_fine_tuning_table", "lab_finetune_main",
+           "plot_fine_tuning"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -150,6 +153,56 @@ def plot_fine_tuning(curves: dict[str, list[CurvePoint]], references: dict[str, 
     save_figure(figure, path, 100)
 
 
+@dataclasses.dataclass(frozen=True)
+class ComparisonRow:
+    """One method on the lab bench: median and quartiles per step over the held-out seeds,
+    and the bench exposures it spent before the episodes (calibration or training) and in
+    each episode."""
+
+    method: str
+    median: list[float]
+    q25: list[float]
+    q75: list[float]
+    prior_exposures: int
+    loop_exposures: int
+
+
+def compare_with_baselines(baselines: dict, runs: dict[str, Path]) -> list[ComparisonRow]:
+    """The robustness study's baselines (its JSON, one level) and each run's newest checkpoint,
+    evaluated on the study's seeds in process, as :class:`ComparisonRow`."""
+    rows = [ComparisonRow(result["baseline"], result["median"], result["q25"], result["q75"],
+                          result["exposures"]["calibration"], result["exposures"]["loop_per_episode"])
+            for result in baselines["results"]]
+    steps = len(baselines["steps"]) - 1
+    for label, run_dir in runs.items():
+        run = yaml.safe_load((run_dir / "run.yaml").read_text())
+        newest = latest_checkpoint(run_dir)
+        if newest is None:
+            raise ValueError(f"--run: {run_dir} has no checkpoint to compare")
+        interactions = int(newest[0].stem.split("_")[1])
+        result = evaluate(config_from_dict(run["bench"]), wfsc_config_from_dict(run["wfsc"]), "rl",
+                          baselines["seeds"], steps, policy=newest[0], progress=False)
+        measurements = 1 + 2 * len(wfsc_config_from_dict(run["wfsc"]).pwp.probe_actuators)
+        rows.append(ComparisonRow(f"{label} ({interactions} interactions)", result["median"], result["q25"],
+                                  result["q75"], round(exposures_per_interaction(run) * interactions),
+                                  measurements * (steps + 1)))
+    return rows
+
+
+def format_comparison(rows: Sequence[ComparisonRow], truth: str, seeds: int) -> str:
+    """Markdown: one row per method, median per step, the final step's quartiles, exposures."""
+    steps = len(rows[0].median) - 1
+    lines = [f"Bench: {truth}; {seeds} held-out seeds, median true contrast per step.", "",
+             "| method | " + " | ".join(f"step {t}" for t in range(1, steps + 1))
+             + f" | step {steps} 25-75 % | exposures before (calibration, training) | per episode |",
+             "|---|" + "---|" * steps + "---|---|---|"]
+    for row in rows:
+        lines.append(f"| {row.method} | " + " | ".join(f"{value:.2g}" for value in row.median[1:])
+                     + f" | {row.q25[-1]:.2g}-{row.q75[-1]:.2g} | {row.prior_exposures} "
+                     f"| {row.loop_exposures} |")
+    return "\n".join(lines) + "\n"
+
+
 def _references(path: Path, steps: int) -> tuple[dict[str, tuple[float, int]], str]:
     """``label -> (final median, calibration exposures)`` of a robustness JSON's one level."""
     data = json.loads(path.read_text())
@@ -203,6 +256,10 @@ def lab_finetune_main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError, KeyError) as error:
         parser.error(str(error))
     table = format_fine_tuning_table(curves, truth)
+    if args.baselines is not None:
+        baselines = json.loads(args.baselines.read_text())
+        rows = compare_with_baselines(baselines, runs)
+        table += "\n" + format_comparison(rows, truth, len(baselines["seeds"]))
     print(table, end="")
     if args.table is not None:
         args.table.write_text(table)

@@ -1,0 +1,53 @@
+"""The fine-tuning study on a lab bench (issue 21): each evaluation's bench exposures and
+map error, and the comparison with the classical baselines on the same seeds."""
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+from conftest import ROOT
+
+from darkhole_ros.experiments.lab_finetune import lab_finetune_main
+from darkhole_ros.experiments.robustness import robustness_main
+from darkhole_ros.rl.config import load_sac_config
+from darkhole_ros.rl.pipeline import train_main
+
+
+def test_a_short_lab_run_is_tabulated_with_its_exposures_map_error_and_the_baselines(tmp_path, capsys):
+    data = load_sac_config(ROOT / "config" / "sac_lab.yaml").to_dict()
+    data.update(n_timesteps=100, buffer_size=200, learning_starts=40, batch_size=16)
+    data["training"].update(actor_warmup_steps=10, eval_freq=50, checkpoint_freq=50, eval_seeds=2,
+                            save_replay_buffer=False)
+    (tmp_path / "sac.yaml").write_text(yaml.safe_dump({"DarkHole-v0": data}))
+    bench = [str(ROOT / "config" / "bench.yaml"), str(ROOT / "config" / "lab_gain10.yaml")]
+    assert train_main(["--run-dir", str(tmp_path / "run"), "--sac-config", str(tmp_path / "sac.yaml"),
+                       "--bench-config", *bench, "--no-progress"]) == 0
+    assert robustness_main(["--perturbation", "gain", "--levels", "0.1", "--seeds", "2", "--baselines",
+                            "nominal", "calibrated", "--json", str(tmp_path / "baselines.json")]) == 0
+    capsys.readouterr()
+    assert lab_finetune_main(["--run", f"local={tmp_path / 'run'}", "--baselines",
+                              str(tmp_path / "baselines.json"), "--table", str(tmp_path / "table.md"),
+                              "--plot", str(tmp_path / "curve.png")]) == 0
+    table = (tmp_path / "table.md").read_text()
+    assert (tmp_path / "curve.png").is_file() and table == capsys.readouterr().out
+    curve = [line.split(" | ") for line in table.splitlines() if line.startswith("| local | ")]
+    # 5 exposures per measurement, 6 measurements per 5-step episode: 6 per interaction
+    assert [(int(row[1]), int(row[2])) for row in curve] == [(0, 0), (50, 300), (100, 600)]
+    assert float(curve[0][-3]) == 1.0 and float(curve[-1][-3]) != 1.0  # PWP+EFC's map, then the actor's
+    nominal = next(line for line in table.splitlines() if line.startswith("| nominal |")).split(" | ")
+    baselines = json.loads((tmp_path / "baselines.json").read_text())
+    # printed to 2 significant digits: off by at most half a unit of the second, 5 %
+    np.testing.assert_allclose([float(value) for value in nominal[1:6]],
+                               baselines["results"][0]["median"][1:], rtol=0.05)
+    assert any(line.startswith("| local (100 interactions) |") for line in table.splitlines())
+    assert "gain_rms 0.1" in table
+
+
+def test_a_wrong_run_folder_is_one_line(tmp_path, capsys):
+    for argv in (["--run", f"x={tmp_path}"], ["--run", "no-label"]):
+        with pytest.raises(SystemExit) as stop:
+            lab_finetune_main(argv)
+        assert stop.value.code == 2
+    error = capsys.readouterr().err.strip().splitlines()
+    assert len(error) == 2 and all("is not LABEL=DIR of a run folder" in line for line in error)
