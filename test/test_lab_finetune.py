@@ -40,7 +40,8 @@ def test_a_short_lab_run_is_tabulated_with_its_exposures_map_error_and_the_basel
     # printed to 2 significant digits: off by at most half a unit of the second, 5 %
     np.testing.assert_allclose([float(value) for value in nominal[1:6]],
                                baselines["results"][0]["median"][1:], rtol=0.05)
-    assert any(line.startswith("| local (100 interactions) |") for line in table.splitlines())
+    rl_row = next(line for line in table.splitlines() if line.startswith("| local (100 interactions) |"))
+    assert rl_row.split(" | ")[-2:] == ["600", nominal[-1]]  # training exposures; the loop's are nominal's
     assert "gain_rms 0.1" in table
 
 

@@ -183,9 +183,11 @@ def compare_with_baselines(baselines: dict, runs: dict[str, Path]) -> list[Compa
         result = evaluate(config_from_dict(run["bench"]), wfsc_config_from_dict(run["wfsc"]), "rl",
                           baselines["seeds"], steps, policy=newest[0], progress=False)
         measurements = 1 + 2 * len(wfsc_config_from_dict(run["wfsc"]).pwp.probe_actuators)
+        # deployed, the policy runs the PWP+EFC loop: the science frame at u_0, then a
+        # measurement per step, the probes of the last state left out (as every baseline)
         rows.append(ComparisonRow(f"{label} ({interactions} interactions)", result["median"], result["q25"],
                                   result["q75"], round(exposures_per_interaction(run) * interactions),
-                                  measurements * (steps + 1)))
+                                  1 + measurements * steps))
     return rows
 
 
