@@ -1,7 +1,8 @@
 """Timing of the shipped RL policy beside one PWP+EFC step: the actor's forward pass on a
 first-step and a later-step observation, the
 whole ``PolicyController.increment`` (observation + forward pass + action map), with 1 and 2
-torch/BLAS threads. Prints, asserts nothing.
+torch/BLAS threads; then a training interaction split into env step, SAC update and SB3's
+loop, per SAC configuration, on 1 thread. Prints, asserts nothing.
 
     .venv/bin/python scripts/benchmark_rl.py [--policy ZIP]
 """
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import os
 import platform
+import time
 from pathlib import Path
 
 import numpy as np
@@ -47,10 +49,41 @@ def measure(controller: PolicyController, repeats: int) -> str:
             f"{step_ms:.2f} ms; ratio forward(first) / env step {forward_first / step_ms:.2f}")
 
 
+def training_split(sac_config: Path, interactions: int) -> str:
+    """One line: a SAC interaction's wall time split into the env step (PWP+EFC measurement,
+    reward), one gradient update, and the rest of SB3's collection loop, from
+    ``interactions`` interactions of ``sac_config`` after its ``learning_starts``."""
+    from stable_baselines3.common.logger import configure
+
+    from darkhole_ros.rl.config import load_rl_config, load_sac_config
+    from darkhole_ros.rl.training import make_sac
+
+    rl_config, sac = load_rl_config(), load_sac_config(sac_config)
+    env = DarkHoleEnv(rl_config=rl_config)
+    model = make_sac(env, sac, rl_config, seed=0)
+    model.set_logger(configure(None, []))
+    model.learn(int(sac.sac.get("learning_starts", 100)) + 200)
+    env_step = median_ms(lambda: _step_or_reset(env), interactions)
+    update = median_ms(lambda: model.train(gradient_steps=1, batch_size=model.batch_size), interactions)
+    start = time.perf_counter()
+    model.learn(interactions, reset_num_timesteps=False)
+    whole = 1e3 * (time.perf_counter() - start) / interactions
+    return (f"{sac_config.name}: interaction {whole:.2f} ms ({1e3 / whole:.0f} /s) = env step {env_step:.2f} "
+            f"+ SAC update {update:.2f} + SB3 loop {whole - env_step - update:.2f} ms")
+
+
+def _step_or_reset(env: DarkHoleEnv) -> None:
+    _, _, terminated, truncated, _ = env.step(np.zeros(env.action_space.shape, np.float32))
+    if terminated or truncated:
+        env.reset()
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = OneLineParser(prog="darkhole-benchmark-rl", description=__doc__.splitlines()[0])
     parser.add_argument("--policy", type=Path, help="SB3 SAC zip (default: the shipped policy)")
     parser.add_argument("--repeats", type=int, default=400)
+    parser.add_argument("--sac-config", type=Path, nargs="*", default=[Path("config/sac.yaml")],
+                        help="SAC configurations whose training interaction is split (default: sac.yaml)")
     args = parser.parse_args(argv)
     controller = PolicyController.load(args.policy)
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs")
@@ -58,4 +91,8 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_num_threads(threads)
         with threadpool_limits(limits=threads, user_api="blas"), torch.no_grad():
             print(f"{threads} thread(s): {measure(controller, args.repeats)}", flush=True)
+    torch.set_num_threads(1)
+    with threadpool_limits(limits=1, user_api="blas"):
+        for path in args.sac_config:
+            print(f"1 thread, training: {training_split(path, args.repeats)}", flush=True)
     return 0
