@@ -33,7 +33,7 @@ setup(
     license="BSD-3-Clause",
     entry_points={"console_scripts": [
         # every node of the roster (darkhole_ros/roster.py, read without importing the package)
-        f"{node.name} = {PACKAGE}.nodes.{node.name}:main" for node in run_path(f"{PACKAGE}/roster.py")["NODES"]
+        f"{node.name} = {node.target}:main" for node in run_path(f"{PACKAGE}/roster.py")["NODES"]
     ] + [
         # the experiment commands (scripts/*.py call the same functions)
         f"darkhole-evaluate = {PACKAGE}.experiments.cli:evaluate_main",

@@ -26,11 +26,15 @@ from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction, SetEnvironmentVariable, Shutdown
 from launch.conditions import IfCondition
-from launch.substitutions import EnvironmentVariable, EqualsSubstitution, LaunchConfiguration
+from launch.substitutions import EnvironmentVariable, LaunchConfiguration, PythonExpression
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 
-CONTROLLERS = ["efc", "rl"]
+from darkhole_ros import roster
+
+# the roster's controllers but those whose node needs a calibration file (iEFC: run_loop measures it)
+CONTROLLERS = [choice for choice in roster.CONTROLLERS
+               if not any("calibration" in node.parameters for node in roster.NODES if choice in node.serves)]
 DISCOVERY_RANGE = "ROS_AUTOMATIC_DISCOVERY_RANGE"
 
 
@@ -57,10 +61,34 @@ def fail(executable: str, status: int) -> None:
                        "the launch stops with exit status 1")
 
 
+def controller_in(choices: list[str]) -> PythonExpression:
+    """``True`` when the ``controller`` argument is one of ``choices``."""
+    return PythonExpression(["'", LaunchConfiguration("controller"), f"' in {choices!r}"])
+
+
+def roster_node(node: roster.NodeEntry, params: list[str]) -> Node:
+    """The required node of a roster entry, with the parameters its entry names (``files``: the
+    shipped bench.yaml and wfsc.yaml; ``active``: whether the chosen controller is one it
+    commands the DM for; ``policy``, ``output``: the launch arguments); a controller node only
+    for the controllers it serves."""
+    parameters = [*params] if "files" in node.parameters else []
+    given = {"active": lambda: controller_in([c for c, active in node.serves.items() if active]),
+             "policy": lambda: ParameterValue(LaunchConfiguration("policy"), value_type=str),
+             "output": lambda: ParameterValue(LaunchConfiguration("bag"), value_type=str)}
+    for name in set(node.parameters) & given.keys():
+        value = given[name]()
+        parameters.append({name: ParameterValue(value, value_type=bool) if name == "active" else value})
+    served = [choice for choice in CONTROLLERS if choice in node.serves]
+    condition = {} if node.role != "controller" or served == CONTROLLERS else \
+        {"condition": IfCondition(controller_in(served))}
+    return required_node(node.name, parameters=parameters, **condition)
+
+
 def generate_launch_description() -> LaunchDescription:
     config = os.path.join(get_package_share_directory("darkhole_ros"), "config")
     params = [os.path.join(config, "bench.yaml"), os.path.join(config, "wfsc.yaml")]
-    controller = LaunchConfiguration("controller")
+    # every node any launchable controller needs, in the roster's start order (bench: bench_sim)
+    needed = {node.name for controller in CONTROLLERS for node in roster.loop_nodes(controller)}
     return LaunchDescription([
         # a default, not an override: the user's own setting wins
         SetEnvironmentVariable(DISCOVERY_RANGE,
@@ -71,13 +99,5 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("policy", default_value="", description="SAC zip (empty: shipped)"),
         DeclareLaunchArgument("bag", default_value="episode_bag",
                               description="recorder output folder (its bag/ must not exist yet)"),
-        required_node("bench_sim", parameters=params),
-        required_node("pwp_estimator", parameters=params),
-        required_node("efc_controller", parameters=[
-            *params, {"active": ParameterValue(EqualsSubstitution(controller, "efc"), value_type=bool)}]),
-        required_node("rl_policy", condition=IfCondition(EqualsSubstitution(controller, "rl")),
-                      parameters=[*params, {"active": True, "policy": ParameterValue(
-                          LaunchConfiguration("policy"), value_type=str)}]),
-        required_node("episode_recorder",
-                      parameters=[{"output": ParameterValue(LaunchConfiguration("bag"), value_type=str)}]),
+        *(roster_node(node, params) for node in roster.NODES if node.name in needed),
     ])

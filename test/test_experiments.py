@@ -111,7 +111,8 @@ def test_the_readme_evaluate_commands_run_as_written_with_small_counts(tmp_path)
         assert evaluate_main(arguments) == 0, arguments
 
 
-def test_the_demo_figure_replays_the_run_it_draws(tmp_path):
+def test_the_demo_replay_merges_the_runs_parameter_files_in_order(tmp_path):
+    # that the replay is the ROS run: test_ros_loop.py::test_the_demo_figure_replays_the_ros_run_it_draws
     import json
 
     from darkhole_ros.experiments.demo import demo_figure

@@ -122,6 +122,24 @@ def test_the_loop_across_two_hosts_equals_the_in_process_loop_and_loses_nothing(
     assert PREFIX not in listed
 
 
+def test_the_dm_and_the_camera_on_two_hosts_give_the_in_process_numbers(tmp_path):
+    # issue 22: --bench split --hosts devices,control: dm_sim and camera_sim each on a host of
+    # its own, the estimator, the controller and the recorder on a third
+    from darkhole_ros.optics import load_config
+    from darkhole_ros.wfsc import load_wfsc_config
+
+    command = [sys.executable, "-m", "darkhole_ros.experiments.ros_run", "--out", str(tmp_path / "out"),
+               "--domain-id", str(domain(28)), "--bench", "split", "--hosts", "devices,control",
+               "--episodes", "1", "--seed-start", "4", "--steps", "3", "--timeout", "60"]
+    process = subprocess.run(command, capture_output=True, text=True, timeout=180,
+                             env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"))
+    assert process.returncode == 0, process.stdout + process.stderr
+    results = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert_as_in_process(results["contrast"][0], load_config(), 4, 3, load_wfsc_config())
+    listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, check=True).stdout
+    assert PREFIX not in listed
+
+
 def run_across(hosts: VirtualHosts, out, domain_id: int, *arguments: str) -> subprocess.Popen:
     """``run_loop`` on the ``control`` host with bench_sim on ``bench`` (what ``--hosts`` does)."""
     from darkhole_ros.experiments.processes import HOSTS_ENV

@@ -14,10 +14,12 @@ import sys
 import pytest
 from conftest import ROOT, domain, domain_processes
 
+from darkhole_ros import roster
+
 pytest.importorskip("launch.launch_service", reason="ros2/launch is not installed (no PyPI wheel)")
 pytest.importorskip("launch_ros", reason="ros2/launch_ros is not installed (no PyPI wheel)")
 
-NODES = ("bench_sim", "pwp_estimator", "efc_controller", "rl_policy", "episode_recorder")
+NODES = [node.name for node in roster.NODES]  # every node's lib/darkhole_ros/<node> wrapper
 # Runs the launch file like ``ros2 launch``, then prints the discovery range it left in the
 # environment the nodes were started with (launch's context.environment is os.environ).
 RUNNER = """

@@ -18,8 +18,8 @@ from darkhole_ros.rl.config import load_sac_config, sac_config_from_dict
 from darkhole_ros.rl.critic import ContrastCritic, PredictedContrast
 from darkhole_ros.rl.episode import run_policy_episode
 from darkhole_ros.rl.pipeline import train_main
-from darkhole_ros.rl.policy import attach_metadata
-from darkhole_ros.rl.training import deterministic_actor, evaluate_contrast, make_sac
+from darkhole_ros.rl.policy import actor_action, attach_metadata
+from darkhole_ros.rl.training import make_sac
 from darkhole_ros.wfsc import WfscConfig, run_episode
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -54,7 +54,12 @@ def test_controller_uses_the_env_observation_and_action_maps():
     model = small_sac(env)
     with torch.no_grad():
         model.actor.mu.weight.normal_(0.0, 0.02)
-    in_env = evaluate_contrast(env, deterministic_actor(model), [11])[0]
+    obs, info = env.reset(seed=11)  # the env's episode under the deterministic actor
+    in_env = [info["contrast"]]
+    for _ in range(env.rl_config.episode_steps):
+        obs, _, terminated, _, info = env.step(actor_action(model, obs))
+        in_env.append(info["contrast"])
+        assert not terminated
     in_loop = run_policy_episode(Bench(BenchConfig()), controller_of(model), seed=11, steps=5,
                                  config=WfscConfig()).contrast
     np.testing.assert_array_equal(in_loop, in_env)

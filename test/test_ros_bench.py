@@ -1,7 +1,7 @@
 """bench_sim over ROS: one stamped exposure per DM state, bad commands rejected with the
 DM unchanged, clamping with a saturation report, lifecycle start-up and release, stamps
 owned by the bench, no DM state before the first reset, and a consumer fed an image of
-the wrong encoding."""
+the wrong encoding; the same from ``dm_sim`` + ``camera_sim``, the bench as two devices."""
 
 import numpy as np
 import pytest
@@ -11,8 +11,16 @@ from lifecycle_msgs.msg import Transition
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import UInt32
 
-from darkhole_ros.nodes.contract import TOPICS, joint_state, reader_qos, record_values, stamp_key
-from darkhole_ros.optics import load_config
+from darkhole_ros.nodes.contract import (
+    TOPICS,
+    image_to_array,
+    joint_state,
+    reader_qos,
+    record_values,
+    stamp_key,
+    stamp_nanoseconds,
+)
+from darkhole_ros.optics import Bench, load_config
 from darkhole_ros.wfsc import load_wfsc_config
 
 MAX_STROKE = load_config("config/bench.yaml").dm.max_stroke
@@ -56,10 +64,6 @@ def reset(client, surfaces, seed=0):
     client.wait_for(lambda: len(surfaces) > count, 30, f"surface after the reset {seed}")
     client.destroy_publisher(publisher)
     return surfaces[-1]
-
-
-def nanoseconds(stamp):
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
 @pytest.mark.parametrize("ros", [domain(1)], indirect=True)
@@ -111,6 +115,38 @@ def test_bad_commands_are_rejected_and_strokes_clamped(ros):
     wrong.publish(Image(height=48, width=48, encoding="rgb8", step=144, data=bytes(48 * 144)))
     client.wait_for(lambda: "image encoding 'rgb8' not accepted" in controller.output(), 30, "log line")
     assert bench.alive and controller.alive
+
+
+@pytest.mark.parametrize("ros", [domain(20)], indirect=True)
+def test_the_two_devices_expose_each_dm_state_once_and_drop_what_they_cannot_use(ros):
+    _, client = ros
+    dm = client.start("dm_sim", params_args())
+    camera = client.start("camera_sim", params_args())
+    images, surfaces = listen(client, "camera/image", Image), listen(client, "dm/surface", JointState)
+    probe = client.create_publisher(JointState, "dm/probe", TOPICS["dm/probe"][1])
+    client.wait_matched(30)  # both sides of every pair: no reply is lost to a writer not yet matched
+    client.wait_for(lambda: probe.get_subscription_count() > 0, 30, "dm_sim's dm/probe reader")
+    flat = reset(client, surfaces, seed=3)
+    offset = np.full(62, 2e-9)
+    probed = command(client, probe, offset)
+    command(client, probe, offset[:61])  # rejected by dm_sim: no DM state, no exposure
+    client.wait_for(lambda: exposed(images, flat) and exposed(images, probed) and exposed(surfaces, probed),
+                    30, "the exposures of the reset and of the probe")
+    # one exposure per DM state, stamped like the surface (from the other process), which names its cause
+    assert [stamp_key(i.header.stamp) for i in images] == [stamp_key(s.header.stamp) for s in surfaces]
+    assert [s.header.frame_id for s in surfaces] == ["reset", "probe"]
+    bench = Bench(load_config("config/bench.yaml"))
+    bench.reset(seed=3)
+    for image, surface in zip(images, (np.zeros(62), offset), strict=True):
+        np.testing.assert_allclose(image_to_array(image, ["32FC1"]), bench.image(surface), rtol=1e-6)
+    # a surface whose frame_id names no cause is dropped by camera_sim with one line
+    stray = client.create_publisher(JointState, "dm/surface", TOPICS["dm/surface"][1])
+    client.wait_for(lambda: stray.get_subscription_count() > 1, 30, "camera_sim's dm/surface reader")
+    stray.publish(joint_state(client.get_clock().now().to_msg(), [], offset, frame_id="bogus"))
+    client.wait_for(lambda: "dm/surface: message dropped: frame_id 'bogus'" in camera.output(), 30,
+                    "camera_sim's log line")
+    assert "dm/probe: command rejected, DM unchanged: expected 62 values" in dm.output()
+    assert len(images) == 2 and dm.alive and camera.alive
 
 
 @pytest.mark.parametrize("ros", [domain(2)], indirect=True)
@@ -172,7 +208,7 @@ def test_a_command_stamp_never_moves_the_bench_stamps(ros):
     command(client, correction, np.zeros(62), stamp=Time(sec=2**31 - 1))  # far ahead of the bench clock
     client.wait_for(lambda: len(surfaces) > count, 30, "surface of the far-future command")
     ahead = surfaces[-1]
-    assert nanoseconds(first.header.stamp) < nanoseconds(ahead.header.stamp) \
+    assert stamp_nanoseconds(first.header.stamp) < stamp_nanoseconds(ahead.header.stamp) \
         <= client.get_clock().now().nanoseconds
     # A command on the bench's clock still names its state (the probe handshake) ...
     named = command(client, correction, np.full(62, 1e-9))
@@ -180,7 +216,7 @@ def test_a_command_stamp_never_moves_the_bench_stamps(ros):
     # ... and a reset starts at the bench's clock, not behind the future stamp.
     before = client.get_clock().now().nanoseconds
     after_reset = reset(client, surfaces, seed=2)
-    assert before <= nanoseconds(after_reset.header.stamp) <= client.get_clock().now().nanoseconds
+    assert before <= stamp_nanoseconds(after_reset.header.stamp) <= client.get_clock().now().nanoseconds
     assert "is ahead of the bench clock" in bench.output()
 
 

@@ -15,7 +15,16 @@ import numpy as np
 import pytest
 import torch
 import yaml
-from conftest import ROOT, assert_as_in_process, bags, domain, domain_processes, params_args, readme_commands
+from conftest import (
+    ROOT,
+    assert_as_in_process,
+    bags,
+    domain,
+    domain_processes,
+    params_args,
+    readme_commands,
+    rounding_bound,
+)
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
@@ -63,6 +72,21 @@ def test_ros_loop_matches_the_in_process_loop(efc_run):
     np.testing.assert_allclose(results["median"], np.median(results["contrast"], axis=0))
 
 
+def test_the_demo_figure_replays_the_ros_run_it_draws(efc_run):
+    # the figure of make demo is the first episode replayed in process: it claims to be the
+    # ROS run, so its difference to the contrasts that crossed ROS is within the rounding bound
+    # (printed with two digits: 5 % more)
+    import re
+
+    from darkhole_ros.experiments.demo import demo_figure
+
+    line = demo_figure(efc_run)
+    difference = float(re.search(r"largest difference to the ROS run (\S+)\)", line).group(1))
+    bound = rounding_bound(load_config("config/bench.yaml"), SEEDS[0], STEPS,
+                           load_wfsc_config("config/wfsc.yaml"))
+    assert line.startswith(f"seed {SEEDS[0]}:") and difference <= 1.05 * max(bound, 1e-12), (line, bound)
+
+
 def test_a_perturbed_bench_sim_equals_the_in_process_perturbed_bench(tmp_path):
     # issue 13: the truth reaches bench_sim as parameters; the controllers stay nominal
     (tmp_path / "config").mkdir()
@@ -83,6 +107,30 @@ def test_a_perturbed_bench_sim_equals_the_in_process_perturbed_bench(tmp_path):
     for seed, contrast in zip(results["seeds"], results["contrast"], strict=True):
         assert_as_in_process(contrast, config, seed, 3, load_wfsc_config(params[1]))
     assert results["contrast"][0][-1] > 10 * nominal[-1]  # the perturbation mattered
+
+
+def test_the_bench_as_two_devices_gives_the_in_process_numbers(tmp_path):
+    # issue 22: dm_sim and camera_sim, two processes, replace bench_sim (--bench split); the
+    # DM state and its exposure now come from different processes, joined by stamp. Drift
+    # (a bench step on every correction, in the camera) and gain errors (the truth, in the
+    # camera's optics) make a wrong order, a missed step or a probe taken for a correction
+    # move the contrasts by far more than the rounding bound.
+    (tmp_path / "config").mkdir()
+    bench_yaml = ((ROOT / "config" / "bench.yaml").read_text()
+                  .replace("gain_rms: 0.0 ", "gain_rms: 0.1 ")
+                  .replace("drift_rms: 0.0 ", "drift_rms: 0.001 "))
+    (tmp_path / "config" / "bench.yaml").write_text(bench_yaml)
+    params = [tmp_path / "config" / "bench.yaml", ROOT / "config" / "wfsc.yaml"]
+    process = run_loop(tmp_path / "out", domain(10), "--bench", "split", "--episodes", "2",
+                       "--seed-start", "4", "--steps", "3", "--timeout", "60", "--params", *map(str, params))
+    output, _ = process.communicate(timeout=120)
+    assert process.returncode == 0, output
+    nodes = json.loads((tmp_path / "out" / "run.json").read_text())["nodes"]
+    assert list(nodes)[:2] == ["dm_sim", "camera_sim"] and "bench_sim" not in nodes
+    results = json.loads((tmp_path / "out" / "results.json").read_text())
+    for seed, contrast in zip(results["seeds"], results["contrast"], strict=True):
+        assert_as_in_process(contrast, load_config(params[0]), seed, 3, load_wfsc_config(params[1]))
+    assert domain_processes(domain(10)) == []
 
 
 def test_ros_loop_with_the_shipped_policy_matches_the_in_process_policy(tmp_path):
@@ -208,6 +256,7 @@ def test_run_loop_stops_everything_when_a_node_dies(tmp_path):
     (["--episodes", "0"], "--episodes: must be >= 1"),
     (["--controller", "rl", "--policy", "missing.zip"], "--policy: missing.zip is not an SB3 policy zip"),
     (["--params", "bench.yaml"], "--params: no file holds a 'wfsc' section"),
+    (["--bench", "lab"], "argument --bench: invalid choice: 'lab' (choose from"),
 ])
 def test_run_loop_refuses_bad_arguments_before_starting_a_node(tmp_path, arguments, message):
     (tmp_path / "bench.yaml").write_text((ROOT / "config" / "bench.yaml").read_text())

@@ -12,7 +12,7 @@ from rosbags.rosbag2 import Reader
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import UInt32
 
-from darkhole_ros.nodes.contract import TOPICS, joint_state, reader_qos, record_values
+from darkhole_ros.nodes.contract import TOPICS, joint_state, reader_qos, record_values, stamp_nanoseconds
 
 BURST = 2000
 
@@ -30,8 +30,8 @@ def reset(client, seed):
     publisher.publish(UInt32(data=seed))
 
     def started():
-        return any(record_values(m)["seed"] == seed and m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
-                   >= requested for m in client.episodes)
+        return any(record_values(m)["seed"] == seed and stamp_nanoseconds(m.header.stamp) >= requested
+                   for m in client.episodes)
     client.wait_for(started, 30, f"episode marker of seed {seed}")
 
 
@@ -49,9 +49,8 @@ def test_recorder_keeps_every_surface_of_a_command_burst(ros, tmp_path):
     for index in range(BURST):  # as fast as the test process can publish
         values = np.full(62, 1e-10 * (index % 7))
         correction.publish(joint_state(client.get_clock().now().to_msg(), [], values))
-    client.wait_for(lambda: sum(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
-                                >= first.sec * 10**9 + first.nanosec for m in images) == BURST,
-                    60, f"{BURST} exposures")
+    client.wait_for(lambda: sum(stamp_nanoseconds(m.header.stamp) >= stamp_nanoseconds(first)
+                                for m in images) == BURST, 60, f"{BURST} exposures")
     assert recorder.stop() == 0
     counts = sum((topic_counts(path) for path in bags(tmp_path)), Counter())
     assert counts["/dm/correction"] == BURST

@@ -6,11 +6,12 @@ The ROS figure comes from the stamps of the step records (the bench's clock), so
 orchestrator's own overhead is not counted.
 
 With the dashboard: episodes alternate on the same three nodes, without the ``dashboard``
-node and with it (its page open in headless Chromium when one is installed, so that frames
-are really pushed and drawn), and the ratio of the median steps is printed; the page's own
-record of each camera frame it drew gives the camera/image -> screen latency (from the
-frame's stamp, taken by the bench before the exposure is computed, to the animation frame
-that draws it).
+node, with the node alone (as when its page is watched from another machine) and with its
+page open in headless Chromium on this machine too (when one is installed: frames are then
+really pushed and drawn), and the ratios of the median steps to the first are printed. The
+page's own record of each camera frame it drew gives the camera/image -> screen latency
+(from the frame's stamp, taken before the exposure is computed, and from the dashboard
+node's reception, to the animation frame that draws it).
 
     .venv/bin/python scripts/benchmark_ros.py --steps 40
 """
@@ -77,12 +78,13 @@ def _step_time(client: LoopClient, seed: int, steps: int) -> float:
     return float(np.median(np.diff(stamps[1:])))  # step 0 -> 1 includes start-up caching
 
 
-def _with_dashboard(group: ProcessGroup, client: LoopClient, seed: int, steps: int) -> tuple[float, list]:
-    """One episode's median step with the dashboard node running and its page open (when a browser is
-    installed); the page's latencies [ms] of the frames it drew."""
+def _with_dashboard(group: ProcessGroup, client: LoopClient, seed: int, steps: int,
+                    page: bool) -> tuple[float, list]:
+    """One episode's median step with the dashboard node running, its page open in headless Chromium
+    when ``page``; the page's latencies [ms] of the camera frames it drew."""
     import re
 
-    from darkhole_ros.dashboard.browser import browser_missing, open_page, wait_for
+    from darkhole_ros.dashboard.browser import open_page, wait_for
 
     log = group.log_dir / "dashboard.log"  # appended to by every round: read this round's lines only
     offset = log.stat().st_size if log.exists() else 0
@@ -90,7 +92,7 @@ def _with_dashboard(group: ProcessGroup, client: LoopClient, seed: int, steps: i
     driver = None
     try:
         client.wait_matched()
-        if browser_missing() is None:
+        if page:
             deadline = time.monotonic() + 30
             while (found := re.search(r"serving (http://\S+/)", dashboard.output()[offset:])) is None:
                 if time.monotonic() > deadline:
@@ -107,11 +109,14 @@ def _with_dashboard(group: ProcessGroup, client: LoopClient, seed: int, steps: i
     return step, latencies
 
 
-def dashboard_comparison(steps: int, domain_id: int, rounds: int) -> tuple[list[float], list[float], list]:
-    """Median step [s] of ``rounds`` episodes without and ``rounds`` with the dashboard, alternating on
-    the same nodes, and the page's latencies (see the module docstring)."""
+def dashboard_comparison(steps: int, domain_id: int, rounds: int, page: bool) -> tuple[dict, list]:
+    """Median step [s] of ``rounds`` episodes each without the dashboard, with its node alone and (when
+    ``page``) with its page open too, alternating on the same nodes; and the page's latencies (see
+    the module docstring)."""
     rclpy.init(domain_id=domain_id)
-    without, with_dashboard, latencies = [], [], []
+    conditions = ("without", "node", "node + page") if page else ("without", "node")
+    steps_of: dict[str, list[float]] = {condition: [] for condition in conditions}
+    latencies: list = []
     with tempfile.TemporaryDirectory() as logs, ProcessGroup(ros_environment(domain_id), Path(logs)) as group:
         client = LoopClient(group, name="benchmark_ros")
         try:
@@ -119,14 +124,18 @@ def dashboard_comparison(steps: int, domain_id: int, rounds: int) -> tuple[list[
             client.start("pwp_estimator", [*PARAMS, "-p", f"wfsc.steps:={steps}"])
             client.start("efc_controller", PARAMS)
             for round_ in range(rounds):
-                without.append(_step_time(client, 2 * round_, steps))
-                step, page = _with_dashboard(group, client, 2 * round_ + 1, steps)
-                with_dashboard.append(step)
-                latencies += page
+                for index, condition in enumerate(conditions):
+                    seed = len(conditions) * round_ + index  # a seed not run before on these nodes
+                    if condition == "without":
+                        steps_of[condition].append(_step_time(client, seed, steps))
+                        continue
+                    step, drawn = _with_dashboard(group, client, seed, steps, condition == "node + page")
+                    steps_of[condition].append(step)
+                    latencies += drawn
         finally:
             client.destroy_node()
             rclpy.try_shutdown()
-    return without, with_dashboard, latencies
+    return steps_of, latencies
 
 
 def main() -> int:
@@ -134,7 +143,8 @@ def main() -> int:
     parser.add_argument("--steps", type=int, default=40)
     parser.add_argument("--domain-id", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "0")))
     parser.add_argument("--dashboard-rounds", type=int, default=3,
-                        help="episodes without and with the dashboard, alternating (0: no comparison)")
+                        help="episodes per condition: without the dashboard, its node alone, node and "
+                             "page (0: no comparison)")
     args = parser.parse_args()
     threads = sorted({info["num_threads"] for info in threadpool_info()})
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
@@ -146,23 +156,27 @@ def main() -> int:
           f"{remote * 1e3:.2f} ms")
     print(f"ratio ROS / in-process: {remote / local:.1f}")
     if args.dashboard_rounds > 0:
-        _print_dashboard(*dashboard_comparison(args.steps, args.domain_id, args.dashboard_rounds))
+        from darkhole_ros.dashboard.browser import browser_missing
+
+        why_no_page = browser_missing()
+        _print_dashboard(*dashboard_comparison(args.steps, args.domain_id, args.dashboard_rounds,
+                                               why_no_page is None), why_no_page)
     return 0
 
 
-def _print_dashboard(without: list[float], with_dashboard: list[float], latencies: list) -> None:
-    from darkhole_ros.dashboard.browser import browser_missing
-
-    page = "its page open in headless Chromium" if browser_missing() is None else \
-        f"no page open: {browser_missing()}"
-    plain, watched = float(np.median(without)), float(np.median(with_dashboard))
-    print(f"ROS step without / with the dashboard ({page}; {len(without)} episodes each, alternating on "
-          f"the same nodes): {plain * 1e3:.2f} / {watched * 1e3:.2f} ms; ratio with / without: "
-          f"{watched / plain:.2f}")
+def _print_dashboard(steps_of: dict[str, list[float]], latencies: list, why_no_page: str | None) -> None:
+    medians = {condition: float(np.median(values)) for condition, values in steps_of.items()}
+    plain = medians["without"]
+    rounds = len(steps_of["without"])
+    print(f"ROS step with the dashboard ({rounds} episodes per condition, alternating on the same nodes"
+          + (f"; no page: {why_no_page}" if why_no_page else "; page: headless Chromium on this machine")
+          + "): " + ", ".join(f"{condition} {value * 1e3:.2f} ms" for condition, value in medians.items()))
+    print("ratio to the loop without the dashboard: " + ", ".join(
+        f"{condition} {value / plain:.2f}" for condition, value in medians.items() if condition != "without"))
     if latencies:
         stamp = np.array([entry[0] for entry in latencies])
-        node = [entry[1] for entry in latencies if entry[1] is not None]
-        received = f"; from the dashboard node's reception: median {np.median(node):.1f} ms" if node else ""
+        node = np.array([entry[1] for entry in latencies])
         print(f"camera/image -> page: median {np.median(stamp):.1f} ms, 95th percentile "
               f"{np.percentile(stamp, 95):.1f} ms, max {stamp.max():.1f} ms over {stamp.size} frames drawn "
-              f"(from the exposure's stamp{received})")
+              f"(from the exposure's stamp; from the dashboard node's reception: median "
+              f"{np.median(node):.1f} ms)")

@@ -14,6 +14,8 @@ import sys
 from collections.abc import Iterable
 from pathlib import Path
 
+from darkhole_ros import roster
+
 __all__ = ["NodeProcess", "ProcessGroup", "ros_environment", "HOSTS_ENV"]
 
 # Set by ``run_loop --hosts`` for the run it starts inside a network namespace: JSON
@@ -46,12 +48,13 @@ def ros_environment(domain_id: int | None = None) -> dict[str, str]:
 
 
 class NodeProcess:
-    """One node as a child process (``python -m darkhole_ros.nodes.<node> --ros-args ...``).
+    """One node of the roster as a child process (``python -m <its module> --ros-args ...``).
 
     Parameters
     ----------
     node : str
-        Module name in :mod:`darkhole_ros.nodes` (``bench_sim``, ...).
+        Its name in :data:`darkhole_ros.roster.NODES` (``bench_sim``, ...; see
+        :func:`darkhole_ros.roster.module_of`).
     ros_args : list of str
         Arguments after ``--ros-args`` (``--params-file``, ``-p name:=value``).
     env : dict
@@ -66,7 +69,7 @@ class NodeProcess:
                  prefix: Iterable[str] = ()) -> None:
         self.node, self.log = node, Path(log)
         self.command = [*prefix, sys.executable, "-c", _EXEC_WITH_PARENT_DEATH_SIGNAL,
-                        f"darkhole_ros.nodes.{node}", "--ros-args", *ros_args]
+                        roster.module_of(node), "--ros-args", *ros_args]
         self.log.parent.mkdir(parents=True, exist_ok=True)
         with self.log.open("ab") as stream:
             self.popen = subprocess.Popen(self.command, env=env, stdout=stream, stderr=subprocess.STDOUT,

@@ -21,16 +21,17 @@ from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import UInt32
 from std_srvs.srv import Trigger
 
+from darkhole_ros import roster
+from darkhole_ros.driver import StampJoin, split_nanoseconds
 from darkhole_ros.nodes.contract import (
     TOPICS,
-    StampJoin,
     actuator_vector,
     checked_image,
     episode_seed,
     joint_state,
     reader_qos,
-    record_values,
     stamp_key,
+    stamp_nanoseconds,
     step_values,
 )
 from darkhole_ros.nodes.episode_recorder import CLOSE_SERVICE
@@ -38,14 +39,9 @@ from darkhole_ros.nodes.runtime import CommandSender
 
 from .processes import NodeProcess, ProcessGroup
 
-__all__ = ["LoopClient", "READY_TOPICS", "RosDriver"]
+__all__ = ["LoopClient", "RosDriver"]
 
 RESET_RETRY = 3.0  # [s] see LoopClient.run_episode
-
-# node -> a subscription that exists once the node is up (checked in the ROS graph).
-READY_TOPICS = {"bench_sim": "bench/reset", "pwp_estimator": "camera/image",
-                "efc_controller": "wfsc/step", "rl_policy": "efc/proposal", "iefc_controller": "wfsc/probes",
-                "episode_recorder": "dm/probe"}
 
 
 class LoopClient(Node):
@@ -57,7 +53,7 @@ class LoopClient(Node):
         Nodes whose death aborts a wait.
     """
 
-    def __init__(self, group: ProcessGroup | None = None, name: str = "run_loop") -> None:
+    def __init__(self, group: ProcessGroup | None = None, name: str = roster.ORCHESTRATOR) -> None:
         super().__init__(name)
         self.group = group
         self.records: list[JointState] = []
@@ -95,12 +91,13 @@ class LoopClient(Node):
         return any(info.node_name == node for info in infos)
 
     def wait_ready(self, nodes: Iterable[str], timeout: float = 60.0) -> None:
-        """Wait until every node of ``nodes`` has its :data:`READY_TOPICS` subscription (and,
-        for ``bench_sim``, until this client's ``bench/reset`` publisher has matched it)."""
+        """Wait until every node of ``nodes`` has its roster ``ready`` subscription (and, for
+        the node that takes ``bench/reset``, until this client's publisher has matched it)."""
         nodes = list(nodes)
-        self.wait_for(lambda: all(self.subscribed(n, READY_TOPICS[n]) for n in nodes), timeout,
+        ready = {node: roster.entry(node).ready for node in nodes}
+        self.wait_for(lambda: all(self.subscribed(node, topic) for node, topic in ready.items()), timeout,
                       f"nodes {nodes}")
-        if "bench_sim" in nodes:
+        if "bench/reset" in ready.values():
             self.wait_for(lambda: self._reset.get_subscription_count() > 0, timeout, "bench/reset subscriber")
 
     def start(self, node: str, ros_args: Iterable[str] = (), timeout: float = 60.0) -> NodeProcess:
@@ -183,7 +180,7 @@ class LoopClient(Node):
             start = self._step_zero(seed, requested)
         self.wait_for(lambda: len(self._episode_records(start)) > steps, deadline - time.monotonic(),
                       f"{steps + 1} step records of seed {seed}")
-        return [record_values(r)["contrast"] for r in self._episode_records(start)[:steps + 1]]
+        return [step_values(r)[1] for r in self._episode_records(start)[:steps + 1]]
 
     def _step_zero(self, seed: int, requested: int) -> int | None:
         """Stamp of this reset's episode once its step-0 record has arrived."""
@@ -194,7 +191,7 @@ class LoopClient(Node):
         """Stamp of the first episode of ``seed`` stamped after ``requested``: a marker from
         before the reset (a stray or latched earlier state) is not this episode."""
         for marker in self.episodes:
-            stamp = _nanoseconds(marker)
+            stamp = stamp_nanoseconds(marker.header.stamp)
             if episode_seed(marker) == seed and stamp >= requested:
                 return stamp
         return None
@@ -203,7 +200,7 @@ class LoopClient(Node):
         """Records of the episode that starts at ``start``, in step order, up to a gap."""
         chosen = []
         for record in self.records:
-            if _nanoseconds(record) >= start and step_values(record)[0] == len(chosen):
+            if stamp_nanoseconds(record.header.stamp) >= start and step_values(record)[0] == len(chosen):
                 chosen.append(record)
         return chosen
 
@@ -238,10 +235,6 @@ class LoopClient(Node):
         result = future.result().results[0]
         if not result.successful:
             raise RuntimeError(f"{node}.active := {active} refused: {result.reason}")
-
-
-def _nanoseconds(message: JointState) -> int:
-    return message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
 
 
 class RosDriver:
@@ -308,7 +301,7 @@ class RosDriver:
         client.wait_for(lambda: client._episode_start(seed, requested) is not None, self.timeout,
                         f"bench/episode of seed {seed}")
         start = client._episode_start(seed, requested)
-        image, self.surface = self._state((start // 1_000_000_000, start % 1_000_000_000),
+        image, self.surface = self._state(split_nanoseconds(start),
                                           f"the exposure of the reset to seed {seed}")
         return image
 

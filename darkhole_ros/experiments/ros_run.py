@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from darkhole_ros import roster
 from darkhole_ros.commandline import OneLineParser, check_episodes, check_policy
 from darkhole_ros.config_schema import merge_parameter_files, section_to_dict, shipped_config
 from darkhole_ros.dashboard.server import DEFAULT_PORT, check_port
@@ -44,16 +45,19 @@ if TYPE_CHECKING:
     from .processes import NodeProcess
     from .ros_client import LoopClient
 
-__all__ = ["CONTROLLER_NODES", "run_loop_main", "node_arguments", "loop_results"]
+__all__ = ["run_loop_main", "node_arguments", "loop_results"]
 
-CONTROLLER_NODES = {"efc": ("efc_controller",), "rl": ("efc_controller", "rl_policy"),
-                    "iefc": ("iefc_controller",)}
 CALIBRATION_FILE = "iefc_calibration.npz"  # in OUT: the iEFC calibration the loop ran with
+HOSTS = ("one", "bench,control", "devices,control")  # --hosts choices
 
 
 def _parser() -> OneLineParser:
     parser = OneLineParser(prog="darkhole-run-loop", description=__doc__.splitlines()[0])
-    parser.add_argument("--controller", choices=sorted(CONTROLLER_NODES), default="efc")
+    parser.add_argument("--controller", choices=roster.CONTROLLERS, default="efc")
+    parser.add_argument("--bench", choices=sorted(roster.BENCHES), default="sim",
+                        help="the DM + camera driver: " + "; ".join(
+                            f"{name}: {' + '.join(nodes)}" for name, nodes in roster.BENCHES.items())
+                        + " (default sim; a lab's driver is a line of darkhole_ros.roster.BENCHES)")
     parser.add_argument("--episodes", type=int, default=1)
     parser.add_argument("--seed-start", type=int, default=0)
     parser.add_argument("--steps", type=int, default=None,
@@ -69,12 +73,12 @@ def _parser() -> OneLineParser:
                              "first (wfsc.iefc settings, the aberration of seed 2**32-1)")
     parser.add_argument("--domain-id", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "0")))
     parser.add_argument("--timeout", type=float, default=120.0, help="seconds per wait")
-    parser.add_argument("--hosts", choices=("one", "bench,control"), default="one",
-                        metavar="one|bench,control",
-                        help="one (default): every process on this host; bench,control: bench_sim on one "
-                             "network namespace, every other node and "
+    parser.add_argument("--hosts", choices=HOSTS, default="one", metavar="|".join(HOSTS),
+                        help="one (default): every process on this host; bench,control: the --bench nodes "
+                             "on one network namespace, every other node and "
                              "this command on another, joined by a bridge (needs root; DDS multicast on "
-                             "198.18.0.0/24 only)")
+                             "198.18.0.0/24 only); devices,control: each --bench node on a namespace of "
+                             "its own (--bench split: the DM and the camera on two hosts)")
     parser.add_argument("--dashboard", type=int, nargs="?", const=DEFAULT_PORT, metavar="PORT",
                         help="serve the live page (the dashboard node) on http://127.0.0.1:PORT/ "
                              f"(default {DEFAULT_PORT}) while the run lasts")
@@ -131,22 +135,24 @@ def _bench_config(params: list[Path]) -> BenchConfig:
 
 
 def node_arguments(args: argparse.Namespace, steps: int) -> dict[str, list[str]]:
-    """``--ros-args`` of every node; the parameter files are the copies in ``OUT``."""
+    """``--ros-args`` of every node of the loop (:func:`darkhole_ros.roster.loop_nodes`), in start
+    order, from each roster entry's ``parameters``; the parameter files are the copies in ``OUT``."""
     files = [arg for path in args.params for arg in ("--params-file", str(args.out / path.name))]
-    active = {"efc": args.controller == "efc", "rl": args.controller == "rl"}
-    nodes = {
-        "bench_sim": files,
-        "pwp_estimator": [*files, "-p", f"wfsc.steps:={steps}"],
-        "efc_controller": [*files, "-p", f"active:={str(active['efc']).lower()}"],
-        # rcl cannot parse an empty override ("policy:="): the node's default is the shipped policy
-        "rl_policy": [*files, "-p", f"active:={str(active['rl']).lower()}",
-                      *(["-p", f"policy:={args.policy}"] if args.policy else [])],
-        "iefc_controller": [*files, "-p", f"calibration:={args.out / CALIBRATION_FILE}"],
-        "episode_recorder": ["-p", f"output:={args.out}", "-p",
-                             f"config_files:=[{','.join(str(args.out / p.name) for p in args.params)}]"],
-    }
-    return {name: nodes[name] for name in ("bench_sim", "pwp_estimator", *CONTROLLER_NODES[args.controller],
-                                           "episode_recorder")}
+    copies = ",".join(str(args.out / path.name) for path in args.params)
+
+    def arguments(node: roster.NodeEntry) -> list[str]:
+        given = {
+            "files": files,
+            "steps": ["-p", f"wfsc.steps:={steps}"],
+            "active": ["-p", f"active:={str(node.serves.get(args.controller, False)).lower()}"],
+            # rcl cannot parse an empty override ("policy:="): the node's default is the shipped policy
+            "policy": ["-p", f"policy:={args.policy}"] if args.policy else [],
+            "calibration": ["-p", f"calibration:={args.out / CALIBRATION_FILE}"],
+            "output": ["-p", f"output:={args.out}", "-p", f"config_files:=[{copies}]"],
+        }
+        return [arg for parameter in node.parameters for arg in given[parameter]]
+
+    return {node.name: arguments(node) for node in roster.loop_nodes(args.controller, args.bench)}
 
 
 def loop_results(controller: str, seeds: list[int], steps: int, contrast: list[list[float]],
@@ -238,9 +244,12 @@ def _run(args: argparse.Namespace, steps: int, bench_config: BenchConfig, finish
         dashboard = None if args.dashboard is None else _start_dashboard(args, arguments["pwp_estimator"])
         try:
             # Nothing runs until the first bench/reset: starting order is only discovery. An iEFC
-            # calibration drives bench_sim alone, before any other node starts.
+            # calibration drives the bench's nodes alone, before any other node starts.
+            to_calibrate = any("calibration" in node.parameters
+                               for node in roster.loop_nodes(args.controller, args.bench))
             for name, ros_args in arguments.items():
-                if name == "pwp_estimator" and args.controller == "iefc":
+                if to_calibrate and name not in roster.BENCHES[args.bench]:
+                    to_calibrate = False
                     calibration = _iefc_calibration(args, client, bench_config, load_wfsc_config(args.params))
                 start = time.monotonic()
                 print(f"starting {name}", flush=True)
@@ -284,8 +293,10 @@ def _terminate(number: int, frame: object) -> None:
     raise InterruptedRunError(number)
 
 
-def _across_hosts(argv: list[str]) -> int:
-    """Rerun this command inside the ``control`` namespace, bench_sim on ``bench``."""
+def _across_hosts(argv: list[str], layout_name: str, bench: str) -> int:
+    """Rerun this command inside the ``control`` namespace, the ``--bench`` nodes on ``bench``
+    (``layout_name`` ``bench,control``) or each on a namespace named after it
+    (``devices,control``)."""
     from .hosts import VirtualHosts, can_make_hosts
     from .processes import HOSTS_ENV
 
@@ -293,10 +304,13 @@ def _across_hosts(argv: list[str]) -> int:
     if reason is not None:
         raise ValueError(f"--hosts: cannot make hosts here: {reason}")
     inner = [arg for arg in argv if arg != "--hosts" and not arg.startswith("--hosts=")]
-    if "bench,control" in inner:
-        inner.remove("bench,control")
-    with VirtualHosts(["bench", "control"]) as hosts:
-        layout = {"discovery": "SUBNET", "prefixes": {"bench_sim": hosts.exec_prefix("bench")}}
+    if layout_name in inner:
+        inner.remove(layout_name)
+    devices = roster.BENCHES[bench]
+    host_of = {node: node if layout_name == "devices,control" else "bench" for node in devices}
+    with VirtualHosts([*dict.fromkeys(host_of.values()), "control"]) as hosts:
+        layout = {"discovery": "SUBNET",
+                  "prefixes": {node: hosts.exec_prefix(host) for node, host in host_of.items()}}
         env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET", **{HOSTS_ENV: json.dumps(layout)})
         command = [*hosts.exec_prefix("control"), sys.executable, "-m", __spec__.name, *inner]
         child = subprocess.Popen(command, env=env)
@@ -323,7 +337,7 @@ def run_loop_main(argv: list[str] | None = None) -> int:
     try:
         steps, bench_config = _checked(args)
         if args.hosts != "one":
-            return _across_hosts(argv)
+            return _across_hosts(argv, args.hosts, args.bench)
     except ValueError as error:
         parser.error(str(error))
     signal.signal(signal.SIGTERM, _terminate)

@@ -7,9 +7,8 @@ taken under it and everything derived from that exposure carry the same stamp.
 from __future__ import annotations
 
 import math
-from collections import OrderedDict
-from collections.abc import Callable, Iterable
-from typing import Any, NamedTuple
+from collections.abc import Iterable
+from typing import NamedTuple
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -17,11 +16,22 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Header, UInt32
 
+from darkhole_ros import roster
+from darkhole_ros.driver import (
+    actuator_names,
+    check_actuator_values,
+    decode_step,
+    encode_step,
+    nanoseconds,
+    split_nanoseconds,
+)
+
 __all__ = [
     "COMMAND_QOS", "LATCHED_QOS", "LATCHED_READER_QOS", "STREAM_QOS", "Topic", "TOPICS", "IMAGE_ENCODINGS",
     "reader_qos",
-    "StampJoin", "actuator_names", "array_to_image", "frames_to_image", "image_to_array", "joint_state",
-    "record_values", "stamp_key", "actuator_vector", "checked_image", "episode_seed", "step_values",
+    "actuator_names", "array_to_image", "frames_to_image", "image_to_array", "joint_state",
+    "record_values", "stamp_key", "actuator_vector", "checked_image", "episode_seed", "step_message",
+    "step_values", "stamp_nanoseconds", "stamp_from_nanoseconds",
 ]
 
 # Commands and exposures: reliable and KEEP_ALL, every message matters to the handshake
@@ -53,25 +63,27 @@ class Topic(NamedTuple):
     publishers: tuple[str, ...]
 
 
-_WFSC = ("pwp_estimator",)
 # The one table of topics (msg_docs/README.md describes it; test_contract_docs checks the two
-# agree); relative names so that a namespace or remapping moves them all.
-TOPICS: dict[str, Topic] = {
-    "dm/correction": Topic(JointState, COMMAND_QOS, ("efc_controller", "rl_policy", "iefc_controller")),
-    "dm/probe": Topic(JointState, COMMAND_QOS, _WFSC),
-    "dm/surface": Topic(JointState, STREAM_QOS, ("bench_sim",)),
-    "dm/saturation": Topic(JointState, STREAM_QOS, ("bench_sim",)),
-    "camera/image": Topic(Image, STREAM_QOS, ("bench_sim",)),
-    "bench/reset": Topic(UInt32, COMMAND_QOS, ("run_loop",)),
-    "bench/episode": Topic(JointState, LATCHED_QOS, ("bench_sim",)),
-    "wfsc/science": Topic(Image, LATCHED_QOS, _WFSC),
-    "wfsc/estimate": Topic(Image, LATCHED_QOS, _WFSC),
-    "wfsc/valid": Topic(Image, LATCHED_QOS, _WFSC),
-    "wfsc/conditioning": Topic(Image, LATCHED_QOS, _WFSC),
-    "wfsc/step": Topic(JointState, LATCHED_QOS, _WFSC),
-    "wfsc/probes": Topic(Image, LATCHED_QOS, _WFSC),
-    "efc/proposal": Topic(JointState, LATCHED_QOS, ("efc_controller",)),
+# agree); relative names so that a namespace or remapping moves them all. The publishers are
+# the roster's (darkhole_ros.roster.publishers_of).
+_TYPES_AND_QOS = {
+    "dm/correction": (JointState, COMMAND_QOS),
+    "dm/probe": (JointState, COMMAND_QOS),
+    "dm/surface": (JointState, STREAM_QOS),
+    "dm/saturation": (JointState, STREAM_QOS),
+    "camera/image": (Image, STREAM_QOS),
+    "bench/reset": (UInt32, COMMAND_QOS),
+    "bench/episode": (JointState, LATCHED_QOS),
+    "wfsc/science": (Image, LATCHED_QOS),
+    "wfsc/estimate": (Image, LATCHED_QOS),
+    "wfsc/valid": (Image, LATCHED_QOS),
+    "wfsc/conditioning": (Image, LATCHED_QOS),
+    "wfsc/step": (JointState, LATCHED_QOS),
+    "wfsc/probes": (Image, LATCHED_QOS),
+    "efc/proposal": (JointState, LATCHED_QOS),
 }
+TOPICS: dict[str, Topic] = {topic: Topic(message_type, qos, roster.publishers_of(topic))
+                            for topic, (message_type, qos) in _TYPES_AND_QOS.items()}
 
 # Images whose infinite values carry meaning (the condition number outside the dark hole).
 INFINITE_ALLOWED = frozenset({"wfsc/conditioning"})
@@ -93,14 +105,20 @@ def stamp_key(stamp: Time) -> tuple[int, int]:
     return (stamp.sec, stamp.nanosec)
 
 
-def actuator_names(count: int) -> list[str]:
-    """``act_00`` .. : the names of the active actuators, in command-vector order."""
-    return [f"act_{index:02d}" for index in range(count)]
+def stamp_nanoseconds(stamp: Time) -> int:
+    """A stamp as integer nanoseconds (:func:`darkhole_ros.driver.nanoseconds`)."""
+    return nanoseconds(stamp.sec, stamp.nanosec)
 
 
-def joint_state(stamp: Time, names: list[str], values: Iterable[float]) -> JointState:
+def stamp_from_nanoseconds(value: int) -> Time:
+    """The stamp of integer nanoseconds."""
+    sec, nanosec = split_nanoseconds(value)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def joint_state(stamp: Time, names: list[str], values: Iterable[float], frame_id: str = "") -> JointState:
     """A stamped vector of named values (actuator OPD [m], or a record's fields)."""
-    return JointState(header=_header(stamp, ""), name=names, position=[float(v) for v in values])
+    return JointState(header=_header(stamp, frame_id), name=names, position=[float(v) for v in values])
 
 
 def record_values(message: JointState) -> dict[str, float]:
@@ -138,21 +156,21 @@ def episode_seed(message: JointState) -> int:
     return int(seed)
 
 
+def step_message(stamp: Time, step: int, contrast: float, surface: Iterable[float]) -> JointState:
+    """The ``wfsc/step`` record (:func:`darkhole_ros.driver.encode_step`)."""
+    return joint_state(stamp, *encode_step(step, contrast, list(surface)))
+
+
 def step_values(message: JointState) -> tuple[int, float]:
     """``(step, contrast)`` of a ``wfsc/step`` record.
 
     Raises
     ------
     ValueError
-        If either is missing or not finite, or the step is not a non-negative integer.
+        As :func:`darkhole_ros.driver.decode_step`.
     """
-    values = record_values(message)
-    step, contrast = values.get("step"), values.get("contrast")
-    if step is None or contrast is None or not math.isfinite(step) or not math.isfinite(contrast) \
-            or step < 0 or step != int(step):
-        raise ValueError(f"not a step record: names {list(message.name)[:3]}..., expected a non-negative "
-                         "integer 'step' and a finite 'contrast'")
-    return int(step), contrast
+    record = decode_step(message.name, message.position)
+    return record.step, record.contrast
 
 
 def image_to_array(message: Image, accepted: Iterable[str]) -> np.ndarray:
@@ -188,14 +206,7 @@ def actuator_vector(message: JointState, n_actuators: int) -> np.ndarray:
     ValueError
         On a wrong length, wrong names or non-finite values.
     """
-    values = np.asarray(message.position, dtype=np.float64)
-    if values.shape != (n_actuators,):
-        raise ValueError(f"expected {n_actuators} values (one per active actuator), got {values.size}")
-    if message.name and list(message.name) != actuator_names(n_actuators):
-        raise ValueError("actuator names must be empty or act_00.. in order")
-    if not np.all(np.isfinite(values)):
-        raise ValueError("contains NaN or infinite values")
-    return values
+    return check_actuator_values(message.position, message.name, n_actuators)
 
 
 def checked_image(topic: str, message: Image, encodings: tuple[str, ...],
@@ -219,48 +230,3 @@ def checked_image(topic: str, message: Image, encodings: tuple[str, ...],
 
 def _header(stamp: Time, frame_id: str) -> Header:
     return Header(stamp=stamp, frame_id=frame_id)
-
-
-class StampJoin:
-    """Collect messages of several topics by stamp and call back once a stamp has them all.
-
-    Topics published by different nodes reach a subscriber in no guaranteed relative
-    order, so a consumer that needs e.g. the estimate *and* the step record of one DM
-    state waits for both. Stamps still incomplete after ``max_pending`` newer ones are
-    dropped (a lost or superseded state).
-
-    Parameters
-    ----------
-    parts : iterable of str
-        Names of the parts a stamp needs.
-    callback : callable
-        ``callback(key, {part: value})`` for each complete stamp, once.
-    max_pending : int
-        Incomplete stamps kept.
-    """
-
-    def __init__(self, parts: Iterable[str], callback: Callable[[tuple[int, int], dict[str, Any]], None],
-                 max_pending: int = 16) -> None:
-        self._parts = frozenset(parts)
-        self._callback = callback
-        self._max_pending = max_pending
-        self._pending: OrderedDict[tuple[int, int], dict[str, Any]] = OrderedDict()
-        self._done: OrderedDict[tuple[int, int], None] = OrderedDict()
-
-    def add(self, part: str, key: tuple[int, int], value: Any) -> None:
-        """Store ``value`` as ``part`` of stamp ``key``; fire when the stamp is complete."""
-        if key in self._done:
-            return
-        entry = self._pending.setdefault(key, {})
-        entry[part] = value
-        if self._parts <= entry.keys():
-            del self._pending[key]
-            self._remember(key)
-            self._callback(key, entry)
-        while len(self._pending) > self._max_pending:
-            self._pending.popitem(last=False)
-
-    def _remember(self, key: tuple[int, int]) -> None:
-        self._done[key] = None
-        while len(self._done) > self._max_pending:
-            self._done.popitem(last=False)

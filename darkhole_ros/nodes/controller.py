@@ -7,19 +7,18 @@ of the science state (from the step record), so a clamped DM never winds the loo
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 from builtin_interfaces.msg import Time
 from rclpy.node import Node
 from sensor_msgs.msg import Image, JointState
 
+from darkhole_ros.driver import StampJoin, StepRecord, decode_step
 from darkhole_ros.wfsc import FieldEstimate
 
 from .contract import (
     TOPICS,
-    StampJoin,
-    actuator_names,
     actuator_vector,
     checked_image,
     joint_state,
@@ -29,38 +28,9 @@ from .contract import (
 from .params import declare_value
 from .runtime import CommandSender
 
-__all__ = ["ControllerNode", "StepRecord", "estimate_from_parts", "step_record"]
+__all__ = ["ControllerNode", "estimate_from_parts"]
 
 ESTIMATE_PARTS = {"wfsc/estimate": ("64FC2",), "wfsc/valid": ("mono8",), "wfsc/conditioning": ("64FC1",)}
-
-
-class StepRecord(NamedTuple):
-    """A validated ``wfsc/step`` record."""
-
-    step: int
-    command: np.ndarray  # applied surface u_t [m]
-    stamp: Time
-
-
-def step_record(message: JointState, n_actuators: int) -> StepRecord:
-    """Step index and applied surface of a ``wfsc/step`` record.
-
-    Raises
-    ------
-    ValueError
-        Unless the names are ``step, contrast, act_00..`` with one finite value each and the
-        step is a non-negative integer.
-    """
-    names = ["step", "contrast", *actuator_names(n_actuators)]
-    if list(message.name) != names or len(message.position) != len(names):
-        raise ValueError(f"expected the names step, contrast, {names[2]}..{names[-1]} with one value each, "
-                         f"got {len(message.name)} names and {len(message.position)} values")
-    values = np.asarray(message.position, dtype=np.float64)
-    if not np.all(np.isfinite(values)):
-        raise ValueError("contains NaN or infinite values")
-    if values[0] < 0 or values[0] != int(values[0]):
-        raise ValueError(f"step must be a non-negative integer, got {values[0]}")
-    return StepRecord(int(values[0]), values[2:], message.header.stamp)
 
 
 def estimate_from_parts(parts: dict[str, Any]) -> FieldEstimate:
@@ -130,7 +100,7 @@ class ControllerNode(Node):
     def _record_callback(self, topic: str):
         def callback(message: JointState) -> None:
             try:
-                value = (step_record(message, self.n_actuators) if topic == "wfsc/step"
+                value = (decode_step(message.name, message.position, self.n_actuators) if topic == "wfsc/step"
                          else actuator_vector(message, self.n_actuators))
             except ValueError as error:
                 self.get_logger().error(f"{topic}: message dropped: {error}")
@@ -141,13 +111,13 @@ class ControllerNode(Node):
     def _on_step(self, key: tuple[int, int], parts: dict[str, Any]) -> None:
         record: StepRecord = parts["wfsc/step"]
         try:
-            delta = self.increment(record.step, record.command, estimate_from_parts(parts), parts,
-                                   record.stamp)
+            delta = self.increment(record.step, record.surface, estimate_from_parts(parts), parts,
+                                   Time(sec=key[0], nanosec=key[1]))
         except ValueError as error:
             self.get_logger().error(f"step {record.step}: no increment: {error}")
             return
         if delta is not None and self.active:
-            message = joint_state(self.get_clock().now().to_msg(), [], record.command + delta)
+            message = joint_state(self.get_clock().now().to_msg(), [], record.surface + delta)
             self._correction.send(message)
 
     def increment(self, step: int, command: np.ndarray, estimate: FieldEstimate, parts: dict[str, Any],

@@ -40,7 +40,9 @@ from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from .contract import TOPICS, episode_seed
+from darkhole_ros.driver import nanoseconds
+
+from .contract import TOPICS, episode_seed, stamp_nanoseconds
 from .params import declare_value
 from .runtime import run_node
 
@@ -85,7 +87,7 @@ def bag_qos(profile: QoSProfile) -> Qos:
 def header_stamp(data: bytes) -> int:
     """``header.stamp`` [ns] of a serialized message that starts with a ``std_msgs/Header`` (CDR)."""
     sec, nanosec = struct.unpack_from("<iI" if data[1] & 1 else ">iI", data, 4)
-    return sec * 1_000_000_000 + nanosec
+    return nanoseconds(sec, nanosec)
 
 
 def _write_atomically(path: Path, text: str) -> None:
@@ -259,7 +261,7 @@ class EpisodeRecorder(Node):
             self.get_logger().error(f"bench/episode: recorded, no new episode: {error}")
             return False
         stamp = message.header.stamp
-        start = stamp.sec * 1_000_000_000 + stamp.nanosec
+        start = stamp_nanoseconds(stamp)
         if start < self._started or start <= self._latest[1]:
             self.get_logger().warning(f"bench/episode: seed {seed} stamped before the recording or the "
                                       "current episode (a latched or stale marker): recorded, no new episode")

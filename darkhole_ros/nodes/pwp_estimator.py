@@ -13,12 +13,11 @@ import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import Image, JointState
 
+from darkhole_ros.driver import StampJoin
 from darkhole_ros.wfsc import FieldEstimate, PairwiseProbing, synthetic_model
 
 from .contract import (
     TOPICS,
-    StampJoin,
-    actuator_names,
     actuator_vector,
     array_to_image,
     checked_image,
@@ -26,6 +25,7 @@ from .contract import (
     joint_state,
     reader_qos,
     stamp_key,
+    step_message,
 )
 from .params import bench_config, declare_section, guard_parameters, wfsc_config
 from .runtime import CommandSender, run_node
@@ -50,7 +50,6 @@ class PwpEstimator(Node):
         self._config = wfsc_config(self)
         self._model = synthetic_model(bench)
         self._pwp = PairwiseProbing(self._model, self._config.pwp)
-        self._names = actuator_names(self._model.n_actuators)
         self._pubs = {topic: self.create_publisher(TOPICS[topic][0], topic, TOPICS[topic][1])
                       for topic in OUTPUTS}
         self._probe = CommandSender(self, self._pubs["dm/probe"])
@@ -110,8 +109,7 @@ class PwpEstimator(Node):
     def _publish_science(self, message: Image, image: np.ndarray, command: np.ndarray) -> None:
         contrast = self._model.contrast(image)
         self._pubs["wfsc/science"].publish(message)
-        self._pubs["wfsc/step"].publish(joint_state(
-            message.header.stamp, ["step", "contrast", *self._names], [self._step, contrast, *command]))
+        self._pubs["wfsc/step"].publish(step_message(message.header.stamp, self._step, contrast, command))
 
     def _next_probe(self) -> None:
         stamp, science, command = self._science

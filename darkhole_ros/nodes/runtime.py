@@ -11,7 +11,6 @@ from collections import deque
 from collections.abc import Callable
 
 import rclpy
-from builtin_interfaces.msg import Time
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation
@@ -23,7 +22,7 @@ from std_srvs.srv import Trigger
 
 from .params import check_overrides, check_parameter_files
 
-__all__ = ["CommandSender", "add_ready_service", "later_stamp", "run_node"]
+__all__ = ["CommandSender", "add_ready_service", "run_node"]
 
 _RCLError = rclpy_implementation.RCLError  # what rclpy.init raises on a params file rcl cannot parse
 # [s] a node with ``drain_on_shutdown`` stops once it records nothing for this long. Longer
@@ -119,20 +118,6 @@ def add_ready_service(node: Node) -> None:
         return response
 
     node.create_service(Trigger, "~/ready", ready)
-
-
-def later_stamp(requested: Time, previous: Time, now: Time) -> Time:
-    """Stamp of a new DM state, owned by the bench: ``requested`` (a command's stamp) when
-    it is later than ``previous`` and not ahead of ``now``, the bench's clock; else the
-    later of ``now`` and ``previous`` + 1 ns. DM-state stamps are unique, increasing and
-    never ahead of the bench's clock, so no command stamp can hold them up."""
-    def ns(stamp: Time) -> int:
-        return stamp.sec * 1_000_000_000 + stamp.nanosec
-
-    if ns(previous) < ns(requested) <= ns(now):
-        return requested
-    value = max(ns(now), ns(previous) + 1)
-    return Time(sec=value // 1_000_000_000, nanosec=value % 1_000_000_000)
 
 
 class CommandSender:

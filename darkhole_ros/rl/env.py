@@ -28,7 +28,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.env_util import make_vec_env as sb3_make_vec_env
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from darkhole_ros.optics import Bench, BenchConfig
 from darkhole_ros.wfsc import FieldEstimate, WfscConfig, controllers_for
@@ -149,16 +149,11 @@ class DarkHoleEnv(gym.Env):
 
 def make_vec_env(n_envs: int = 1, bench_config: BenchConfig | None = None,
                  wfsc_config: WfscConfig | None = None, rl_config: RLConfig | None = None,
-                 seed: int | None = None, subprocess: bool = False) -> VecEnv:
-    """``n_envs`` :class:`DarkHoleEnv` copies as an SB3 vectorised environment.
-
-    Parameters
-    ----------
-    subprocess : bool
-        One process per copy (``SubprocVecEnv``) instead of a sequential ``DummyVecEnv``.
-    """
+                 seed: int | None = None) -> VecEnv:
+    """``n_envs`` :class:`DarkHoleEnv` copies as a sequential SB3 vectorised environment
+    (``DummyVecEnv``)."""
     if isinstance(n_envs, bool) or not isinstance(n_envs, int) or n_envs < 1:
         raise ValueError(f"n_envs: must be a positive integer, got {n_envs!r}")
     kwargs = {"bench_config": bench_config, "wfsc_config": wfsc_config, "rl_config": rl_config}
     return sb3_make_vec_env(DarkHoleEnv, n_envs=n_envs, seed=seed, env_kwargs=kwargs,
-                            vec_env_cls=SubprocVecEnv if subprocess else DummyVecEnv)
+                            vec_env_cls=DummyVecEnv)

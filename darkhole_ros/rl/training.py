@@ -9,7 +9,6 @@ checkpoints are ``CheckpointCallback``'s ``checkpoints/sac_<N>_steps.zip``.
 from __future__ import annotations
 
 import csv
-import functools
 import re
 import time
 import zipfile
@@ -27,11 +26,11 @@ from stable_baselines3.common.vec_env import VecEnv
 from .config import RLConfig, SacConfig
 from .critic import ContrastPolicy
 from .env import DarkHoleEnv
-from .policy import LinearFeatures, actor_action, initialise_actor
+from .policy import LinearFeatures, initialise_actor
 
 __all__ = ["ActorWarmup", "ContrastEvalCallback", "FineTuneSAC", "HeldOutSeeds", "checkpoint_callback",
-           "deterministic_actor", "evaluate_contrast", "exponential_schedule", "export_policy",
-           "latest_checkpoint", "make_sac", "plot_curve", "plot_paper_comparison"]
+           "exponential_schedule", "export_policy", "latest_checkpoint", "make_sac", "plot_curve",
+           "plot_paper_comparison"]
 
 _FEATURE_EXTRACTORS = {"LinearFeatures": LinearFeatures}
 _CHECKPOINT_PREFIX = "sac"
@@ -125,30 +124,6 @@ def export_policy(source: Path, destination: Path, metadata: Callable[[SAC], Non
         metadata(model)
     destination.parent.mkdir(parents=True, exist_ok=True)
     model.save(destination)
-
-
-def evaluate_contrast(env: DarkHoleEnv, act: Callable[[np.ndarray], np.ndarray],
-                      seeds: list[int] | np.ndarray) -> np.ndarray:
-    """True dark-hole contrast ``(len(seeds), steps + 1)`` of deterministic episodes.
-
-    An episode that terminates early repeats its last contrast for the missing steps.
-    """
-    steps = env.rl_config.episode_steps
-    contrasts = np.empty((len(seeds), steps + 1))
-    for row, seed in enumerate(seeds):
-        obs, info = env.reset(seed=int(seed))
-        contrasts[row] = info["contrast"]
-        for step in range(1, steps + 1):
-            obs, _, terminated, _, info = env.step(act(obs))
-            contrasts[row, step:] = info["contrast"]
-            if terminated:
-                break
-    return contrasts
-
-
-def deterministic_actor(model: SAC) -> Callable[[np.ndarray], np.ndarray]:
-    """``obs -> tanh(mu(obs))`` of the model's actor, as :class:`PolicyController` runs it."""
-    return functools.partial(actor_action, model)
 
 
 class ActorWarmup(BaseCallback):

@@ -47,11 +47,12 @@ from typing import Protocol
 
 import numpy as np
 
+from darkhole_ros.driver import DMChannels
 from darkhole_ros.optics import Bench, BenchConfig
 
 from .config import EfcConfig, IefcConfig
 from .control import control_matrix
-from .loop import EpisodeRecord, within_stroke
+from .loop import EpisodeRecord
 
 __all__ = ["CALIBRATION_SEED", "DmCamera", "IefcCalibration", "IefcDig", "ImplicitEFC", "SimulatedDriver",
            "calibrate_iefc", "calibrate_in_dark_hole", "calibration_offsets", "image_differences", "iefc_dig",
@@ -94,8 +95,8 @@ class DmCamera(Protocol):
 
 class SimulatedDriver:
     """:class:`DmCamera` on a :class:`Bench`, as ``bench_sim`` drives it: the channels are
-    summed and clamped to the stroke limit, a correction is a bench step (drift, exposure
-    adaptation).
+    :class:`darkhole_ros.driver.DMChannels` (summed, clamped to the stroke limit), a correction
+    is a bench step (drift, exposure adaptation).
 
     Parameters
     ----------
@@ -110,29 +111,30 @@ class SimulatedDriver:
 
     def __init__(self, bench: Bench) -> None:
         self.bench, self.n_actuators, self.dark_hole = bench, bench.n_actuators, bench.dark_hole
-        self._correction = np.zeros(bench.n_actuators)
-        self.surface = self._correction
+        self.channels = DMChannels(bench.n_actuators, bench.config.dm.max_stroke)
+        self.surface = np.zeros(bench.n_actuators)
         self.exposures = 0
         self.true_contrast: list[float] = []
 
     def reset(self, seed: int) -> np.ndarray:
         """Flat DM, ``bench.reset(seed)``; its exposure."""
         self.bench.reset(seed=seed)
-        self._correction = np.zeros(self.n_actuators)
+        self.channels.clear()
         return self._state()
 
     def correct(self, command: np.ndarray) -> np.ndarray:
         """Correction channel ``command``, probe channel zero, ``bench.step``; its exposure."""
-        self._correction = self.bench.check_command(command)
+        self.channels.command("correction", self.bench.check_command(command))
         return self._state(step=True)
 
     def probe(self, offset: np.ndarray) -> np.ndarray:
         """Probe channel ``offset`` around the correction; its exposure."""
+        self.channels.command("probe", offset)
         self.exposures += 1
-        return self.bench.image(within_stroke(self.bench, self._correction + offset))
+        return self.bench.image(self.channels.applied()[0])
 
     def _state(self, step: bool = False) -> np.ndarray:
-        self.surface = within_stroke(self.bench, self._correction)
+        self.surface = self.channels.applied()[0]
         if step:
             self.bench.step(self.surface)
         self.true_contrast.append(self.bench.noiseless_contrast(self.surface))
