@@ -75,7 +75,7 @@ NODES: tuple[NodeEntry, ...] = (
     NodeEntry("iefc_controller", "controller", "wfsc/probes", ("dm/correction",),
               ("files", "active", "calibration"), {"iefc": True}),
     NodeEntry("episode_recorder", "recorder", "dm/probe", (), ("output",)),
-    NodeEntry("dashboard", "monitor", "wfsc/step"),
+    NodeEntry("dashboard", "monitor", "wfsc/step", (), ("files", "steps")),
 )
 
 # --bench choice -> the nodes that together are the DM + camera driver
