@@ -53,7 +53,7 @@ from .config import (
     sac_config_from_dict,
 )
 from .env import DarkHoleEnv, make_vec_env
-from .policy import attach_metadata, standardise_inputs
+from .policy import attach_metadata
 from .training import (
     ActorWarmup,
     ContrastEvalCallback,
@@ -239,7 +239,7 @@ def collect_labels(env: DarkHoleEnv, config: BehaviourCloningConfig, seed: int,
 
 def warm_start(model: SAC, env: DarkHoleEnv, dataset: dict[str, np.ndarray],
                config: BehaviourCloningConfig, seed: int) -> dict[str, Any]:
-    """Standardise the inputs on the labels' observations and clone the labels into the actor.
+    """Clone the labels into the actor.
 
     Returns
     -------
@@ -247,7 +247,6 @@ def warm_start(model: SAC, env: DarkHoleEnv, dataset: dict[str, np.ndarray],
         ``bc_interactions`` (labels used) and ``bc_validation_losses`` for the run record.
     """
     metric = None if config.loss == "mse" else contrast_metric(env, dataset["actions"], config.excess_floor)
-    standardise_inputs(model, dataset["observations"])
     losses = behaviour_clone(model, dataset, epochs=config.epochs, batch_size=config.batch_size,
                              learning_rate=config.learning_rate, metric=metric, seed=seed)
     print(f"behaviour cloning: {len(dataset['actions'])} labels, train loss {losses['train'][-1]:.4g}, "

@@ -14,11 +14,9 @@ import zipfile
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import torch
 from stable_baselines3 import SAC
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
 from darkhole_ros.config_schema import section_to_dict
 from darkhole_ros.optics import BenchConfig, config_from_dict
@@ -28,45 +26,10 @@ from darkhole_ros.wfsc import FieldEstimate, WfscConfig, wfsc_config_from_dict
 from .config import RLConfig, rl_config_from_dict
 from .observation import LOG_CONTRAST_CENTRE, LOG_SPAN, increment_from_action, observation
 
-__all__ = ["DEFAULT_POLICY", "LinearFeatures", "PolicyController", "actor_action", "attach_metadata",
-           "initialise_actor", "standardise_inputs"]
+__all__ = ["DEFAULT_POLICY", "PolicyController", "actor_action", "attach_metadata", "initialise_actor"]
 
 DEFAULT_POLICY = "sac_policy.zip"
 _METADATA = "darkhole_ros_metadata"
-
-
-class LinearFeatures(BaseFeaturesExtractor):
-    """A learned linear projection of the observation to ``features_dim`` values.
-
-    The dark-hole observation has ~3000 entries; projecting it once, shared by the actor
-    and the critics, keeps the saved SAC model (networks + Adam moments) under 10 MB.
-
-    The input is first standardised per entry with fixed statistics (buffers, saved with
-    the model; identity until :func:`standardise_inputs` sets them): the entries are
-    heavy-tailed (speckles tens of times the mean), which otherwise stalls gradient descent.
-    """
-
-    def __init__(self, observation_space: gym.spaces.Box, features_dim: int = 64) -> None:
-        super().__init__(observation_space, features_dim)
-        size = int(np.prod(observation_space.shape))
-        self.linear = torch.nn.Linear(size, features_dim)
-        self.register_buffer("offset", torch.zeros(size))
-        self.register_buffer("scale", torch.ones(size))
-
-    def forward(self, observations: torch.Tensor) -> torch.Tensor:
-        return self.linear((observations - self.offset) / self.scale)
-
-
-def standardise_inputs(model: SAC, observations: np.ndarray) -> None:
-    """Set every :class:`LinearFeatures` of the model (actor, critics, targets) to standardise
-    with the mean and standard deviation (floored at 1e-3) of ``observations`` ``(N, obs)``."""
-    observations = np.asarray(observations, dtype=np.float64)
-    offset = torch.as_tensor(observations.mean(axis=0), dtype=torch.float32)
-    scale = torch.as_tensor(np.maximum(observations.std(axis=0), 1e-3), dtype=torch.float32)
-    for module in model.policy.modules():
-        if isinstance(module, LinearFeatures):
-            module.offset.copy_(offset)
-            module.scale.copy_(scale)
 
 
 def initialise_actor(model: SAC, log_std: float, contrast_power: float = 0.0) -> None:

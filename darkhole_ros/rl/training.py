@@ -26,13 +26,12 @@ from stable_baselines3.common.vec_env import VecEnv
 from .config import RLConfig, SacConfig
 from .critic import ContrastPolicy
 from .env import DarkHoleEnv
-from .policy import LinearFeatures, initialise_actor
+from .policy import initialise_actor
 
 __all__ = ["ActorWarmup", "ContrastEvalCallback", "FineTuneSAC", "HeldOutSeeds", "checkpoint_callback",
            "exponential_schedule", "export_policy", "latest_checkpoint", "make_sac", "plot_curve",
            "plot_paper_comparison"]
 
-_FEATURE_EXTRACTORS = {"LinearFeatures": LinearFeatures}
 _CHECKPOINT_PREFIX = "sac"
 
 
@@ -89,12 +88,6 @@ def make_sac(env: VecEnv | gym.Env, config: SacConfig, rl_config: RLConfig,
     if policy == "ContrastPolicy":
         policy = ContrastPolicy
         policy_kwargs["action_scale_follows_contrast"] = rl_config.formulation == "residual"
-    name = policy_kwargs.get("features_extractor_class")
-    if name is not None:
-        if name not in _FEATURE_EXTRACTORS:
-            raise ValueError(f"policy_kwargs.features_extractor_class: unknown {name!r}, "
-                             f"expected one of {sorted(_FEATURE_EXTRACTORS)}")
-        policy_kwargs["features_extractor_class"] = _FEATURE_EXTRACTORS[name]
     try:
         model = FineTuneSAC(policy, env, policy_kwargs=policy_kwargs, seed=seed, device="cpu", verbose=0,
                             **kwargs)
