@@ -166,16 +166,110 @@ def test_bad_ports_and_folders_are_one_line_errors(tmp_path, capsys):
     assert not (tmp_path / "out").exists()
 
 
+def test_node_table_and_controllers_come_from_the_roster():
+    from darkhole_ros import roster
+    from darkhole_ros.nodes import dashboard
+
+    assert dashboard.DRIVERS == ("bench_sim", "dm_sim", "camera_sim")  # role bench: their lifecycle is shown
+    assert dashboard.CONTROLLERS == {"efc": "efc_controller", "rl": "rl_policy", "iefc": "iefc_controller"}
+    assert "dashboard" not in dashboard.WATCHED
+    assert set(dashboard.WATCHED) == {node.name for node in roster.NODES if node.role != "monitor"}
+    statuses = {name: NodeStatus(False, False) for name in dashboard.WATCHED}
+    assert dashboard.node_table(statuses, set()) == statuses  # nothing up yet: every bench listed
+    split = dashboard.node_table(statuses, {"dm_sim", "camera_sim", "pwp_estimator"})  # --bench split
+    assert [name for name in split if name in dashboard.DRIVERS] == ["dm_sim", "camera_sim"]
+    assert {"pwp_estimator", "rl_policy", "episode_recorder"} <= split.keys()  # the others stay
+    assert list(dashboard.node_table(statuses, {"bench_sim"})) == [
+        name for name in dashboard.WATCHED if name not in ("dm_sim", "camera_sim")]
+
+
+def test_run_loop_starts_the_dashboard_with_its_roster_arguments(tmp_path, monkeypatch):
+    from darkhole_ros.experiments import processes, ros_run
+
+    started = []
+    monkeypatch.setattr(processes, "NodeProcess", lambda node, ros_args, env, log: started.append(
+        (node, ros_args)) or type("Started", (), {"log": log})())
+    args = ros_run._parser().parse_args(["--dashboard", "9000", "--out", str(tmp_path), "--params", *PARAMS])
+    ros_run._start_dashboard(args, steps=7)
+    files = [arg for path in PARAMS for arg in ("--params-file", str(tmp_path / Path(path).name))]
+    assert started == [("dashboard", [*files, "-p", "wfsc.steps:=7", "-p", "port:=9000"])]
+
+
+def _write_bag(folder: Path, messages: list[tuple[str, str, int, object]]) -> None:
+    """A rosbag2 bag (MCAP, as episode_recorder writes it) of ``(topic, type, stamp, message or CDR)``."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    typestore = get_typestore(Stores.ROS2_KILTED)
+    with Writer(folder, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        connections = {}
+        for topic, msgtype, stamp, message in messages:
+            if topic not in connections:
+                connections[topic] = writer.add_connection(topic, msgtype, typestore=typestore)
+            data = message if isinstance(message, bytes) else typestore.serialize_cdr(message, msgtype)
+            writer.write(connections[topic], stamp, data)
+
+
+def test_replay_reads_decoded_records_and_skips_the_probe_images(tmp_path):
+    """wfsc/probes (64FC4, four frames a step) is left unread, even a corrupt one; the step records
+    are decoded as the contract's (driver.decode_step), the stamps as driver.nanoseconds."""
+    from rosbags.typesys import Stores, get_typestore
+
+    from darkhole_ros.driver import encode_step, split_nanoseconds
+
+    types = get_typestore(Stores.ROS2_KILTED).types
+    time_type, header_type = types["builtin_interfaces/msg/Time"], types["std_msgs/msg/Header"]
+    joint_state, image_type = types["sensor_msgs/msg/JointState"], types["sensor_msgs/msg/Image"]
+
+    def header(stamp):
+        return header_type(stamp=time_type(*split_nanoseconds(stamp)), frame_id="")
+
+    def record(stamp, names, values):
+        return joint_state(header=header(stamp), name=list(names), position=np.asarray(values, dtype=float),
+                           velocity=np.zeros(0), effort=np.zeros(0))
+
+    def image(stamp, array, encoding, channels):
+        data = np.ascontiguousarray(array, "<f4" if encoding == "32FC1" else "<f8")
+        return image_type(header=header(stamp), height=48, width=48, encoding=encoding, is_bigendian=0,
+                          step=48 * channels * data.itemsize, data=np.frombuffer(data.tobytes(), np.uint8))
+
+    start, n = 5_000_000_000 + 7, LAYOUT.n_actuators  # a stamp past one second: sec and nanosec both used
+    messages = [("/bench/episode", "sensor_msgs/msg/JointState", start, record(start, ["seed"], [3]))]
+    for step in range(3):
+        stamp, surface = start + 1000 * step, np.full(n, 1e-9 * step)
+        messages += [
+            ("/dm/surface", "sensor_msgs/msg/JointState", stamp, record(stamp, [], surface)),
+            ("/camera/image", "sensor_msgs/msg/Image", stamp,
+             image(stamp, np.full((48, 48), 10.0 ** -(4 + step)), "32FC1", 1)),
+            ("/wfsc/probes", "sensor_msgs/msg/Image", stamp, image(stamp, np.ones((48, 48, 4)), "64FC4", 4)),
+            ("/wfsc/step", "sensor_msgs/msg/JointState", stamp,
+             record(stamp, *encode_step(step, 10.0 ** -(4 + step), surface)))]
+    messages.append(("/wfsc/probes", "sensor_msgs/msg/Image", start + 2000, b"\x00\x01\x00\x00corrupt"))
+    messages.append(("/dm/saturation", "sensor_msgs/msg/JointState", start + 1000,
+                     record(start + 1000, ["act_04"], [2e-7])))
+    (tmp_path / "bag").mkdir()
+    _write_bag(tmp_path / "bag" / "episode_000_seed_3", messages)
+    # a run before its first result, with the split bench and iEFC: parameter files and controller from
+    # the roster's roles
+    (tmp_path / "run.json").write_text(json.dumps({"nodes": {
+        "dm_sim": params_args(), "camera_sim": params_args(), "pwp_estimator": [], "iefc_controller": [],
+        "episode_recorder": []}, "steps": 2}))
+    replay = RunReplay(tmp_path)
+    [episode] = replay.episodes
+    assert (episode.seed, episode.notes, replay._controller) == (3, [], "iefc")
+    assert [(s.step, s.contrast, s.stamp) for s in episode.steps] == [
+        (k, 10.0 ** -(4 + k), start + 1000 * k) for k in range(3)]
+    assert episode.steps[1].surface_topic == "dm/surface" and episode.steps[1].surface[0] == 1e-9
+    assert (episode.steps[1].saturated, episode.steps[1].requested) == ([4], [2e-7])
+    assert all(step.image is not None for step in episode.steps)
+
+
 # ---------------------------------------------------------------------------- in a real browser
 BROWSER = browser_missing()
 needs_browser = pytest.mark.skipif(BROWSER is not None, reason=f"no headless Chromium: {BROWSER}")
 
 
-def _nanoseconds(record) -> int:
-    return record.header.stamp.sec * 1_000_000_000 + record.header.stamp.nanosec
-
-
-def _stamp_text(stamp: int) -> str:
+def _stamp_text(stamp: int) -> str:  # computed here, not with the page's stamp_text: an independent check
     return f"{stamp // 1_000_000_000}.{stamp % 1_000_000_000:09d}"
 
 
@@ -187,6 +281,7 @@ def live_run(tmp_path_factory):
 
     from darkhole_ros.experiments.processes import ProcessGroup, ros_environment
     from darkhole_ros.experiments.ros_client import LoopClient
+    from darkhole_ros.nodes.contract import stamp_nanoseconds
 
     root = tmp_path_factory.mktemp("dashboard")
     domain_id = domain(0)
@@ -218,7 +313,7 @@ def live_run(tmp_path_factory):
         client.close_bags()
         records = client._episode_records(client._step_zero(0, 0))
         yield {"driver": driver, "group": group, "contrast": contrast, "run": root / "run",
-               "stamps": [_nanoseconds(record) for record in records],
+               "stamps": [stamp_nanoseconds(record.header.stamp) for record in records],
                "surfaces": [np.asarray(record.position[2:]) for record in records]}
     finally:
         if driver is not None:
@@ -253,6 +348,10 @@ def test_live_page_follows_the_episode_and_a_killed_controller(live_run):
     assert page["mean"] == pytest.approx(contrast[-1], rel=1e-9)
     np.testing.assert_allclose(page["dmValues"], live_run["surfaces"][-1] * 1e9, rtol=1e-6, atol=1e-6)
     assert page["latencies"] >= 1
+    wait_for(driver, "return window.dashboard.nodes.find(n => n.name === 'bench_sim').lifecycle === 'active'",
+             10, "bench_sim's lifecycle state")
+    names = driver.execute_script("return window.dashboard.nodes.map(n => n.name)")
+    assert "bench_sim" in names and not {"dm_sim", "camera_sim"} & set(names), names  # the bench that runs
     live_run["group"].processes["efc_controller"].kill()
     wait_for(driver, "return window.dashboard.nodes.find(n => n.name === 'efc_controller').state === 'down'",
              15, "the killed efc_controller shown as down")
@@ -261,24 +360,33 @@ def test_live_page_follows_the_episode_and_a_killed_controller(live_run):
     assert "efc_controller is down (no ~/ready answer)" in warnings
 
 
+def _episode_bags(run: Path) -> list[Path]:
+    """The episode bags of a run: a loaded machine can deliver the reset state's surface before its
+    marker, and the recorder then also writes a before_first_episode bag."""
+    return [bag for bag in bags(run) if bag.name.startswith("episode_")]
+
+
 def _bag_images(bag: Path) -> dict[int, np.ndarray]:
     """``{stamp: image}`` of the bag's camera/image, read independently of the dashboard."""
     from rosbags.rosbag2 import Reader
     from rosbags.typesys import Stores, get_typestore
+
+    from darkhole_ros.driver import nanoseconds
 
     typestore, images = get_typestore(Stores.ROS2_KILTED), {}
     with Reader(bag) as reader:
         for connection, _, data in reader.messages():
             if connection.topic == "/camera/image":
                 message = typestore.deserialize_cdr(data, connection.msgtype)
-                images[_nanoseconds(message)] = np.frombuffer(message.data.tobytes(), "<f4").reshape(48, 48)
+                stamp = nanoseconds(message.header.stamp.sec, message.header.stamp.nanosec)
+                images[stamp] = np.frombuffer(message.data.tobytes(), "<f4").reshape(48, 48)
     return images
 
 
 @needs_browser
 def test_replay_page_shows_at_each_step_the_image_of_its_dm_state(live_run):
     driver, contrast, stamps = live_run["driver"], live_run["contrast"], live_run["stamps"]
-    [bag] = bags(live_run["run"])
+    [bag] = _episode_bags(live_run["run"])
     images = _bag_images(bag)
     server = DashboardServer(0)
     try:
@@ -308,7 +416,7 @@ def test_replay_page_shows_at_each_step_the_image_of_its_dm_state(live_run):
 
 @needs_browser
 def test_replay_of_a_bag_still_being_written(live_run, tmp_path):
-    [bag] = bags(live_run["run"])
+    [bag] = _episode_bags(live_run["run"])
     copy = tmp_path / "bag" / bag.name
     shutil.copytree(bag, copy)
     (copy / "metadata.yaml").unlink()  # as the recorder leaves it until the episode is closed

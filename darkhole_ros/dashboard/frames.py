@@ -14,16 +14,18 @@ from __future__ import annotations
 import json
 import math
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from darkhole_ros.driver import actuator_names, split_nanoseconds
 from darkhole_ros.optics import BenchConfig
 from darkhole_ros.optics.dm import DeformableMirror
 from darkhole_ros.optics.geometry import circular_aperture, dark_hole_mask
 
-__all__ = ["Frame", "PageLayout", "array_frame", "text_frame", "stamp_text", "finite_or_none",
-           "LOG_CONTRAST_RANGE"]
+__all__ = ["Frame", "PageLayout", "array_frame", "saturated_actuators", "text_frame", "stamp_text",
+           "finite_or_none", "LOG_CONTRAST_RANGE"]
 
 # [log10 contrast] colour range of the image panels: from a dug dark hole to the bright field.
 LOG_CONTRAST_RANGE = (-12.0, -2.0)
@@ -65,12 +67,33 @@ def array_frame(kind: str, array: np.ndarray, **fields: object) -> Frame:
 
 def stamp_text(stamp: int) -> str:
     """``"<sec>.<nanosec>"`` of a stamp in nanoseconds: its exact identity on the page."""
-    return f"{stamp // 1_000_000_000}.{stamp % 1_000_000_000:09d}"
+    sec, nanosec = split_nanoseconds(stamp)
+    return f"{sec}.{nanosec:09d}"
 
 
 def finite_or_none(value: float) -> float | None:
     """``value``, or None for an infinity or NaN (an infinite SNR is noiseless: JSON has no inf)."""
     return value if math.isfinite(value) else None
+
+
+def saturated_actuators(names: Sequence[str], values: Sequence[float],
+                        count: int) -> tuple[list[int], list[float]]:
+    """The clamped actuators of a ``dm/saturation`` message: their command indices (names ``act_00..``,
+    :func:`darkhole_ros.driver.actuator_names`, of a DM of ``count`` active actuators) and their
+    requested OPD [m].
+
+    Raises
+    ------
+    ValueError
+        For a name that is not an actuator's, or not one value per name.
+    """
+    index = {name: position for position, name in enumerate(actuator_names(count))}
+    unknown = [name for name in names if name not in index]
+    if unknown:
+        raise ValueError(f"{unknown[0]!r} is not an actuator name (act_00..act_{count - 1:02d})")
+    if len(names) != len(values):
+        raise ValueError(f"{len(names)} names and {len(values)} values")
+    return [index[name] for name in names], [float(value) for value in values]
 
 
 @dataclass(frozen=True)

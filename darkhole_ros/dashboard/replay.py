@@ -26,16 +26,30 @@ import numpy as np
 from rosbags.rosbag2 import Reader, ReaderError
 from rosbags.typesys import Stores, get_typestore
 
+from darkhole_ros import roster
 from darkhole_ros.commandline import OneLineParser
 from darkhole_ros.config_schema import merge_parameter_files
+from darkhole_ros.driver import check_actuator_values, decode_step, nanoseconds
 from darkhole_ros.experiments.recover import read_truncated_mcap
 from darkhole_ros.optics import BenchConfig, load_config
 
-from .frames import Frame, PageLayout, array_frame, finite_or_none, stamp_text, text_frame
+from .frames import (
+    Frame,
+    PageLayout,
+    array_frame,
+    finite_or_none,
+    saturated_actuators,
+    stamp_text,
+    text_frame,
+)
 from .server import DEFAULT_PORT, DashboardServer, check_port
 
 __all__ = ["RunReplay", "ReplayEpisode", "ReplayStep", "dashboard_main"]
 
+# The topics the page shows, the only ones deserialized. The others a bag holds are skipped unread,
+# deliberately: the commands (dm/correction, dm/probe, bench/reset), the probe images (wfsc/probes,
+# 64FC4: four frames per step, the largest messages of a bag), the science frame (the step's
+# camera/image is shown), the validity and conditioning maps and the EFC proposal.
 _TOPICS = ("bench/episode", "wfsc/step", "camera/image", "dm/surface", "dm/saturation", "wfsc/estimate")
 _IMAGE_ENCODINGS = {"32FC1": ("<f4", 1), "64FC1": ("<f8", 1), "64FC2": ("<f8", 2)}
 _TYPESTORE = get_typestore(Stores.ROS2_KILTED)
@@ -191,8 +205,11 @@ class RunReplay:
         if results is not None and isinstance(results.get("controller"), str):
             return results["controller"]
         record = _json(run_dir / "run.json")
-        if record is not None and isinstance(record.get("nodes"), dict):
-            return "rl" if "rl_policy" in record["nodes"] else "efc"
+        if record is not None and isinstance(record.get("nodes"), dict):  # a run before its first result
+            started = {node.name for node in roster.NODES
+                       if node.role == "controller" and node.name in record["nodes"]}
+            return next((choice for choice in roster.CONTROLLERS
+                         if {node.name for node in roster.NODES if choice in node.serves} == started), None)
         return None
 
     # ------------------------------------------------------------------ frames
@@ -235,10 +252,13 @@ def _json(path: Path) -> dict | None:
 
 
 def _parameter_files(record: dict) -> list[str] | None:
-    """The parameter files of a ``run.json``: ``params``, or (older runs) bench_sim's ``--params-file``."""
+    """The parameter files of a ``run.json``: ``params``, or (older runs) the ``--params-file`` of its
+    DM + camera driver (the first node of role bench it lists)."""
     if isinstance(record.get("params"), list):
         return record["params"]
-    arguments = record.get("nodes", {}).get("bench_sim") if isinstance(record.get("nodes"), dict) else None
+    nodes = record.get("nodes") if isinstance(record.get("nodes"), dict) else {}
+    arguments = next((nodes[node.name] for node in roster.NODES
+                      if node.role == "bench" and node.name in nodes), None)
     if not isinstance(arguments, list):
         return None
     return [value for flag, value in zip(arguments, arguments[1:], strict=False) if flag == "--params-file"]
@@ -318,8 +338,8 @@ def _relative(topic: str) -> str | None:
 
 
 def _stamp(message: object) -> int:
-    stamp = message.header.stamp
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
+    """``header.stamp`` [ns] of a deserialized message (:func:`darkhole_ros.driver.nanoseconds`)."""
+    return nanoseconds(message.header.stamp.sec, message.header.stamp.nanosec)
 
 
 def _image(message: object, shape: tuple[int, int]) -> np.ndarray:
@@ -368,7 +388,9 @@ def _read_episode(name: str, seed: int | None, folders: list[Path], partial: boo
     if seed is None and markers:
         values = dict(zip(markers[0].name, markers[0].position, strict=False))
         seed = int(values["seed"]) if math.isfinite(values.get("seed", math.nan)) else None
-    records = sorted((_stamp(r), r) for r in by_topic["wfsc/step"] if start is None or _stamp(r) >= start)
+    records = sorted(_by_stamp([r for r in by_topic["wfsc/step"] if start is None or _stamp(r) >= start],
+                               lambda m: decode_step(m.name, m.position, layout.n_actuators), "wfsc/step",
+                               notes).items())
     if seed is None or not records:
         return None
     if partial:
@@ -376,21 +398,21 @@ def _read_episode(name: str, seed: int | None, folders: list[Path], partial: boo
     shape = layout.dark_hole.shape
     images = _by_stamp(by_topic["camera/image"], lambda m: _image(m, shape), "camera/image", notes)
     estimates = _by_stamp(by_topic["wfsc/estimate"], lambda m: _image(m, shape), "wfsc/estimate", notes)
-    surfaces = _by_stamp(by_topic["dm/surface"], lambda m: np.asarray(m.position, dtype=float), "dm/surface",
-                         notes)
-    saturations = {_stamp(m): m for m in by_topic["dm/saturation"]}
+    surfaces = _by_stamp(by_topic["dm/surface"],
+                         lambda m: check_actuator_values(m.position, m.name, layout.n_actuators),
+                         "dm/surface", notes)
+    saturations = _by_stamp(by_topic["dm/saturation"],
+                            lambda m: saturated_actuators(m.name, m.position, layout.n_actuators),
+                            "dm/saturation", notes)
     steps = []
     for stamp, record in records:
-        values = dict(zip(record.name, record.position, strict=False))
-        if values.get("step") != len(steps):  # a gap: the steps after it are not this sequence
+        if record.step != len(steps):  # a gap: the steps after it are not this sequence
             break
         surface, topic = surfaces.get(stamp), "dm/surface"
         if surface is None:
-            surface, topic = np.asarray(record.position[2:], dtype=float), "wfsc/step (no dm/surface)"
-        saturation = saturations.get(stamp)
-        saturated = [int(n.removeprefix("act_")) for n in saturation.name] if saturation is not None else []
-        requested = list(saturation.position) if saturation is not None else []
-        steps.append(ReplayStep(len(steps), float(values["contrast"]), stamp, images.get(stamp), surface,
+            surface, topic = record.surface, "wfsc/step (no dm/surface)"
+        saturated, requested = saturations.get(stamp, ([], []))
+        steps.append(ReplayStep(len(steps), record.contrast, stamp, images.get(stamp), surface,
                                 topic, saturated, requested, estimates.get(stamp)))
         if images.get(stamp) is None:
             notes.append(f"step {len(steps) - 1}: no camera/image with its stamp")

@@ -24,6 +24,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -134,9 +135,11 @@ def _bench_config(params: list[Path]) -> BenchConfig:
     return load_config(params) if "bench" in merge_parameter_files(params) else BenchConfig()
 
 
-def node_arguments(args: argparse.Namespace, steps: int) -> dict[str, list[str]]:
+def node_arguments(args: argparse.Namespace, steps: int,
+                   nodes: Sequence[roster.NodeEntry] | None = None) -> dict[str, list[str]]:
     """``--ros-args`` of every node of the loop (:func:`darkhole_ros.roster.loop_nodes`), in start
-    order, from each roster entry's ``parameters``; the parameter files are the copies in ``OUT``."""
+    order, or of ``nodes``, from each roster entry's ``parameters``; the parameter files are the
+    copies in ``OUT``."""
     files = [arg for path in args.params for arg in ("--params-file", str(args.out / path.name))]
     copies = ",".join(str(args.out / path.name) for path in args.params)
 
@@ -152,7 +155,8 @@ def node_arguments(args: argparse.Namespace, steps: int) -> dict[str, list[str]]
         }
         return [arg for parameter in node.parameters for arg in given[parameter]]
 
-    return {node.name: arguments(node) for node in roster.loop_nodes(args.controller, args.bench)}
+    nodes = roster.loop_nodes(args.controller, args.bench) if nodes is None else nodes
+    return {node.name: arguments(node) for node in nodes}
 
 
 def loop_results(controller: str, seeds: list[int], steps: int, contrast: list[list[float]],
@@ -241,7 +245,7 @@ def _run(args: argparse.Namespace, steps: int, bench_config: BenchConfig, finish
     calibration: tuple[int, str | None] = (0, None)
     with ProcessGroup(ros_environment(args.domain_id), args.out / "logs") as group:
         client = LoopClient(group)
-        dashboard = None if args.dashboard is None else _start_dashboard(args, arguments["pwp_estimator"])
+        dashboard = None if args.dashboard is None else _start_dashboard(args, steps)
         try:
             # Nothing runs until the first bench/reset: starting order is only discovery. An iEFC
             # calibration drives the bench's nodes alone, before any other node starts.
@@ -278,11 +282,13 @@ def _run(args: argparse.Namespace, steps: int, bench_config: BenchConfig, finish
     return loop_results(args.controller, seeds, steps, contrast, bench_config, *calibration)
 
 
-def _start_dashboard(args: argparse.Namespace, ros_args: list[str]) -> NodeProcess:
+def _start_dashboard(args: argparse.Namespace, steps: int) -> NodeProcess:
     """Start the ``dashboard`` node first (its page shows the nodes coming up), outside the loop's
-    process group: a dashboard that exits never stops the run."""
+    process group: a dashboard that exits never stops the run. Its arguments are its roster
+    entry's, as every node's (:func:`node_arguments`), and its port."""
     from .processes import NodeProcess, ros_environment
 
+    ros_args = node_arguments(args, steps, (roster.entry("dashboard"),))["dashboard"]
     process = NodeProcess("dashboard", [*ros_args, "-p", f"port:={args.dashboard}"],
                           ros_environment(args.domain_id), args.out / "logs" / "dashboard.log")
     print(f"dashboard: http://127.0.0.1:{args.dashboard}/ (log: {process.log})", flush=True)

@@ -4,8 +4,8 @@ A thin shell over :mod:`darkhole_ros.dashboard`: it converts the contract's mess
 arrays and hands them to :class:`~darkhole_ros.dashboard.live.LiveView`, whose server
 pushes them to the page on ``http://127.0.0.1:<port>/`` (parameter ``port``, default
 8765; 0: any free port, logged). Once a second it asks every node of the loop for its
-``~/ready`` answer (the DM + camera driver also for its lifecycle state, the controllers
-for ``active``) for the page's node table and its warnings.
+``~/ready`` answer (the DM + camera driver's nodes, role ``bench`` of the roster, also for their
+lifecycle state, the controllers for ``active``) for the page's node table and its warnings.
 
 Streams (``camera/image``, ``dm/surface``) are read best-effort: a reader that lags or
 hangs can never hold up the bench's reliable writers. The latched topics (the step
@@ -30,23 +30,27 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import Image, JointState
 from std_srvs.srv import Trigger
 
-from darkhole_ros.dashboard.frames import PageLayout
+from darkhole_ros import roster
+from darkhole_ros.dashboard.frames import PageLayout, saturated_actuators
 from darkhole_ros.dashboard.live import LiveView, NodeStatus
 from darkhole_ros.dashboard.server import DEFAULT_PORT, DashboardServer
+from darkhole_ros.driver import decode_step
 
-from .contract import TOPICS, actuator_vector, checked_image, episode_seed, reader_qos, step_values
+from .contract import TOPICS, actuator_vector, checked_image, episode_seed, reader_qos, stamp_nanoseconds
 from .episode_recorder import header_stamp
 from .params import bench_config, declare_section, declare_value, wfsc_config
 from .runtime import run_node
 
-__all__ = ["CONTROLLERS", "DRIVERS", "Dashboard", "WATCHED", "main"]
+__all__ = ["CONTROLLERS", "DRIVERS", "Dashboard", "WATCHED", "main", "node_table"]
 
-# controller label -> node: the commanders of dm/correction (efc_controller -> efc)
-CONTROLLERS = {node.split("_")[0]: node for node in TOPICS["dm/correction"].publishers}
-# The DM + camera driver's nodes (lifecycle nodes: their state is shown)
-DRIVERS = tuple(dict.fromkeys((*TOPICS["dm/surface"].publishers, *TOPICS["camera/image"].publishers)))
-# The loop's nodes, as the page lists them: the driver's, the estimator, the controllers, the recorder.
-WATCHED = (*DRIVERS, *TOPICS["wfsc/step"].publishers, *CONTROLLERS.values(), "episode_recorder")
+# controller label (the --controller choice it commands for) -> node: efc -> efc_controller
+CONTROLLERS = {choice: node.name for node in roster.NODES if node.role == "controller"
+               for choice, commands in node.serves.items() if commands}
+# The nodes of every DM + camera driver of the roster (role bench: lifecycle nodes, their state is shown)
+DRIVERS = tuple(node.name for node in roster.NODES if node.role == "bench")
+# The loop's nodes, as the page lists them, in roster order: the drivers', the estimator, the
+# controllers, the recorder (the monitors, this node among them, are not the loop).
+WATCHED = tuple(node.name for node in roster.NODES if node.role != "monitor")
 CAMERA_ENCODINGS = ("32FC1", "64FC1")
 _BEST_EFFORT = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                           reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
@@ -54,8 +58,16 @@ _POLL = 1.0  # [s] node table period
 _ANSWER_WINDOW = 2.5  # [s] a node is up while its last ~/ready answer is this recent
 
 
-def _nanoseconds(message: object) -> int:
-    return message.header.stamp.sec * 1_000_000_000 + message.header.stamp.nanosec
+def node_table(statuses: dict[str, NodeStatus], seen: set[str]) -> dict[str, NodeStatus]:
+    """The rows of the page's node table: every watched node but the drivers of the other benches.
+
+    The roster lists every bench (``bench_sim``; ``dm_sim`` + ``camera_sim``; a lab's driver), a
+    loop runs one: once a driver node has been in the graph (``seen``), the driver nodes never
+    seen are left out; before that, all are listed (not running).
+    """
+    running = {name for name in DRIVERS if name in seen}
+    return {name: status for name, status in statuses.items()
+            if not running or name not in DRIVERS or name in running}
 
 
 class _Watch:
@@ -121,11 +133,12 @@ class Dashboard(Node):
         bench = bench_config(self)
         self._layout = PageLayout.from_bench(bench, wfsc_config(self).steps)
         self._server = DashboardServer(port)
-        publishers = {topic: entry.publishers[0] for topic, entry in TOPICS.items()}
+        publishers = {topic: " or ".join(entry.publishers) for topic, entry in TOPICS.items()}
         self._view = LiveView(self._layout, self._server.publish, self._server.touch, bench.noise.snr,
                               publishers, CONTROLLERS, stall_after)
         url = self._server.start(self._view)
         self._watches = [_Watch(self, name) for name in WATCHED]
+        self._seen: set[str] = set()  # the nodes that have been in the graph
         self._errors: set[tuple[str, str]] = set()
         # The marker first: callbacks ready together run in subscription order.
         self.create_subscription(JointState, "bench/episode", self._on_episode, reader_qos("bench/episode"))
@@ -155,20 +168,20 @@ class Dashboard(Node):
 
     def _on_episode(self, message: JointState) -> None:
         try:
-            self._view.on_episode(episode_seed(message), _nanoseconds(message))
+            self._view.on_episode(episode_seed(message), stamp_nanoseconds(message.header.stamp))
         except ValueError as error:
             self._dropped("bench/episode", error)
 
     def _on_step(self, message: JointState) -> None:
         try:
-            step, contrast = step_values(message)
-            surface = actuator_vector(_actuators_of(message), self._layout.n_actuators)
+            record = decode_step(message.name, message.position, self._layout.n_actuators)
         except ValueError as error:
             self._dropped("wfsc/step", error)
             return
-        stamp = _nanoseconds(message)
-        self._view.on_step(step, contrast, stamp)
-        self._view.on_surface(stamp, lambda: surface, topic="wfsc/step")  # the state's surface, reliably
+        stamp = stamp_nanoseconds(message.header.stamp)
+        self._view.on_step(record.step, record.contrast, stamp)
+        # the state's surface, reliably
+        self._view.on_surface(stamp, lambda: record.surface, topic="wfsc/step")
 
     def _on_camera(self, data: bytes) -> None:
         received = time.time_ns()
@@ -216,13 +229,11 @@ class Dashboard(Node):
 
     def _on_saturation(self, message: JointState) -> None:
         try:
-            indices = [_actuator_index(name, self._layout.n_actuators) for name in message.name]
-            if len(indices) != len(message.position):
-                raise ValueError(f"{len(indices)} names and {len(message.position)} values")
+            indices, requested = saturated_actuators(message.name, message.position, self._layout.n_actuators)
         except ValueError as error:
             self._dropped("dm/saturation", error)
             return
-        self._view.on_saturation(indices, list(message.position), _nanoseconds(message))
+        self._view.on_saturation(indices, requested, stamp_nanoseconds(message.header.stamp))
 
     def _on_proposal(self, data: bytes) -> None:
         self._view.heard("efc/proposal")
@@ -230,26 +241,9 @@ class Dashboard(Node):
     def _poll(self) -> None:
         namespace = self.get_namespace()
         present = {name for name, space in self.get_node_names_and_namespaces() if space == namespace}
-        self._view.set_nodes({watch.name: watch.poll(watch.name in present) for watch in self._watches})
-
-
-def _actuators_of(record: JointState) -> JointState:
-    """The ``act_..`` part of a ``wfsc/step`` record, as a DM-shaped message."""
-    return JointState(name=list(record.name[2:]), position=list(record.position[2:]))
-
-
-def _actuator_index(name: str, count: int) -> int:
-    """The command index of an actuator name ``act_NN``.
-
-    Raises
-    ------
-    ValueError
-        For another name or an index beyond ``count``.
-    """
-    digits = name.removeprefix("act_")
-    if digits == name or not digits.isdigit() or int(digits) >= count:
-        raise ValueError(f"{name!r} is not an actuator name (act_00..act_{count - 1:02d})")
-    return int(digits)
+        self._seen |= present & set(WATCHED)
+        statuses = {watch.name: watch.poll(watch.name in present) for watch in self._watches}
+        self._view.set_nodes(node_table(statuses, self._seen))
 
 
 def main(args: list[str] | None = None) -> int:
