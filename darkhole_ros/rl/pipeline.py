@@ -25,7 +25,7 @@ import os
 import platform
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -262,9 +262,14 @@ def _save_record(run: dict[str, Any], run_dir: Path) -> None:
     os.replace(temporary, run_dir / "run.yaml")
 
 
-def train_sac(run: dict[str, Any], run_dir: Path, progress: bool = True) -> SAC:
+def train_sac(run: dict[str, Any], run_dir: Path, progress: bool = True,
+              on_evaluation: Callable[[int, float], None] | None = None) -> SAC:
     """Build (and warm-start) a fresh run, or resume its newest checkpoint, and train SAC to
-    ``n_timesteps`` interactions; evaluations and checkpoints as the module docstring says."""
+    ``n_timesteps`` interactions; evaluations and checkpoints as the module docstring says.
+
+    ``on_evaluation(sac_interactions, wall_s)`` is called after each evaluation's ``eval.csv``
+    row and record (the hyperparameter search reports there; an exception it raises ends the run).
+    """
     bench, wfsc = config_from_dict(run["bench"]), wfsc_config_from_dict(run["wfsc"])
     rl, sac = rl_config_from_dict(run["rl"]), sac_config_from_dict(run["sac"])
     record, training = run["record"], sac.training
@@ -296,6 +301,8 @@ def train_sac(run: dict[str, Any], run_dir: Path, progress: bool = True) -> SAC:
     def on_row(interactions: int, wall_s: float) -> None:  # an interrupted run keeps its record
         record["sac_interactions"], record["sac_wall_s"] = interactions, wall_s
         _save_record(run, run_dir)
+        if on_evaluation is not None:
+            on_evaluation(interactions, wall_s)
 
     evaluation = ContrastEvalCallback(DarkHoleEnv(bench, wfsc, rl), list(range(training.eval_seeds)),
                                       max(training.eval_freq // training.n_envs, 1), run_dir,
