@@ -43,6 +43,13 @@ def test_a_short_lab_run_is_tabulated_with_its_exposures_map_error_and_the_basel
     rl_row = next(line for line in table.splitlines() if line.startswith("| local (100 interactions) |"))
     assert rl_row.split(" | ")[-2:] == ["600", nominal[-1]]  # training exposures; the loop's are nominal's
     assert "gain_rms 0.1" in table
+    assert robustness_main(["--perturbation", "gain", "--levels", "0.1", "--seeds", "2", "--baselines",
+                            "nominal", "--truth-seed", "7", "--json", str(tmp_path / "other.json")]) == 0
+    capsys.readouterr()
+    with pytest.raises(SystemExit):  # baselines of another bench are refused, not tabulated beside the run
+        lab_finetune_main(["--run", f"local={tmp_path / 'run'}", "--baselines", str(tmp_path / "other.json")])
+    error = capsys.readouterr().err
+    assert "is on the bench 'gain_rms 0.1, seed 7', the runs on 'gain_rms 0.1, seed 424242'" in error
 
 
 def test_a_wrong_run_folder_is_one_line(tmp_path, capsys):

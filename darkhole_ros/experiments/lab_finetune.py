@@ -253,8 +253,13 @@ def lab_finetune_main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--run: the runs are on different benches: {sorted(truths)}")
         curves = {label: fine_tuning_curve(run) for label, run in runs.items()}
         steps = len(next(iter(curves.values()))[0].median)
-        references, truth = (({}, truths.pop()) if args.baselines is None
-                             else _references(args.baselines, steps))
+        truth = truths.pop()
+        references = {}
+        if args.baselines is not None:
+            references, baseline_truth = _references(args.baselines, steps)
+            if baseline_truth != truth:
+                raise ValueError(f"--baselines: {args.baselines} is on the bench '{baseline_truth}', "
+                                 f"the runs on '{truth}'")
     except (ValueError, OSError, KeyError) as error:
         parser.error(str(error))
     table = format_fine_tuning_table(curves, truth)
