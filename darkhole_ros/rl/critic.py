@@ -25,14 +25,16 @@ holds PWP+EFC for best, so the actor moves only once the rewards say otherwise.
 ``policy_kwargs: {actuator_neighbourhood: r}`` makes the actor's mean and ``mu`` a local
 linear map of the EFC proposal: actuator ``i``'s action reads the proposal only of the
 actuators within ``r`` pitches of it, with no offset and no other input
-(:class:`MaskedLinear`). To first order that is the whole answer to a DM that is not its
-model: the best increment is ``G_true^+ G_model`` times the proposal
-(:mod:`darkhole_ros.rl.diagnostics`), a banded map for gains, dead actuators, coupling or
-a small shift, so every other weight carries only the gradients' noise. Measured on
-fine-tuning runs at 10 % rms gain errors (issue 21): a dense actor's off-diagonal weights
-grew to 4x its learnt diagonal (zeroing them took the held-out step-5 median from 4.1e-8 to
-9.1e-9), and a diagonal one's offset and scalar weights cost 5x (1.1e-7 with them, 2.3e-8
-without).
+(:class:`MaskedLinear`). To first order the best increment on a DM that is not its model
+is ``M = G_true^+ G_model`` times the proposal (:mod:`darkhole_ros.rl.diagnostics`): a
+diagonal map for per-actuator gain errors, where every other weight carries only the
+gradients' noise. Measured on fine-tuning runs at 10 % rms gain errors (issue 21): a dense
+actor's off-diagonal weights grew to 4x its learnt diagonal (zeroing them took the
+held-out step-5 median from 4.1e-8 to 9.1e-9), and a diagonal one's offset and scalar
+weights cost 5x (1.1e-7 with them, 2.3e-8 without). It is not local for every error: for
+two dead actuators (``config/lab_dead.yaml``) all of ``M - 1``'s norm, and for a true
+coupling of 0.20 (``config/lab_coupling.yaml``) 92 % of it, lies outside radius 1.5 (the
+least-squares compensation spreads over the pupil), so a local actor cannot represent it.
 """
 
 from __future__ import annotations
