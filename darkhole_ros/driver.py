@@ -17,15 +17,16 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
-from collections.abc import Callable, Hashable, Sequence
+from collections.abc import Callable, Hashable, Iterable, Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from darkhole_ros.optics.dm import clamp_to_stroke
 
-__all__ = ["CHANNELS", "DMChannels", "StampJoin", "StepRecord", "actuator_names", "check_actuator_values",
-           "decode_step", "encode_step", "later_stamp", "nanoseconds", "split_nanoseconds"]
+__all__ = ["CHANNELS", "IMAGE_ENCODINGS", "DMChannels", "StampJoin", "StepRecord", "actuator_names",
+           "check_actuator_values", "decode_step", "encode_step", "image_to_array", "later_stamp",
+           "nanoseconds", "split_nanoseconds"]
 
 CHANNELS = ("correction", "probe")  # the DM's command channels (topics dm/correction, dm/probe)
 NS_PER_S = 1_000_000_000
@@ -232,3 +233,35 @@ class StampJoin:
         self._done[key] = None
         while len(self._done) > self._max_pending:
             self._done.popitem(last=False)
+
+
+# encoding -> (numpy dtype, channels); 64-bit encodings are lossless for float64 data.
+IMAGE_ENCODINGS: dict[str, tuple[type, int]] = {
+    "32FC1": (np.float32, 1), "64FC1": (np.float64, 1), "64FC2": (np.float64, 2), "64FC4": (np.float64, 4),
+    "mono8": (np.uint8, 1),
+}
+
+
+def image_to_array(message: Any, accepted: Iterable[str]) -> np.ndarray:
+    """Float64 array of a ``sensor_msgs/Image`` (an rclpy or a rosbags message): ``(height,
+    width)``, complex128 for ``64FC2``, and ``(channels, height, width)`` for ``64FC4``.
+
+    Raises
+    ------
+    ValueError
+        If the encoding is not in ``accepted`` or the buffer does not match the header.
+    """
+    accepted = tuple(accepted)
+    if message.encoding not in accepted:
+        raise ValueError(f"image encoding {message.encoding!r} not accepted (expected one of {accepted})")
+    dtype, channels = IMAGE_ENCODINGS[message.encoding]
+    row = message.width * channels * np.dtype(dtype).itemsize
+    if message.is_bigendian or message.step != row or len(message.data) != row * message.height:
+        raise ValueError(f"image {message.width}x{message.height} {message.encoding}: step {message.step} "
+                         f"and {len(message.data)} data bytes do not match (little-endian, packed rows)")
+    array = np.frombuffer(bytes(message.data), dtype=dtype).reshape(message.height, message.width, channels)
+    if message.encoding == "64FC2":
+        return array[..., 0] + 1j * array[..., 1]
+    if channels > 1:
+        return array.transpose(2, 0, 1).copy()
+    return array[..., 0].astype(np.float64)

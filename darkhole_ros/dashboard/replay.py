@@ -29,7 +29,7 @@ from rosbags.typesys import Stores, get_typestore
 from darkhole_ros import roster
 from darkhole_ros.commandline import OneLineParser
 from darkhole_ros.config_schema import merge_parameter_files
-from darkhole_ros.driver import check_actuator_values, decode_step, nanoseconds
+from darkhole_ros.driver import check_actuator_values, decode_step, image_to_array, nanoseconds
 from darkhole_ros.experiments.recover import read_truncated_mcap
 from darkhole_ros.optics import BenchConfig, load_config
 
@@ -51,7 +51,6 @@ __all__ = ["RunReplay", "ReplayEpisode", "ReplayStep", "dashboard_main"]
 # 64FC4: four frames per step, the largest messages of a bag), the science frame (the step's
 # camera/image is shown), the validity and conditioning maps and the EFC proposal.
 _TOPICS = ("bench/episode", "wfsc/step", "camera/image", "dm/surface", "dm/saturation", "wfsc/estimate")
-_IMAGE_ENCODINGS = {"32FC1": ("<f4", 1), "64FC1": ("<f8", 1), "64FC2": ("<f8", 2)}
 _TYPESTORE = get_typestore(Stores.ROS2_KILTED)
 _BEFORE_FIRST_EPISODE = "before_first_episode"
 _EPISODE_NAME = re.compile(r"^episode_\d+_seed_(\d+)(_part\d+)?$")
@@ -351,18 +350,9 @@ def _image(message: object, shape: tuple[int, int]) -> np.ndarray:
         On an encoding other than 32FC1, 64FC1, 64FC2, a buffer that does not match its header,
         or another shape than the detector's.
     """
-    if message.encoding not in _IMAGE_ENCODINGS:
-        raise ValueError(f"encoding {message.encoding!r} (expected one of {sorted(_IMAGE_ENCODINGS)})")
-    dtype, channels = _IMAGE_ENCODINGS[message.encoding]
-    row = message.width * channels * np.dtype(dtype).itemsize
-    if message.is_bigendian or message.step != row or len(message.data) != row * message.height:
-        raise ValueError(f"{message.width}x{message.height} {message.encoding}: {len(message.data)} bytes "
-                         "do not match the header")
     if (message.height, message.width) != shape:
         raise ValueError(f"{message.width}x{message.height}, expected {shape[1]}x{shape[0]}")
-    array = np.frombuffer(message.data.tobytes(), dtype=dtype)
-    array = array.reshape(message.height, message.width, channels)
-    return array[..., 0] + 1j * array[..., 1] if channels == 2 else array[..., 0].astype(np.float64)
+    return image_to_array(message, ("32FC1", "64FC1", "64FC2"))
 
 
 def _read_episode(name: str, seed: int | None, folders: list[Path], partial: bool,

@@ -18,10 +18,12 @@ from std_msgs.msg import Header, UInt32
 
 from darkhole_ros import roster
 from darkhole_ros.driver import (
+    IMAGE_ENCODINGS,
     actuator_names,
     check_actuator_values,
     decode_step,
     encode_step,
+    image_to_array,
     nanoseconds,
     split_nanoseconds,
 )
@@ -87,13 +89,6 @@ TOPICS: dict[str, Topic] = {topic: Topic(message_type, qos, roster.publishers_of
 
 # Images whose infinite values carry meaning (the condition number outside the dark hole).
 INFINITE_ALLOWED = frozenset({"wfsc/conditioning"})
-# encoding -> (numpy dtype, channels); 64-bit encodings are lossless for float64 data.
-IMAGE_ENCODINGS: dict[str, tuple[type, int]] = {
-    "32FC1": (np.float32, 1), "64FC1": (np.float64, 1), "64FC2": (np.float64, 2), "64FC4": (np.float64, 4),
-    "mono8": (np.uint8, 1),
-}
-
-
 def reader_qos(topic: str) -> QoSProfile:
     """Subscription QoS of a contract topic (compatible with its publisher's)."""
     qos = TOPICS[topic][1]
@@ -171,31 +166,6 @@ def step_values(message: JointState) -> tuple[int, float]:
     """
     record = decode_step(message.name, message.position)
     return record.step, record.contrast
-
-
-def image_to_array(message: Image, accepted: Iterable[str]) -> np.ndarray:
-    """Float64 array of an Image: ``(height, width)``, complex128 for ``64FC2``, and
-    ``(channels, height, width)`` for ``64FC4`` (a stack of frames).
-
-    Raises
-    ------
-    ValueError
-        If the encoding is not in ``accepted`` or the buffer does not match the header.
-    """
-    accepted = tuple(accepted)
-    if message.encoding not in accepted:
-        raise ValueError(f"image encoding {message.encoding!r} not accepted (expected one of {accepted})")
-    dtype, channels = IMAGE_ENCODINGS[message.encoding]
-    row = message.width * channels * np.dtype(dtype).itemsize
-    if message.is_bigendian or message.step != row or len(message.data) != row * message.height:
-        raise ValueError(f"image {message.width}x{message.height} {message.encoding}: step {message.step} "
-                         f"and {len(message.data)} data bytes do not match (little-endian, packed rows)")
-    array = np.frombuffer(bytes(message.data), dtype=dtype).reshape(message.height, message.width, channels)
-    if message.encoding == "64FC2":
-        return array[..., 0] + 1j * array[..., 1]
-    if channels > 1:
-        return array.transpose(2, 0, 1).copy()
-    return array[..., 0].astype(np.float64)
 
 
 def actuator_vector(message: JointState, n_actuators: int) -> np.ndarray:
