@@ -11,14 +11,17 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 from conftest import ROOT, assert_as_in_process, domain
 
 from darkhole_ros.experiments.cli import evaluate_main
 from darkhole_ros.optics import load_config
-from darkhole_ros.rl.config import load_sac_config
+from darkhole_ros.rl.config import load_rl_config, load_sac_config
+from darkhole_ros.rl.env import DarkHoleEnv
 from darkhole_ros.rl.pipeline import train_main
+from darkhole_ros.rl.training import latest_checkpoint, make_sac, save_checkpoint
 from darkhole_ros.wfsc import load_wfsc_config
 
 BENCH, WFSC = ROOT / "config" / "bench.yaml", ROOT / "config" / "wfsc.yaml"
@@ -167,6 +170,38 @@ def test_ctrl_c_of_train_is_one_line_status_130_and_the_run_resumes(tmp_path):
     # the kept run resumes (and is extended down to what it has: nothing to train)
     assert train_main(["--run-dir", str(run), "--timesteps", "30", "--no-progress"]) == 0
 
+
+
+def test_a_run_that_never_checkpointed_starts_afresh_and_keeps_its_files_aside(tmp_path):
+    """The state a kill before the first checkpoint leaves: a record and evaluations of other
+    settings (one held-out seed here, two in the new command), which a fresh run must not restore."""
+    run = tmp_path / "run"
+    assert train_main(["--run-dir", str(run), "--sac-config", str(tiny_sac(tmp_path)), "--no-progress"]) == 0
+    for checkpoint in (run / "checkpoints").iterdir():
+        checkpoint.unlink()
+    old_csv = (run / "eval.csv").read_text()
+    assert train_main(["--run-dir", str(run), "--sac-config", str(tiny_sac(tmp_path)), "--eval-seeds", "2",
+                       "--no-progress"]) == 0
+    (kept,) = run.glob("abandoned-*")
+    assert (kept / "eval.csv").read_text() == old_csv and (kept / "run.yaml").is_file()
+    assert yaml.safe_load((run / "run.yaml").read_text())["sac"]["training"]["eval_seeds"] == 2
+    with np.load(run / "evaluations.npz") as evaluations:
+        assert evaluations["results"].shape == (2, 2)  # start and 30 interactions, two seeds each
+
+
+def test_an_interrupted_checkpoint_write_leaves_no_checkpoint(tmp_path, monkeypatch):
+    env = DarkHoleEnv(load_config(BENCH), load_wfsc_config(WFSC), load_rl_config())
+    model = make_sac(env, load_sac_config(tiny_sac(tmp_path)), load_rl_config(), seed=0)
+
+    def interrupted(path, *args, **kwargs):
+        Path(path).write_bytes(b"PK\x03\x04 half a zip")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(model, "save", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        save_checkpoint(model, tmp_path, save_replay_buffer=True)
+    assert latest_checkpoint(tmp_path) is None
+    assert not list((tmp_path / "checkpoints").glob("sac_*_steps.zip"))
 
 # --- robustness: Ctrl-C keeps the finished levels ---
 

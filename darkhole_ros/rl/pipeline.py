@@ -7,7 +7,7 @@
 4. :func:`train_sac` — SAC from the reward, with SB3's evaluation and checkpoint callbacks;
 5. :func:`export` — the best model without optimizer state, with its training record.
 
-A run folder holds ``run.yaml``, ``checkpoints/`` (SB3 ``CheckpointCallback``),
+A run folder holds ``run.yaml``, ``checkpoints/`` (:class:`~darkhole_ros.rl.training.RunCheckpoints`),
 ``best_model.zip`` and ``evaluations.npz`` (SB3 ``EvalCallback``), ``eval.csv`` and
 ``curve.png`` (true contrast per held-out step) and SB3's ``progress.csv`` per session.
 Rerunning the same command resumes from the newest checkpoint until ``n_timesteps`` SAC
@@ -58,10 +58,11 @@ from .training import (
     ActorWarmup,
     ContrastEvalCallback,
     FineTuneSAC,
-    checkpoint_callback,
+    RunCheckpoints,
     export_policy,
     latest_checkpoint,
     make_sac,
+    save_checkpoint,
 )
 
 __all__ = ["collect_labels", "export", "resolve_run", "train_main", "train_sac", "warm_start"]
@@ -203,8 +204,8 @@ def resolve_run(args: argparse.Namespace) -> dict[str, Any]:
     A resume may extend ``n_timesteps`` (``--timesteps``); any other setting the command
     states must equal the run's, or ``--force-config`` applies it and records the change in
     ``run.yaml`` (``record.config_changes``). A run resumes only from a checkpoint: a
-    ``run.yaml`` left by a run that failed before its first checkpoint is replaced, so the
-    command's own settings apply.
+    ``run.yaml`` left by a run that failed before its first checkpoint is set aside with that
+    run's other files (``abandoned-<time>/``), so the command's own settings apply.
 
     Raises
     ------
@@ -213,7 +214,9 @@ def resolve_run(args: argparse.Namespace) -> dict[str, Any]:
     """
     path = args.run_dir / "run.yaml"
     if path.is_file() and latest_checkpoint(args.run_dir) is None:
-        print(f"{path}: the run never checkpointed; starting afresh with this command's settings", flush=True)
+        kept = _set_aside(args.run_dir)
+        print(f"{path}: the run never checkpointed; starting afresh with this command's settings "
+              f"(its files kept in {kept})", flush=True)
     elif path.is_file():
         run = yaml.safe_load(path.read_text())
         _resume_with(run, args, path)
@@ -229,6 +232,17 @@ def resolve_run(args: argparse.Namespace) -> dict[str, Any]:
     args.run_dir.mkdir(parents=True, exist_ok=True)
     _save_record(run, args.run_dir)
     return run
+
+
+def _set_aside(run_dir: Path) -> Path:
+    """Move a run folder's contents into ``run_dir/abandoned-<time>/``: a fresh run must not
+    restore another run's evaluations, and nothing recorded is deleted."""
+    kept = run_dir / f"abandoned-{datetime.datetime.now().strftime('%Y%m%d-%H%M%S-%f')}"
+    entries = [entry for entry in run_dir.iterdir() if not entry.name.startswith("abandoned-")]
+    kept.mkdir()
+    for entry in entries:
+        os.replace(entry, kept / entry.name)
+    return kept
 
 
 def collect_labels(env: DarkHoleEnv, config: BehaviourCloningConfig, seed: int,
@@ -308,8 +322,8 @@ def train_sac(run: dict[str, Any], run_dir: Path, progress: bool = True,
                                       max(training.eval_freq // training.n_envs, 1), run_dir,
                                       interactions_offset=record["bc_interactions"],
                                       wall_offset=record["sac_wall_s"], on_row=on_row)
-    checkpoints = checkpoint_callback(run_dir, max(training.checkpoint_freq // training.n_envs, 1),
-                                      training.save_replay_buffer)
+    checkpoints = RunCheckpoints(run_dir, max(training.checkpoint_freq // training.n_envs, 1),
+                                 training.save_replay_buffer)
     if resumed is None:
         evaluation.init_callback(model)
         evaluation.evaluate()  # the starting point of the curve
@@ -322,9 +336,7 @@ def train_sac(run: dict[str, Any], run_dir: Path, progress: bool = True,
         record["last_session_interactions_per_s"] = round((done - before) / (time.time() - start), 1)
         record["sac_interactions"], record["sac_wall_s"] = done, round(evaluation.wall_s(), 1)
         if done % training.checkpoint_freq:  # the final state, to resume from
-            model.save(run_dir / "checkpoints" / f"sac_{done}_steps.zip")
-            if training.save_replay_buffer:
-                model.save_replay_buffer(run_dir / "checkpoints" / f"sac_replay_buffer_{done}_steps.pkl")
+            save_checkpoint(model, run_dir, training.save_replay_buffer)
         _save_record(run, run_dir)
     return model
 

@@ -3,12 +3,14 @@
 Evaluation and checkpoints are SB3's own callbacks: :class:`ContrastEvalCallback` is an
 ``EvalCallback`` (mean episode reward, ``best_model.zip``, ``evaluations.npz``) that also
 records the true dark-hole contrast of every held-out step (``eval.csv``, ``curve.png``);
-checkpoints are ``CheckpointCallback``'s ``checkpoints/sac_<N>_steps.zip``.
+checkpoints (:class:`RunCheckpoints`) are ``checkpoints/sac_<N>_steps.zip`` with their replay
+buffer, each written whole or not at all.
 """
 
 from __future__ import annotations
 
 import csv
+import os
 import re
 import time
 import zipfile
@@ -19,7 +21,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from stable_baselines3 import SAC
-from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
+from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import VecEnv
 
@@ -28,9 +30,9 @@ from .critic import ContrastPolicy
 from .env import DarkHoleEnv
 from .policy import initialise_actor
 
-__all__ = ["ActorWarmup", "ContrastEvalCallback", "FineTuneSAC", "HeldOutSeeds", "checkpoint_callback",
+__all__ = ["ActorWarmup", "ContrastEvalCallback", "FineTuneSAC", "HeldOutSeeds", "RunCheckpoints",
            "exponential_schedule", "export_policy", "latest_checkpoint", "make_sac", "plot_curve",
-           "plot_paper_comparison"]
+           "plot_paper_comparison", "save_checkpoint"]
 
 _CHECKPOINT_PREFIX = "sac"
 
@@ -260,17 +262,48 @@ class ContrastEvalCallback(EvalCallback):
             self.on_row(int(self.num_timesteps), round(self.wall_s(), 1))
 
 
-def checkpoint_callback(run_dir: Path, checkpoint_freq: int, save_replay_buffer: bool) -> CheckpointCallback:
-    """SB3's ``CheckpointCallback`` writing ``run_dir/checkpoints/sac_<N>_steps.zip``."""
-    return CheckpointCallback(checkpoint_freq, str(run_dir / "checkpoints"), name_prefix=_CHECKPOINT_PREFIX,
-                              save_replay_buffer=save_replay_buffer)
+def save_checkpoint(model: SAC, run_dir: Path, save_replay_buffer: bool) -> Path:
+    """Write ``run_dir/checkpoints/sac_<N>_steps.zip`` (and its replay buffer first), each
+    through a temporary file, so an interrupt never leaves a checkpoint that cannot be resumed.
+
+    Returns
+    -------
+    Path
+        The checkpoint written.
+    """
+    folder = run_dir / "checkpoints"
+    folder.mkdir(parents=True, exist_ok=True)
+    steps = int(model.num_timesteps)
+    path = folder / f"{_CHECKPOINT_PREFIX}_{steps}_steps.zip"
+    if save_replay_buffer:  # before the model: a complete zip implies its complete buffer
+        buffer = folder / f"{_CHECKPOINT_PREFIX}_replay_buffer_{steps}_steps.pkl"
+        model.save_replay_buffer(buffer.with_suffix(".partial"))
+        os.replace(buffer.with_suffix(".partial"), buffer)
+    model.save(path.with_suffix(".partial"))
+    os.replace(path.with_suffix(".partial"), path)
+    return path
+
+
+class RunCheckpoints(BaseCallback):
+    """A checkpoint (:func:`save_checkpoint`) every ``checkpoint_freq`` calls."""
+
+    def __init__(self, run_dir: Path, checkpoint_freq: int, save_replay_buffer: bool) -> None:
+        super().__init__()
+        self.run_dir, self.checkpoint_freq = Path(run_dir), checkpoint_freq
+        self.save_replay_buffer = save_replay_buffer
+
+    def _on_step(self) -> bool:
+        if self.n_calls % self.checkpoint_freq == 0:
+            save_checkpoint(self.model, self.run_dir, self.save_replay_buffer)
+        return True
 
 
 def latest_checkpoint(run_dir: Path) -> tuple[Path, Path | None] | None:
-    """The newest ``CheckpointCallback`` model of a run and its replay buffer (``None``
-    when it was not saved), or ``None`` when the run has no checkpoint.
+    """The newest checkpoint of a run and its replay buffer (``None`` when it was not
+    saved), or ``None`` when the run has no checkpoint.
 
-    A checkpoint that is not a complete zip (its write was interrupted) is passed over.
+    A checkpoint that is not a complete zip (written by a version without
+    :func:`save_checkpoint`'s temporary files, its write interrupted) is passed over.
     """
     pattern = re.compile(rf"{_CHECKPOINT_PREFIX}_(\d+)_steps\.zip")
     found = [(int(match.group(1)), path) for path in (run_dir / "checkpoints").glob("*.zip")
