@@ -44,7 +44,7 @@
         gain_rms: 0.0             # rms of per-actuator relative gain errors
         # dead_actuators: [3, 17] # active-actuator indices that do not move (none when absent)
         drift_rms: 0.0            # [rad] aberration added after each correction step
-        randomise: false          # per episode: shift, rotation, magnification, coupling x U(-1, 1)
+        randomise: false          # per episode: shift, rotation, magnification, coupling, gains x U(-1, 1)
         coronagraph: ''           # the true coronagraph model (fqpm | ideal | physical); '' = the model's
         fqpm_phase_error: 0.0     # [rad] error of the true mask's pi phase step
         read_noise: 0.0           # [e- rms per pixel per exposure] (needs a finite noise.snr)

@@ -19,3 +19,6 @@
       divergence_factor: 10.0     # early termination: true contrast above factor * initial
       observation_clip: 100.0     # normalised observation entries are clipped to +-this
       snr: .nan                   # photon-noise SNR of the episodes; .nan keeps bench.noise.snr
+      # whose EFC proposal the observation holds and the residual adds to: nominal (PWP+EFC on
+      # the model) | adaptive (on the model whose DM gains each episode fits from its own steps)
+      proposal: nominal

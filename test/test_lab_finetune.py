@@ -10,8 +10,12 @@ from conftest import ROOT
 
 from darkhole_ros.experiments.lab_finetune import lab_finetune_main
 from darkhole_ros.experiments.robustness import robustness_main
+from darkhole_ros.optics import Bench, load_config
+from darkhole_ros.rl import PolicyController
 from darkhole_ros.rl.config import load_sac_config
 from darkhole_ros.rl.pipeline import train_main
+from darkhole_ros.wfsc import WfscConfig
+from darkhole_ros.wfsc.adaptive import run_adaptive_episode
 
 
 def test_a_short_lab_run_is_tabulated_with_its_exposures_map_error_and_the_baselines(tmp_path, capsys):
@@ -51,6 +55,36 @@ def test_a_short_lab_run_is_tabulated_with_its_exposures_map_error_and_the_basel
     error = capsys.readouterr().err
     assert "is on the bench 'gain_rms 0.1, seed 7', the runs on 'gain_rms 0.1, seed 424242'" in error
 
+
+
+def test_a_randomised_policy_on_the_adaptive_proposal_is_compared_on_a_bench_it_never_saw(tmp_path, capsys):
+    data = load_sac_config(ROOT / "config" / "sac_lab.yaml").to_dict()
+    data.update(n_timesteps=50, buffer_size=100, learning_starts=20, batch_size=16)
+    data["training"].update(actor_warmup_steps=10, eval_freq=50, checkpoint_freq=50, eval_seeds=1,
+                            save_replay_buffer=False)
+    (tmp_path / "sac.yaml").write_text(yaml.safe_dump({"DarkHole-v0": data}))
+    config = ROOT / "config"
+    assert train_main(["--run-dir", str(tmp_path / "run"), "--sac-config", str(tmp_path / "sac.yaml"),
+                       "--bench-config", str(config / "bench.yaml"), str(config / "lab_randomised.yaml"),
+                       "--proposal", "adaptive", "--no-progress"]) == 0
+    assert robustness_main(["--perturbation", "gain", "--levels", "0.1", "--seeds", "2", "--baselines",
+                            "nominal", "--json", str(tmp_path / "baselines.json")]) == 0
+    capsys.readouterr()
+    lab = [str(config / "bench.yaml"), str(config / "lab_gain10.yaml")]
+    assert lab_finetune_main(["--run", f"randomised={tmp_path / 'run'}", "--baselines",
+                              str(tmp_path / "baselines.json"), "--bench-config", *lab]) == 0
+    rows = {line.split(" | ")[0][2:]: line.split(" | ") for line in capsys.readouterr().out.splitlines()
+            if line.startswith("| ")}
+    untrained = rows["randomised untrained (adaptive model, fresh fit each episode)"]
+    trained = rows["randomised (50 interactions in simulation)"]
+    assert untrained[-2] == trained[-2] == "0"  # no exposure of the lab's bench before
+    bench = Bench(load_config(lab))
+    fresh = np.median([run_adaptive_episode(bench, seed, 5, WfscConfig()).contrast for seed in (0, 1)],
+                      axis=0)
+    # printed to 2 significant digits: off by at most half a unit of the second, 5 %
+    np.testing.assert_allclose([float(value) for value in untrained[1:6]], fresh[1:], rtol=0.05)
+    with pytest.raises(ValueError, match="trained on rl.proposal adaptive"):  # never fed the nominal one
+        PolicyController.load(tmp_path / "run" / "best_model.zip")
 
 def test_a_wrong_run_folder_is_one_line(tmp_path, capsys):
     for argv in (["--run", f"x={tmp_path}"], ["--run", "no-label"]):

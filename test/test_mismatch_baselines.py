@@ -6,7 +6,7 @@ import pytest
 
 from darkhole_ros.optics import Bench, BenchConfig
 from darkhole_ros.wfsc import PairwiseProbing, WfscConfig, dark_hole_jacobian, run_episode, synthetic_model
-from darkhole_ros.wfsc.adaptive import GainIdentifier, run_adaptive_episode
+from darkhole_ros.wfsc.adaptive import AdaptiveModel, GainIdentifier, run_adaptive_episode
 from darkhole_ros.wfsc.iefc import IefcCalibration, ImplicitEFC, calibrate_in_dark_hole, run_iefc_episode
 
 CONFIG = WfscConfig()
@@ -107,3 +107,20 @@ def test_the_study_writes_every_number_as_json_and_the_contrast_per_step_figure(
     with pytest.raises(SystemExit) as refused:  # a result is never overwritten: refused before any work
         robustness_main(["--perturbation", "gain", "--levels", "0", "--json", str(out)])
     assert refused.value.code == 2 and f"--json: {out} exists" in capsys.readouterr().err
+
+
+def test_an_adaptive_fit_that_leaves_the_probes_singular_is_not_applied(monkeypatch):
+    bench = lab_bench(0.1)
+    adaptive = AdaptiveModel(bench.config, CONFIG)
+    bench.reset(seed=0)
+    command = np.zeros(bench.n_actuators)
+    first = adaptive.measure(bench, command, 0)
+    pwp = adaptive.pwp
+    dead_probes = np.ones(bench.n_actuators)
+    dead_probes[list(CONFIG.pwp.probe_actuators)] = 0.0  # a fit gone wrong: the probes do not move
+    monkeypatch.setattr(GainIdentifier, "gains", property(lambda self: dead_probes))
+    adaptive.commanded(first.efc_increment)
+    command = command + first.efc_increment
+    bench.step(command)
+    adaptive.measure(bench, command, 1)
+    assert adaptive.refused_fits == 1 and adaptive.pwp is pwp  # the last model that could probe

@@ -21,6 +21,7 @@ from darkhole_ros.rl import (
 )
 from darkhole_ros.rl.bc import optimal_increment
 from darkhole_ros.wfsc import WfscConfig, run_episode
+from darkhole_ros.wfsc.adaptive import run_adaptive_episode
 
 
 @pytest.fixture(scope="module")
@@ -70,6 +71,21 @@ def test_zero_residual_action_reproduces_pwp_efc_bit_for_bit(snr):
                          config=WfscConfig())
     np.testing.assert_array_equal(contrasts, record.contrast)
 
+
+
+def test_on_the_adaptive_proposal_the_zero_action_is_the_adaptive_model_with_a_fresh_fit_each_episode():
+    bench_config = BenchConfig().replace(**{"truth.gain_rms": 0.1, "truth.seed": 424242, "noise.snr": 30.0})
+    env = DarkHoleEnv(bench_config, rl_config=RLConfig(proposal="adaptive"))
+    bench = Bench(bench_config)
+    for seed in (3, 4):  # the second episode starts from the model's gains again
+        _, info = env.reset(seed=seed)
+        contrasts = [info["contrast"]]
+        for _ in range(5):
+            contrasts.append(env.step(np.zeros(62))[4]["contrast"])
+        np.testing.assert_array_equal(contrasts, run_adaptive_episode(bench, seed, 5, WfscConfig()).contrast)
+    nominal = run_episode(bench, "pwp", seed=4, steps=5, config=WfscConfig()).contrast
+    assert contrasts[1] == nominal[1]  # step 1 knows no gain yet
+    assert contrasts[-1] < 0.5 * nominal[-1]  # measured: 0.15 (1.1e-7 against 7.0e-7)
 
 def test_reward_matches_the_formula_on_a_hand_computed_case(env):
     assert reward(1e-4, 1e-6) == pytest.approx(6.0 * 2.0)      # -log10(1e-6) * log10(100)

@@ -5,6 +5,8 @@ import numpy as np
 import pytest
 
 from darkhole_ros.optics import Bench, BenchConfig
+from darkhole_ros.optics.config import TruthConfig
+from darkhole_ros.optics.truth import draw_truth
 from darkhole_ros.wfsc import WfscConfig, run_episode, synthetic_model
 
 
@@ -102,6 +104,18 @@ def test_randomised_draws_differ_between_seeds_and_repeat_for_a_seed():
     assert draws[0] == draws[2] and draws[0] != draws[1]
     assert abs(draws[0][0][0]) <= 2.0 and abs(draws[0][1]) <= 5.0
 
+
+
+def test_randomised_gain_errors_have_an_rms_spread_over_zero_to_gain_rms():
+    """A DM's rms of 62 normal draws is within +-5 sigma (sigma = 1/sqrt(2 * 62) = 0.09) of its
+    scale; 200 seeds put 100 +- 21 (3 sigma, binomial) of the randomised scales below half."""
+    def rms(randomise: bool) -> np.ndarray:
+        truth = TruthConfig(gain_rms=0.2, randomise=randomise)
+        return np.array([np.std(draw_truth(truth, 0.1, 62, seed).gains - 1.0) for seed in range(200)])
+
+    fixed, randomised = rms(False), rms(True)
+    assert np.all(np.abs(fixed / 0.2 - 1.0) < 0.45)
+    assert np.all(randomised < 0.2 * 1.45) and 79 <= np.sum(randomised < 0.1) <= 121
 
 def test_drift_adds_the_configured_rms_after_each_correction_step():
     bench = truth_bench(drift_rms=0.01)

@@ -22,17 +22,18 @@ import json
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
 import yaml
 from stable_baselines3 import SAC
 
-from darkhole_ros.commandline import OneLineParser
-from darkhole_ros.optics import Bench, config_from_dict
+from darkhole_ros.commandline import CONFIG_FILES_HELP, OneLineParser
+from darkhole_ros.optics import Bench, BenchConfig, config_from_dict, load_config
 from darkhole_ros.rl.config import rl_config_from_dict
 from darkhole_ros.rl.diagnostics import MapError, actor_proposal_weights, map_error, model_correcting_map
-from darkhole_ros.rl.training import latest_checkpoint
+from darkhole_ros.rl.env import DarkHoleEnv
+from darkhole_ros.rl.training import latest_checkpoint, policy_contrasts
 from darkhole_ros.wfsc import wfsc_config_from_dict
 
-from .evaluation import evaluate
 from .figures import pyplot, save_figure
 from .outputs import check_output_file
 from .summary import truth_description
@@ -74,11 +75,12 @@ def exposures_per_interaction(run: dict) -> float:
 
 
 def _correcting_map(run: dict):
+    """The map the run's actor should learn, or ``None``: no truth that moves the DM, a new
+    truth each episode (no one map), or a proposal that is not the nominal model's."""
     bench = Bench(config_from_dict(run["bench"]))
-    if bench.truth_draw is None:
+    if (bench.truth_draw is None or bench.config.truth.seed < 0
+            or rl_config_from_dict(run["rl"]).proposal != "nominal"):
         return None
-    if bench.config.truth.seed < 0:
-        raise ValueError("the run's bench draws a new truth each episode (bench.truth.seed -1): no one map")
     return model_correcting_map(bench)
 
 
@@ -167,9 +169,21 @@ class ComparisonRow:
     loop_exposures: int
 
 
-def compare_with_baselines(baselines: dict, runs: dict[str, Path]) -> list[ComparisonRow]:
+def _quartiles(contrast: np.ndarray) -> tuple[list[float], list[float], list[float]]:
+    return tuple(np.percentile(contrast, q, axis=0).tolist() for q in (50, 25, 75))
+
+
+def compare_with_baselines(baselines: dict, runs: dict[str, Path],
+                           bench_config: BenchConfig | None = None) -> list[ComparisonRow]:
     """The robustness study's baselines (its JSON, one level) and each run's newest checkpoint,
-    evaluated on the study's seeds in process, as :class:`ComparisonRow`."""
+    evaluated on the study's seeds in :class:`~darkhole_ros.rl.DarkHoleEnv`, as
+    :class:`ComparisonRow`.
+
+    ``bench_config``: evaluate the runs on this bench instead of their own (a policy trained
+    on randomised truths, on a lab's bench); its training then cost no exposure of this
+    bench. A run on the adaptive proposal (``rl.proposal: adaptive``) also gets the row of its
+    untrained policy: the adaptive model with a fresh fit each episode.
+    """
     rows = [ComparisonRow(result["baseline"], result["median"], result["q25"], result["q75"],
                           result["exposures"]["calibration"], result["exposures"]["loop_per_episode"])
             for result in baselines["results"]]
@@ -180,14 +194,22 @@ def compare_with_baselines(baselines: dict, runs: dict[str, Path]) -> list[Compa
         if newest is None:
             raise ValueError(f"--run: {run_dir} has no checkpoint to compare")
         interactions = int(newest[0].stem.split("_")[1])
-        result = evaluate(config_from_dict(run["bench"]), wfsc_config_from_dict(run["wfsc"]), "rl",
-                          baselines["seeds"], steps, policy=newest[0], progress=False)
-        measurements = 1 + 2 * len(wfsc_config_from_dict(run["wfsc"]).pwp.probe_actuators)
+        rl = rl_config_from_dict(run["rl"]).replace(episode_steps=steps)
+        wfsc = wfsc_config_from_dict(run["wfsc"])
+        env = DarkHoleEnv(config_from_dict(run["bench"]) if bench_config is None else bench_config, wfsc, rl)
+        measurements = 1 + 2 * len(wfsc.pwp.probe_actuators)
         # deployed, the policy runs the PWP+EFC loop: the science frame at u_0, then a
         # measurement per step, the probes of the last state left out (as every baseline)
-        rows.append(ComparisonRow(f"{label} ({interactions} interactions)", result["median"], result["q25"],
-                                  result["q75"], round(exposures_per_interaction(run) * interactions),
-                                  1 + measurements * steps))
+        per_episode = 1 + measurements * steps
+        policies = {f"{label} ({interactions} interactions)": SAC.load(newest[0], device="cpu")}
+        if rl.proposal == "adaptive":
+            policies = {f"{label} untrained (adaptive model, fresh fit each episode)": None, **policies}
+        for name, model in policies.items():
+            trained_here = 0 if model is None or bench_config is not None else interactions
+            if model is not None and bench_config is not None:
+                name = name.replace(" interactions)", " interactions in simulation)")
+            rows.append(ComparisonRow(name, *_quartiles(policy_contrasts(model, env, baselines["seeds"])),
+                                      round(exposures_per_interaction(run) * trained_here), per_episode))
     return rows
 
 
@@ -223,6 +245,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--run", nargs="+", required=True, metavar="LABEL=DIR",
                         help="fine-tuning run folders")
     parser.add_argument("--baselines", type=Path, help="robustness study JSON of the same truth and seeds")
+    parser.add_argument("--bench-config", type=Path, nargs="+",
+                        help="compare the runs on this bench, not their own (a randomised policy on a "
+                             "lab's bench): " + CONFIG_FILES_HELP.format("bench"))
     parser.add_argument("--table", type=Path, help="markdown table (.md)")
     parser.add_argument("--plot", type=Path, help="figure (.png/.pdf/.svg)")
     return parser
@@ -253,7 +278,10 @@ def lab_finetune_main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--run: the runs are on different benches: {sorted(truths)}")
         curves = {label: fine_tuning_curve(run) for label, run in runs.items()}
         steps = len(next(iter(curves.values()))[0].median)
-        truth = truths.pop()
+        truth = run_truth = truths.pop()
+        bench = None if args.bench_config is None else load_config(args.bench_config)
+        if bench is not None:
+            truth = truth_description(bench)
         references = {}
         if args.baselines is not None:
             references, baseline_truth = _references(args.baselines, steps)
@@ -262,14 +290,14 @@ def lab_finetune_main(argv: list[str] | None = None) -> int:
                                  f"the runs on '{truth}'")
     except (ValueError, OSError, KeyError) as error:
         parser.error(str(error))
-    table = format_fine_tuning_table(curves, truth)
+    table = format_fine_tuning_table(curves, run_truth)
     if args.baselines is not None:
         baselines = json.loads(args.baselines.read_text())
-        rows = compare_with_baselines(baselines, runs)
+        rows = compare_with_baselines(baselines, runs, bench)
         table += "\n" + format_comparison(rows, truth, len(baselines["seeds"]))
     print(table, end="")
     if args.table is not None:
         args.table.write_text(table)
     if args.plot is not None:
-        plot_fine_tuning(curves, references, args.plot, truth)
+        plot_fine_tuning(curves, references if bench is None else {}, args.plot, run_truth)
     return 0

@@ -73,7 +73,7 @@ DESCRIPTIONS: dict[str, str] = {
     "bench.truth.gain_rms": "rms of per-actuator relative gain errors, drawn per episode (bench only)",
     "bench.truth.dead_actuators": "active-actuator indices that do not move (bench only)",
     "bench.truth.drift_rms": "aberration added after each correction step [rad] (bench only)",
-    "bench.truth.randomise": "draw shift, rotation, magnification, coupling x U(-1, 1) per episode",
+    "bench.truth.randomise": "shift, rotation, magnification, coupling, gain errors x U(-1, 1) per episode",
     "bench.truth.coronagraph": "the true coronagraph model; empty = the model's (bench only)",
     "bench.truth.fqpm_phase_error": "error of the true mask's pi phase step [rad] (bench only)",
     "bench.truth.read_noise": "read noise [e- rms per pixel per exposure] (bench only)",

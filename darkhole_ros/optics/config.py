@@ -244,8 +244,9 @@ class TruthConfig:
         RMS over the pupil of the aberration added after each correction step [rad]
         (same PSD as the static aberration; a random walk).
     randomise : bool
-        Domain randomisation: at each reset the shift, rotation, magnification error and
-        coupling error are each multiplied by a factor drawn uniformly in [-1, 1].
+        Domain randomisation: at each reset the shift, rotation, magnification error,
+        coupling error and gain errors are each multiplied by a factor drawn uniformly in
+        [-1, 1] (the gain errors' rms is then uniform in [0, ``gain_rms``]).
     coronagraph : str
         The true coronagraph model (``fqpm``, ``ideal``, ``physical``); empty: the model's.
     fqpm_phase_error : float

@@ -36,9 +36,10 @@ class TruthDraw:
 def draw_truth(truth: TruthConfig, model_coupling: float, n_actuators: int, seed: int | None) -> TruthDraw:
     """The perturbation of the episode of ``seed`` (see :class:`TruthConfig`)."""
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(TRUTH_STREAM,)))
-    factors = rng.uniform(-1.0, 1.0, 4) if truth.randomise else np.ones(4)
+    factors = rng.uniform(-1.0, 1.0, 5) if truth.randomise else np.ones(5)
     coupling = truth.dm_coupling or model_coupling
-    gains = 1.0 + truth.gain_rms * rng.standard_normal(n_actuators)
+    # factors[4] scales the gain errors: their rms is uniform in [0, gain_rms] when randomised
+    gains = 1.0 + truth.gain_rms * factors[4] * rng.standard_normal(n_actuators)
     if truth.dead_actuators:
         if max(truth.dead_actuators) >= n_actuators:
             raise ValueError(f"bench.truth.dead_actuators: indices must be < {n_actuators}, "

@@ -30,6 +30,7 @@ __all__ = ["BC_LOSSES", "ENV_ID", "FORMULATIONS", "OBSERVATIONS", "BehaviourClon
 
 FORMULATIONS = ("residual", "plain")
 OBSERVATIONS = ("paper", "compact")
+PROPOSALS = ("nominal", "adaptive")
 ENV_ID = "DarkHole-v0"
 
 
@@ -65,6 +66,11 @@ class RLConfig:
         Bound of every normalised observation entry.
     snr : float
         Photon-noise SNR of the episodes; NaN keeps the bench configuration's.
+    proposal : str
+        Whose EFC proposal the observation holds and the residual adds to: ``nominal``,
+        PWP+EFC on the model; ``adaptive``, PWP+EFC on the model whose DM gains are fitted
+        from the episode's own steps (:class:`darkhole_ros.wfsc.adaptive.AdaptiveModel`, a
+        fresh fit each episode: no calibration).
     """
 
     formulation: str = "residual"
@@ -76,6 +82,7 @@ class RLConfig:
     divergence_factor: float = 10.0
     observation_clip: float = 100.0
     snr: float = math.nan
+    proposal: str = "nominal"
 
     def validate(self, prefix: str = "rl") -> None:
         """Raise ``ValueError`` naming the first out-of-range field."""
@@ -89,6 +96,7 @@ class RLConfig:
             ("divergence_factor", self.divergence_factor > 1.0, "must be > 1"),
             ("observation_clip", _positive(self.observation_clip), "must be positive and finite"),
             ("snr", math.isnan(self.snr) or self.snr > 0.0, "must be > 0, .inf or .nan"),
+            ("proposal", self.proposal in PROPOSALS, f"must be one of {PROPOSALS}"),
         ]
         _check(self, checks, prefix)
 

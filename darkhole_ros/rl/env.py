@@ -18,6 +18,11 @@ keeps the reward free of photon noise so the noisy settings train on the same ob
 Termination: the episode is truncated after ``episode_steps`` steps, and terminated early
 when ``C_t > divergence_factor * C_0`` (the correction made the dark hole brighter than the
 aberration alone by that factor, which a useful controller never does).
+
+With ``rl.proposal: adaptive`` the measurement of each state is
+:meth:`darkhole_ros.wfsc.adaptive.AdaptiveModel.measure` (the same exposures, with the gain
+fit of the episode's steps so far), and a zero residual action reproduces
+:func:`darkhole_ros.wfsc.adaptive.run_adaptive_episode` with a fresh fit.
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from darkhole_ros.optics import Bench, BenchConfig
 from darkhole_ros.wfsc import FieldEstimate, WfscConfig, controllers_for
+from darkhole_ros.wfsc.adaptive import AdaptiveModel
 from darkhole_ros.wfsc.loop import apply_increment, measure_step
 
 from .config import ENV_ID, RLConfig
@@ -89,6 +95,8 @@ class DarkHoleEnv(gym.Env):
         # The synthetic model is noiseless and never reset, whatever the bench's noise.
         self.pwp, self.efc = controllers_for(bench_config.replace(**{"noise.snr": math.inf}),
                                              self.wfsc_config)
+        self.adaptive = (AdaptiveModel(self.bench.config, self.wfsc_config)
+                         if self.rl_config.proposal == "adaptive" else None)
         n_act, n_dh = self.bench.n_actuators, int(self.bench.dark_hole.sum())
         self.action_space = gym.spaces.Box(-1.0, 1.0, (n_act,), np.float32)
         bound = self.rl_config.observation_clip
@@ -109,6 +117,8 @@ class DarkHoleEnv(gym.Env):
         self.command = np.zeros(self.bench.n_actuators)
         self._step = 0
         self._estimate = None
+        if self.adaptive is not None:  # each episode fits its own DM: nothing carried over
+            self.adaptive.restart(forget=True)
         self.contrast = self.initial_contrast = self.bench.noiseless_contrast(self.command)
         return self._measure(), self._info()
 
@@ -125,6 +135,8 @@ class DarkHoleEnv(gym.Env):
 
     def apply_increment(self, increment: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """The transition of :meth:`step` for a DM increment [m] given directly."""
+        if self.adaptive is not None:
+            self.adaptive.commanded(increment)
         self.command = apply_increment(self.bench, self.command, increment)
         self._step += 1
         previous, self.contrast = self.contrast, self.bench.noiseless_contrast(self.command)
@@ -135,7 +147,8 @@ class DarkHoleEnv(gym.Env):
 
     def _measure(self) -> np.ndarray:
         """Science image, probes, estimate and EFC proposal of the current DM state."""
-        measured = measure_step(self.bench, self.pwp, self.efc, self.command, self._step)
+        measured = (measure_step(self.bench, self.pwp, self.efc, self.command, self._step)
+                    if self.adaptive is None else self.adaptive.measure(self.bench, self.command, self._step))
         previous, self._estimate = self._estimate, measured.estimate
         self.efc_proposal = measured.efc_increment
         self.science_contrast = self.bench.contrast(measured.science)

@@ -45,6 +45,7 @@ from .bc import behaviour_clone, collect_dataset, contrast_metric
 from .config import (
     FORMULATIONS,
     OBSERVATIONS,
+    PROPOSALS,
     BehaviourCloningConfig,
     SacConfig,
     load_rl_config,
@@ -81,6 +82,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--formulation", choices=FORMULATIONS, help="override rl.formulation")
     parser.add_argument("--observation", choices=OBSERVATIONS, help="override rl.observation")
     parser.add_argument("--snr", type=float, help="override rl.snr (photon noise of the episodes)")
+    parser.add_argument("--proposal", choices=PROPOSALS, help="override rl.proposal (whose EFC proposal)")
     parser.add_argument("--timesteps", type=int,
                         help="override n_timesteps (SAC interactions; may extend a resumed run)")
     parser.add_argument("--bc-episodes", type=int, help="override behaviour_cloning.episodes (0: none)")
@@ -135,7 +137,7 @@ def _overridden(sac: SacConfig, args: argparse.Namespace) -> SacConfig:
 
 # run.yaml section -> the arguments that state it
 _SETTINGS = {"bench": ("bench_config",), "wfsc": ("wfsc_config",),
-             "rl": ("rl_config", "formulation", "observation", "snr"),
+             "rl": ("rl_config", "formulation", "observation", "snr", "proposal"),
              "sac": ("sac_config", "bc_episodes", "eval_seeds", "eval_freq"), "seed": ("seed",)}
 
 
@@ -155,7 +157,8 @@ def _settings(args: argparse.Namespace, run: dict[str, Any] | None) -> dict[str,
     if "rl" in wanted:
         rl = (load_rl_config(args.rl_config) if run is None or args.rl_config
               else rl_config_from_dict(run["rl"]))
-        overrides = {"formulation": args.formulation, "observation": args.observation, "snr": args.snr}
+        overrides = {"formulation": args.formulation, "observation": args.observation, "snr": args.snr,
+                     "proposal": args.proposal}
         settings["rl"] = section_to_dict(rl.replace(**{k: v for k, v in overrides.items() if v is not None}))
     if "sac" in wanted:
         sac = (load_sac_config(args.sac_config) if run is None or args.sac_config
@@ -175,6 +178,16 @@ def _differences(old: Any, new: Any, name: str) -> Iterator[tuple[str, Any, Any]
             yield from _differences(old.get(key), new.get(key), f"{name}.{key}")
     elif not (old == new or (old != old and new != new)):  # NaN ("unset", rl.snr) equals NaN
         yield name, old, new
+
+
+def _completed(run: dict[str, Any]) -> dict[str, Any]:
+    """``run`` with each section read through its schema: a setting added since the run was
+    recorded takes its default (the behaviour before it existed), so it is not a change."""
+    run["bench"] = section_to_dict(config_from_dict(run["bench"]))
+    run["wfsc"] = section_to_dict(wfsc_config_from_dict(run["wfsc"]))
+    run["rl"] = section_to_dict(rl_config_from_dict(run["rl"]))
+    run["sac"] = sac_config_from_dict(run["sac"]).to_dict()
+    return run
 
 
 def _resume_with(run: dict[str, Any], args: argparse.Namespace, path: Path) -> None:
@@ -218,7 +231,7 @@ def resolve_run(args: argparse.Namespace) -> dict[str, Any]:
         print(f"{path}: the run never checkpointed; starting afresh with this command's settings "
               f"(its files kept in {kept})", flush=True)
     elif path.is_file():
-        run = yaml.safe_load(path.read_text())
+        run = _completed(yaml.safe_load(path.read_text()))
         _resume_with(run, args, path)
         if args.timesteps is not None:  # extend (or shorten) a resumed run
             run["sac"]["n_timesteps"] = args.timesteps

@@ -120,6 +120,10 @@ class PolicyController:
     """
 
     def __init__(self, model: SAC, rl_config: RLConfig, dark_hole: np.ndarray) -> None:
+        if rl_config.proposal != "nominal":
+            raise ValueError(f"policy: trained on rl.proposal {rl_config.proposal}, but PolicyController "
+                             "(rl_policy, the in-process loop) gives it the nominal EFC proposal; evaluate "
+                             "it in DarkHoleEnv (darkhole-lab-finetune)")
         self.model, self.rl_config, self.dark_hole = model, rl_config, np.asarray(dark_hole, bool)
         self._previous: FieldEstimate | None = None
 

@@ -32,7 +32,7 @@ from .policy import initialise_actor
 
 __all__ = ["ActorWarmup", "ContrastEvalCallback", "FineTuneSAC", "HeldOutSeeds", "RunCheckpoints",
            "exponential_schedule", "export_policy", "latest_checkpoint", "make_sac", "plot_curve",
-           "plot_paper_comparison", "save_checkpoint"]
+           "plot_paper_comparison", "policy_contrasts", "save_checkpoint"]
 
 _CHECKPOINT_PREFIX = "sac"
 
@@ -160,6 +160,24 @@ class HeldOutSeeds(gym.Wrapper):
         if seed is None:
             seed, self._next = self.seeds[self._next % len(self.seeds)], self._next + 1
         return self.env.reset(seed=seed, options=options)
+
+
+def policy_contrasts(model: SAC | None, env: DarkHoleEnv, seeds: list[int]) -> np.ndarray:
+    """``(len(seeds), steps + 1)`` true dark-hole contrast of the deterministic policy's
+    episodes in ``env``, one per seed (an episode ended early repeats its last value);
+    ``model`` ``None``: the zero action (the proposal itself in the residual formulation)."""
+    steps, rows = env.rl_config.episode_steps, []
+    for seed in seeds:
+        observation, info = env.reset(seed=seed)
+        row, done = [info["initial_contrast"]], False
+        while not done:
+            action = (np.zeros(env.action_space.shape) if model is None
+                      else model.predict(observation, deterministic=True)[0])
+            observation, _, terminated, truncated, info = env.step(action)
+            row.append(info["contrast"])
+            done = terminated or truncated
+        rows.append(row + row[-1:] * (steps + 1 - len(row)))
+    return np.array(rows)
 
 
 class ContrastEvalCallback(EvalCallback):

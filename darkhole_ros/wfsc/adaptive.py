@@ -18,15 +18,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from darkhole_ros.optics import Bench
+from darkhole_ros.optics import Bench, BenchConfig
 
 from .config import WfscConfig
 from .control import EFC
 from .estimation import PairwiseProbing
 from .jacobian import dark_hole_jacobian
-from .loop import EpisodeRecord, apply_increment, synthetic_model, within_stroke
+from .loop import EpisodeRecord, StepMeasurement, apply_increment, synthetic_model, within_stroke
 
-__all__ = ["GainIdentifier", "run_adaptive_episode"]
+__all__ = ["AdaptiveModel", "GainIdentifier", "run_adaptive_episode"]
 
 
 class GainIdentifier:
@@ -69,45 +69,107 @@ class GainIdentifier:
         return np.linalg.solve(self._normal + self._prior * np.eye(n_act), self._rhs + self._prior)
 
 
-def _controllers(model: Bench, jacobian: np.ndarray, config: WfscConfig) -> tuple[PairwiseProbing, EFC]:
-    return PairwiseProbing(model, config.pwp, jacobian), EFC(model, config.efc, jacobian)
+class AdaptiveModel:
+    """PWP and EFC on the model whose DM gains :class:`GainIdentifier` fits, step by step.
 
-
-def run_adaptive_episode(bench: Bench, seed: int, steps: int, config: WfscConfig,
-                         identifier: GainIdentifier | None = None) -> EpisodeRecord:
-    """PWP + EFC on the adaptive model (module docstring) from a flat DM.
+    :meth:`measure` is calls 1-4 of the step sequence (:mod:`darkhole_ros.wfsc.loop`) with
+    the fit in between: the probe images at ``u_t`` and those kept from ``u_{t-1}`` are both
+    estimated with the current model, their difference and the increment commanded in
+    between (:meth:`commanded`) update the fit, and the estimate and EFC proposal at ``u_t``
+    use the updated model.
 
     Parameters
     ----------
+    bench_config : BenchConfig
+        The bench whose synthetic model (:func:`~darkhole_ros.wfsc.loop.synthetic_model`)
+        is adapted.
+    config : WfscConfig
+        PWP, EFC and ``adaptive.regularisation``.
     identifier : GainIdentifier, optional
         The fit to continue (a lab's one DM: what earlier episodes learnt carries over);
         a fresh one on the model's Jacobian when omitted. It is updated in place.
     """
-    model = synthetic_model(bench.config)
-    nominal = dark_hole_jacobian(model)
-    identifier = GainIdentifier(nominal, config.adaptive.regularisation) if identifier is None else identifier
+
+    def __init__(self, bench_config: BenchConfig, config: WfscConfig,
+                 identifier: GainIdentifier | None = None) -> None:
+        self.model, self.config = synthetic_model(bench_config), config
+        self.nominal = dark_hole_jacobian(self.model)
+        self.identifier = (GainIdentifier(self.nominal, config.adaptive.regularisation)
+                           if identifier is None else identifier)
+        self.refused_fits = 0
+        self._build()
+        self._pending: tuple[np.ndarray, np.ndarray] | None = None  # probes and state of u_t
+        self._previous: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # ... and delta_t
+
+    def _build(self) -> None:
+        """PWP and EFC on the fitted gains; a fit that leaves the probe set singular (a
+        probe actuator's fitted gain near 0, after steps far from linear) is not applied:
+        the model stays the last one that could probe, and ``refused_fits`` counts it."""
+        jacobian = self.nominal * self.identifier.gains
+        try:
+            pwp = PairwiseProbing(self.model, self.config.pwp, jacobian)
+        except ValueError:
+            if not hasattr(self, "pwp"):  # the model's own gains: a configuration error
+                raise
+            self.refused_fits += 1
+            return
+        self.pwp, self.efc = pwp, EFC(self.model, self.config.efc, jacobian)
+
+    def restart(self, forget: bool = False) -> None:
+        """A new episode: the next :meth:`measure` has no step before it; the fit is kept
+        (one DM), or with ``forget`` started afresh (a DM that may be another)."""
+        self._pending = self._previous = None
+        if forget:
+            self.identifier = GainIdentifier(self.nominal, self.config.adaptive.regularisation)
+            self._build()
+
+    def commanded(self, increment: np.ndarray) -> None:
+        """The increment commanded after the last :meth:`measure` [m]."""
+        if self._pending is None:
+            raise RuntimeError("AdaptiveModel.commanded called before measure")
+        self._previous = (*self._pending, np.asarray(increment, dtype=np.float64))
+        self._pending = None
+
+    def measure(self, bench: Bench, command: np.ndarray, step: int) -> StepMeasurement:
+        """Science frame, probe frames, the fit's update and the estimate and EFC proposal at
+        ``command`` (class docstring)."""
+        science = bench.image(command)
+        probes = self.pwp.probe_commands
+        probe_images = np.stack([bench.image(within_stroke(bench, command + probe)) for probe in probes])
+        if self._previous is not None:
+            frames, at, increment = self._previous
+            before, after = self.pwp.estimate(frames, at), self.pwp.estimate(probe_images, command)
+            self.identifier.update((after.field - before.field)[bench.dark_hole], increment)
+            self._build()
+            self._previous = None
+        self._pending = (probe_images, command)
+        estimate = self.pwp.estimate(probe_images, command)
+        return StepMeasurement(science, estimate, self.efc.correction(estimate, command, step))
+
+
+def run_adaptive_episode(bench: Bench, seed: int, steps: int, config: WfscConfig,
+                         identifier: GainIdentifier | None = None) -> EpisodeRecord:
+    """PWP + EFC on the adaptive model (:class:`AdaptiveModel`) from a flat DM.
+
+    Parameters
+    ----------
+    identifier : GainIdentifier, optional
+        The fit to continue (see :class:`AdaptiveModel`).
+    """
+    adaptive = AdaptiveModel(bench.config, config, identifier)
     bench.reset(seed=seed)
     command = np.zeros(bench.n_actuators)
-    pwp, efc = _controllers(model, nominal * identifier.gains, config)
     commands, increments, images, estimates, contrasts = [command], [], [], [], []
-    previous = None  # (probe images, command, increment) of the step before
     for step in range(steps + 1):
         contrasts.append(bench.noiseless_contrast(command))
-        images.append(bench.image(command))
-        probe_images = np.stack([bench.image(within_stroke(bench, command + p)) for p in pwp.probe_commands])
-        if previous is not None:
-            before, after = (pwp.estimate(frames, at) for frames, at in
-                             ((previous[0], previous[1]), (probe_images, command)))
-            identifier.update((after.field - before.field)[bench.dark_hole], previous[2])
-            pwp, efc = _controllers(model, nominal * identifier.gains, config)
+        measured = adaptive.measure(bench, command, step)
+        images.append(measured.science)
         if step == steps:
             break
-        estimate = pwp.estimate(probe_images, command)
-        increment = efc.correction(estimate, command, step)
-        previous = (probe_images, command, increment)
-        command = apply_increment(bench, command, increment)
-        estimates.append(estimate)
-        increments.append(increment)
+        adaptive.commanded(measured.efc_increment)
+        command = apply_increment(bench, command, measured.efc_increment)
+        estimates.append(measured.estimate)
+        increments.append(measured.efc_increment)
         commands.append(command)
     return EpisodeRecord(
         seed=seed, estimator="pwp", controller="adaptive", contrast=np.array(contrasts),
