@@ -85,6 +85,11 @@ def test_a_randomised_policy_on_the_adaptive_proposal_is_compared_on_a_bench_it_
     np.testing.assert_allclose([float(value) for value in untrained[1:6]], fresh[1:], rtol=0.05)
     with pytest.raises(ValueError, match="trained on rl.proposal adaptive"):  # never fed the nominal one
         PolicyController.load(tmp_path / "run" / "best_model.zip")
+    with pytest.raises(SystemExit):  # noiseless baselines beside a noisy evaluation: refused
+        lab_finetune_main(["--run", f"randomised={tmp_path / 'run'}", "--baselines",
+                           str(tmp_path / "baselines.json"), "--bench-config", *lab,
+                           str(config / "snr30.yaml")])
+    assert "measured at SNR inf, the run" in capsys.readouterr().err
 
 def test_a_wrong_run_folder_is_one_line(tmp_path, capsys):
     for argv in (["--run", f"x={tmp_path}"], ["--run", "no-label"]):

@@ -197,6 +197,10 @@ def compare_with_baselines(baselines: dict, runs: dict[str, Path],
         rl = rl_config_from_dict(run["rl"]).replace(episode_steps=steps)
         wfsc = wfsc_config_from_dict(run["wfsc"])
         env = DarkHoleEnv(config_from_dict(run["bench"]) if bench_config is None else bench_config, wfsc, rl)
+        snr, baseline_snr = env.bench.config.noise.snr, float(baselines["bench_config"]["noise"]["snr"])
+        if snr != baseline_snr:
+            raise ValueError(f"--baselines: measured at SNR {baseline_snr:g}, the run {run_dir} evaluates at "
+                             f"SNR {snr:g} (its rl.snr or bench.noise.snr)")
         measurements = 1 + 2 * len(wfsc.pwp.probe_actuators)
         # deployed, the policy runs the PWP+EFC loop: the science frame at u_0, then a
         # measurement per step, the probes of the last state left out (as every baseline)
@@ -288,13 +292,13 @@ def lab_finetune_main(argv: list[str] | None = None) -> int:
             if baseline_truth != truth:
                 raise ValueError(f"--baselines: {args.baselines} is on the bench '{baseline_truth}', "
                                  f"the runs on '{truth}'")
+        table = format_fine_tuning_table(curves, run_truth)
+        if args.baselines is not None:
+            baselines = json.loads(args.baselines.read_text())
+            rows = compare_with_baselines(baselines, runs, bench)
+            table += "\n" + format_comparison(rows, truth, len(baselines["seeds"]))
     except (ValueError, OSError, KeyError) as error:
         parser.error(str(error))
-    table = format_fine_tuning_table(curves, run_truth)
-    if args.baselines is not None:
-        baselines = json.loads(args.baselines.read_text())
-        rows = compare_with_baselines(baselines, runs, bench)
-        table += "\n" + format_comparison(rows, truth, len(baselines["seeds"]))
     print(table, end="")
     if args.table is not None:
         args.table.write_text(table)
