@@ -2,6 +2,7 @@
 episode that survives a SIGKILL of the recorder, the publishers' QoS in the metadata, and
 malformed episode markers recorded without a crash."""
 
+import time
 from collections import Counter
 
 import numpy as np
@@ -12,7 +13,14 @@ from rosbags.rosbag2 import Reader
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import UInt32
 
-from darkhole_ros.nodes.contract import TOPICS, joint_state, reader_qos, record_values, stamp_nanoseconds
+from darkhole_ros.nodes.contract import (
+    TOPICS,
+    array_to_image,
+    joint_state,
+    reader_qos,
+    record_values,
+    stamp_nanoseconds,
+)
 
 BURST = 2000
 
@@ -121,3 +129,31 @@ def test_recorder_records_malformed_markers_and_refuses_an_existing_bag(ros, tmp
     again = group.start("episode_recorder", ["-p", f"output:={tmp_path}"])
     assert again.popen.wait(30) == 1
     assert "exists; give a new folder" in again.output() and "Traceback" not in again.output()
+
+
+@pytest.mark.parametrize("ros", [domain(61)], indirect=True)
+def test_the_reset_state_taken_before_its_marker_goes_into_the_new_episode(ros, tmp_path):
+    """The recorder takes each writer's samples as they come: the reset state's surface and
+    image (the marker's stamp) may be taken before the marker itself (here 0.5 s before)."""
+    _, client = ros
+    recorder = client.start("episode_recorder", ["-p", f"output:={tmp_path}", "-p", "marker_wait:=2.0",
+                                                 "-p", "idle_close:=30.0"])
+    publishers = {topic: client.create_publisher(TOPICS[topic][0], topic, TOPICS[topic][1])
+                  for topic in ("bench/reset", "bench/episode", "dm/surface", "camera/image")}
+    client.wait_matched()
+    publishers["bench/reset"].publish(UInt32(data=9))
+    time.sleep(0.2)  # the bench receives the reset before it makes the state
+    state = client.get_clock().now().to_msg()
+    publishers["dm/surface"].publish(joint_state(state, [], np.zeros(62), "reset"))
+    publishers["camera/image"].publish(array_to_image(np.zeros((48, 48)), state, "32FC1"))
+    time.sleep(0.5)  # the marker well after its state
+    publishers["bench/episode"].publish(joint_state(state, ["seed"], [9.0]))
+    client.wait_for(lambda: (tmp_path / "episodes.yaml").exists(), 30, "the episode listed")
+    # a reset the bench ignores (no marker): what follows it is filed after marker_wait
+    publishers["bench/reset"].publish(UInt32(data=10))
+    publishers["dm/surface"].publish(joint_state(client.get_clock().now().to_msg(), [], np.zeros(62)))
+    time.sleep(3.0)  # past marker_wait
+    assert recorder.stop() == 0
+    assert [path.name for path in bags(tmp_path)] == ["episode_000_seed_9"]
+    counts = topic_counts(bags(tmp_path)[0])
+    assert counts == {"/bench/reset": 2, "/bench/episode": 1, "/dm/surface": 2, "/camera/image": 1}, counts

@@ -11,7 +11,10 @@ flushed at every ``wfsc/step`` record, so the bag of the episode in progress, wh
 (SIGKILL) leaves it without its summary, holds every step up to the last record:
 ``darkhole-recover`` rebuilds it. Messages go to the bag of their stamp's episode;
 received before the first marker, to ``before_first_episode/``; ``bench/reset`` (no stamp) is
-held until the next marker and goes into the bag of the episode it starts. Each
+held until the next marker and goes into the bag of the episode it starts. Between a reset
+and its marker (at most ``marker_wait`` s, 1) every message is held, then filed by its
+stamp: the reset state's surface and image, which carry the marker's stamp, may be taken
+before the marker (another writer) and still go into the new episode's bag. Each
 connection carries its publisher's QoS (``offered_qos_profiles``), so a replay keeps
 latching. Beside ``bag/`` go copies of the parameter files and ``episodes.yaml`` (seed,
 start stamp, bags and ``partial`` of every episode: true until its bag was closed on
@@ -180,6 +183,13 @@ class EpisodeRecorder(Node):
         self._latest: tuple[str, int, dict | None] = (BEFORE_FIRST_EPISODE, 0, None)  # name, start, entry
         self._parts: Counter[str] = Counter()
         self._resets: list[tuple[int, bytes]] = []  # (received [ns], data) until the next marker
+        # stamped messages received while a reset waits for its marker: (topic, stamp, received, data)
+        self._held: list[tuple[str, int, int, bytes]] = []
+        self._reset_since = 0.0
+        self._marker_wait = declare_value(self, "marker_wait", 1.0, "seconds the messages received after "
+                                          "a bench/reset wait for its bench/episode marker", read_only=True)
+        if not 0.01 <= self._marker_wait <= 60.0:
+            raise ValueError(f"marker_wait: must be in [0.01, 60] s, got {self._marker_wait}")
         self.recorded = 0
         self._idle_close = declare_value(self, "idle_close", 2.0, "seconds without a message after which "
                                          "a bag is closed (a later message opens a continuation)",
@@ -193,12 +203,13 @@ class EpisodeRecorder(Node):
             raise ValueError(f"close_settle: must be in [0.01, 10] s, got {self._settle}")
         self.last_message = time.monotonic()
         self.create_service(Trigger, f"~/{CLOSE_SERVICE}", self._on_close_request)
-        # Callbacks ready together run in subscription order: the marker (published first)
-        # before the surface and the image of the reset state.
+        # Callbacks ready together run in subscription order: the reset request, then the
+        # marker (published first) before the surface and the image of the reset state.
+        first = ("bench/reset", "bench/episode")
         self._readers = {
             topic: self.create_subscription(TOPICS[topic][0], topic, self._writer_callback(topic),
                                             recorder_qos(topic), raw=True)
-            for topic in sorted(topics, key=lambda name: name != "bench/episode")}
+            for topic in sorted(topics, key=lambda name: first.index(name) if name in first else len(first))}
         self.get_logger().info(f"recording {len(topics)} topics into {self._root}, one bag per episode")
 
     def _writer_callback(self, topic: str):
@@ -207,22 +218,40 @@ class EpisodeRecorder(Node):
             self.recorded += 1
             self.last_message = time.monotonic()
             if topic == "bench/reset":  # no stamp: it goes with the episode it starts
+                if not self._resets:
+                    self._reset_since = time.monotonic()
                 self._resets.append((received, data))
                 return
             stamp = header_stamp(data)
-            if topic == "bench/episode" and self._on_episode(deserialize_message(data, JointState)):
-                self._write_resets()
-            if not self._open:
-                self._open_bag(*self._latest)
-            bag = self._bag_for(topic, stamp)
-            bag.write(topic, received, data)
-            if topic == "wfsc/step":  # a step's messages on disk: they survive a crash
-                bag.flush()
-            bag.stamped.add(topic)
-            if bag is self._open[-1] and len(self._open) > 1:
-                bag.reached.add(topic)
-                self._close_finished()
+            if topic == "bench/episode":
+                if self._on_episode(deserialize_message(data, JointState)):
+                    self._write_resets()
+                self._record(topic, stamp, received, data)
+                self._release_held()
+            elif self._resets:  # a reset asked for, its marker not in yet: this may be of its episode
+                self._held.append((topic, stamp, received, data))
+            else:
+                self._record(topic, stamp, received, data)
         return callback
+
+    def _record(self, topic: str, stamp: int, received: int, data: bytes) -> None:
+        """Write a stamped message into the open bag of its stamp's episode."""
+        if not self._open:
+            self._open_bag(*self._latest)
+        bag = self._bag_for(topic, stamp)
+        bag.write(topic, received, data)
+        if topic == "wfsc/step":  # a step's messages on disk: they survive a crash
+            bag.flush()
+        bag.stamped.add(topic)
+        if bag is self._open[-1] and len(self._open) > 1:
+            bag.reached.add(topic)
+            self._close_finished()
+
+    def _release_held(self) -> None:
+        """The messages held while a reset waited for its marker, each into its stamp's bag."""
+        held, self._held = self._held, []
+        for message in held:
+            self._record(*message)
 
     def _write_resets(self) -> None:
         """The ``bench/reset`` requests held so far, into the newest bag."""
@@ -289,7 +318,12 @@ class EpisodeRecorder(Node):
     def _close_idle(self) -> None:
         """Close the oldest bags that have received nothing for ``idle_close`` s (also a topic
         that stopped publishing, e.g. both controllers inactive, never reaches the new episode),
-        and flush the others that have unflushed messages (a straggler in a continuation bag)."""
+        and flush the others that have unflushed messages (a straggler in a continuation bag).
+        A reset whose marker has not come in ``marker_wait`` s (the bench ignored it) goes into
+        the newest bag with the messages held for it."""
+        if self._resets and time.monotonic() - self._reset_since > self._marker_wait:
+            self._write_resets()
+            self._release_held()
         while self._open and time.monotonic() - self._open[0].last_write > self._idle_close:
             self._close(self._open.pop(0), complete=False)
         for bag in self._open:
@@ -329,6 +363,7 @@ class EpisodeRecorder(Node):
     def close(self) -> None:
         """Flush and close the open bags (called on shutdown)."""
         self._write_resets()  # requests no episode followed
+        self._release_held()
         while self._open:
             self._close(self._open.pop(0), complete=False)
 
