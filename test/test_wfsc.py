@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from darkhole_ros.optics import Bench, load_config
+from darkhole_ros.optics import Bench, BenchConfig, load_config
 from darkhole_ros.wfsc import (
     EFC,
     FieldEstimate,
@@ -20,6 +20,7 @@ from darkhole_ros.wfsc import (
     synthetic_model,
     wfsc_config_from_dict,
 )
+from darkhole_ros.wfsc.bench_interface import BenchDevice, BenchTruth
 from darkhole_ros.wfsc.config import EfcConfig, PwpConfig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -248,3 +249,39 @@ def test_the_loop_keeps_the_dm_within_its_stroke_as_the_driver_does(config):
     assert np.abs(record.commands).max() == pytest.approx(limit)
     reached = np.clip(record.increments[0], -limit, limit)
     assert record.contrast[1] == pytest.approx(bench.noiseless_contrast(reached))
+
+
+class LabDevices:
+    """A bench as a lab has it, a DM and a camera without truth: the simulator behind only
+    :class:`BenchDevice`'s methods."""
+
+    def __init__(self, simulator: Bench) -> None:
+        self._simulator = simulator
+        self.config, self.n_actuators = simulator.config, simulator.n_actuators
+        self.dark_hole = simulator.dark_hole
+
+    def reset(self, seed=None):
+        self._simulator.reset(seed=seed)
+
+    def image(self, command):
+        return self._simulator.image(command)
+
+    def step(self, command):
+        self._simulator.step(command)
+
+    def contrast(self, image):
+        return self._simulator.contrast(image)
+
+
+def test_the_loop_runs_on_a_bench_that_has_only_its_devices():
+    config = BenchConfig().replace(**{"noise.snr": 30.0})
+    lab = LabDevices(Bench(config))
+    assert isinstance(lab, BenchDevice) and not isinstance(lab, BenchTruth)
+    record = run_episode(lab, "pwp", seed=2, steps=3)
+    simulated = run_episode(Bench(config), "pwp", seed=2, steps=3)
+    # the same exposures in the same order: the same photon-noise draws, the same episode
+    np.testing.assert_array_equal(record.measured_contrast, simulated.measured_contrast)
+    np.testing.assert_array_equal(record.contrast, record.measured_contrast)  # no truth to score with
+    assert record.entrance_phase.size == 0
+    with pytest.raises(ValueError, match="only a simulated bench knows"):
+        run_episode(lab, "perfect", seed=2, steps=1)

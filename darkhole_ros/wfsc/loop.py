@@ -31,6 +31,7 @@ import numpy as np
 from darkhole_ros.optics import Bench, BenchConfig
 from darkhole_ros.optics.dm import clamp_to_stroke
 
+from .bench_interface import BenchDevice, BenchTruth
 from .config import WfscConfig
 from .control import EFC
 from .estimation import FieldEstimate, PairwiseProbing, PerfectEstimator
@@ -55,7 +56,8 @@ class EpisodeRecord:
     controller : str
         ``efc``, or the name of the policy that chose the increments.
     contrast : ndarray
-        ``(N+1,)`` noiseless true dark-hole contrast at ``u_t`` (step 0: uncorrected).
+        ``(N+1,)`` noiseless true dark-hole contrast at ``u_t`` (step 0: uncorrected); on a
+        bench without :class:`~darkhole_ros.wfsc.bench_interface.BenchTruth`, the measured one.
     measured_contrast : ndarray
         ``(N+1,)`` dark-hole mean of the (possibly noisy) science image.
     science_images : ndarray
@@ -67,7 +69,8 @@ class EpisodeRecord:
     increments : ndarray
         ``(N, n_act)`` applied increments [m].
     entrance_phase : ndarray
-        ``(n, n)`` aberration of the episode [rad] (at its end, when it drifts).
+        ``(n, n)`` aberration of the episode [rad] (at its end, when it drifts); ``(0, 0)`` on
+        a bench without truth.
     final_estimate : FieldEstimate or None
         Estimate at ``u_N`` when asked for (4 extra probe images after ``science_N``).
     """
@@ -99,13 +102,14 @@ def controllers_for(bench_config: BenchConfig, config: WfscConfig) -> tuple[Pair
     return PairwiseProbing(model, config.pwp), EFC(model, config.efc)
 
 
-def within_stroke(bench: Bench, command: np.ndarray) -> np.ndarray:
+def within_stroke(bench: BenchDevice, command: np.ndarray) -> np.ndarray:
     """The DM state a command reaches: each actuator clamped to ``+-dm.max_stroke``, as the
     DM driver (``bench_sim``, a real DM's) does."""
     return clamp_to_stroke(command, bench.config.dm.max_stroke)
 
 
-def estimate_at(bench: Bench, estimator: str, pwp: PairwiseProbing, command: np.ndarray) -> FieldEstimate:
+def estimate_at(bench: BenchDevice, estimator: str, pwp: PairwiseProbing,
+                command: np.ndarray) -> FieldEstimate:
     """Call 2-3 of the step sequence: probe images around ``command`` and their estimate
     (or the true field, ``estimator="perfect"``)."""
     if estimator == "perfect":
@@ -124,7 +128,7 @@ class StepMeasurement:
     efc_increment: np.ndarray
 
 
-def measure_step(bench: Bench, pwp: PairwiseProbing, efc: EFC, command: np.ndarray, step: int,
+def measure_step(bench: BenchDevice, pwp: PairwiseProbing, efc: EFC, command: np.ndarray, step: int,
                  estimator: str = "pwp") -> StepMeasurement:
     """Calls 1-4 of the step sequence (module docstring) at DM state ``command``."""
     science = bench.image(command)
@@ -132,7 +136,7 @@ def measure_step(bench: Bench, pwp: PairwiseProbing, efc: EFC, command: np.ndarr
     return StepMeasurement(science, estimate, efc.correction(estimate, command, step))
 
 
-def apply_increment(bench: Bench, command: np.ndarray, increment: np.ndarray) -> np.ndarray:
+def apply_increment(bench: BenchDevice, command: np.ndarray, increment: np.ndarray) -> np.ndarray:
     """Call 5: ``u_{t+1} = u_t + delta_t`` within the stroke limit, then ``bench.step``
     (drift, exposure). Returns the DM state reached (what the DM driver reports)."""
     command = within_stroke(bench, command + increment)
@@ -140,7 +144,7 @@ def apply_increment(bench: Bench, command: np.ndarray, increment: np.ndarray) ->
     return command
 
 
-def run_episode(bench: Bench, estimator: str = "pwp", seed: int = 0, steps: int | None = None,
+def run_episode(bench: BenchDevice, estimator: str = "pwp", seed: int = 0, steps: int | None = None,
                 config: WfscConfig | None = None, *, final_estimate: bool = False,
                 pwp: PairwiseProbing | None = None, efc: EFC | None = None,
                 policy: Policy | None = None, controller: str = "efc") -> EpisodeRecord:
@@ -148,8 +152,9 @@ def run_episode(bench: Bench, estimator: str = "pwp", seed: int = 0, steps: int 
 
     Parameters
     ----------
-    bench : Bench
-        The bench to correct; it is reset.
+    bench : BenchDevice
+        The bench to correct (a simulated :class:`~darkhole_ros.optics.Bench` or a lab's
+        devices behind :class:`~darkhole_ros.wfsc.bench_interface.BenchDevice`); it is reset.
     estimator : str
         ``pwp`` (pair-wise probing) or ``perfect`` (the true field).
     seed : int
@@ -175,6 +180,9 @@ def run_episode(bench: Bench, estimator: str = "pwp", seed: int = 0, steps: int 
     """
     if estimator not in ESTIMATORS:
         raise ValueError(f"estimator: must be one of {ESTIMATORS}, got {estimator!r}")
+    truth = bench if isinstance(bench, BenchTruth) else None
+    if estimator == "perfect" and truth is None:
+        raise ValueError("estimator perfect: reads the true field, which only a simulated bench knows")
     config = config if config is not None else WfscConfig()
     steps = config.steps if steps is None else steps
     if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:
@@ -187,7 +195,8 @@ def run_episode(bench: Bench, estimator: str = "pwp", seed: int = 0, steps: int 
     commands, increments, estimates, images = [command], [], [], []
     contrasts = []  # true contrast of each state when it is imaged (the aberration may drift)
     for step in range(steps):
-        contrasts.append(bench.noiseless_contrast(command))
+        if truth is not None:
+            contrasts.append(truth.noiseless_contrast(command))
         measured = measure_step(bench, pwp, efc, command, step, estimator)
         increment = measured.efc_increment
         if policy is not None:
@@ -197,13 +206,16 @@ def run_episode(bench: Bench, estimator: str = "pwp", seed: int = 0, steps: int 
         estimates.append(measured.estimate)
         increments.append(increment)
         commands.append(command)
-    contrasts.append(bench.noiseless_contrast(command))
+    if truth is not None:
+        contrasts.append(truth.noiseless_contrast(command))
     images.append(bench.image(command))
     last = estimate_at(bench, estimator, pwp, command) if final_estimate else None
     commands = np.array(commands)
+    measured_contrast = np.asarray(bench.contrast(np.array(images)), dtype=np.float64)
     return EpisodeRecord(
-        seed=seed, estimator=estimator, controller=controller, contrast=np.array(contrasts),
-        measured_contrast=np.asarray(bench.contrast(np.array(images)), dtype=np.float64),
-        science_images=np.array(images), estimates=estimates, commands=commands,
-        increments=np.array(increments).reshape(steps, bench.n_actuators),
-        entrance_phase=bench.entrance_phase.copy(), final_estimate=last)
+        seed=seed, estimator=estimator, controller=controller,
+        contrast=np.array(contrasts) if truth is not None else measured_contrast.copy(),
+        measured_contrast=measured_contrast, science_images=np.array(images), estimates=estimates,
+        commands=commands, increments=np.array(increments).reshape(steps, bench.n_actuators),
+        entrance_phase=truth.entrance_phase.copy() if truth is not None else np.zeros((0, 0)),
+        final_estimate=last)
