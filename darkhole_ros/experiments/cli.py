@@ -15,18 +15,18 @@ from pathlib import Path
 from darkhole_ros.commandline import CONFIG_FILES_HELP, OneLineParser, check_episodes, check_policy
 from darkhole_ros.optics import load_config
 from darkhole_ros.optics.config import CORONAGRAPH_MODELS
-from darkhole_ros.wfsc import load_wfsc_config
-
-from .evaluation import CONTROLLERS, RESULT_KEYS, evaluate
-from .figures import FIGURE_SUFFIXES, plot_comparison, plot_state
-from .outputs import (
+from darkhole_ros.outputs import (
+    FIGURE_SUFFIXES,
     check_new_result,
     check_output_dir,
     check_output_file,
-    read_results,
-    save_fits,
     write_json,
 )
+from darkhole_ros.wfsc import load_wfsc_config
+
+from .evaluation import CONTROLLERS, RESULT_KEYS, evaluate
+from .figures import plot_comparison, plot_state
+from .outputs import read_results, save_fits
 from .summary import contrast_table, step_table
 
 __all__ = ["evaluate_main"]

@@ -7,29 +7,12 @@ from pathlib import Path
 import numpy as np
 
 from darkhole_ros.optics import Bench
+from darkhole_ros.outputs import pyplot, save_figure
 from darkhole_ros.wfsc import EpisodeRecord
 
 from .summary import result_name, truth_description
 
-__all__ = ["plot_comparison", "plot_state", "residual_phase", "pyplot", "save_figure", "FIGURE_SUFFIXES"]
-
-FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
-
-
-def pyplot():
-    """matplotlib.pyplot on the non-interactive Agg backend (figures go to files)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
-
-
-def save_figure(figure, path: Path, dpi: int) -> None:
-    """Write ``figure`` to ``path`` (folders made) and close it."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, dpi=dpi)
-    pyplot().close(figure)
-
+__all__ = ["plot_comparison", "plot_state", "residual_phase"]
 
 def plot_comparison(results: list[dict], path: Path) -> None:
     """The paper's comparison figure: median per step, bars from the 25 to the 75 % quantile."""

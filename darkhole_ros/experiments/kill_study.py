@@ -18,8 +18,8 @@ import yaml
 from rosbags.rosbag2 import Reader
 
 from darkhole_ros.commandline import OneLineParser
+from darkhole_ros.outputs import check_output_dir
 
-from .outputs import check_output_dir
 from .recover import bags_to_recover, recover_bag
 
 __all__ = ["episode_counts", "recorded_counts", "kill_once", "kill_study_main"]

@@ -28,14 +28,13 @@ from stable_baselines3 import SAC
 
 from darkhole_ros.commandline import CONFIG_FILES_HELP, OneLineParser
 from darkhole_ros.optics import Bench, BenchConfig, config_from_dict, load_config
+from darkhole_ros.outputs import check_output_file, pyplot, save_figure
 from darkhole_ros.rl.config import rl_config_from_dict
 from darkhole_ros.rl.diagnostics import MapError, actor_proposal_weights, map_error, model_correcting_map
 from darkhole_ros.rl.env import DarkHoleEnv
 from darkhole_ros.rl.training import latest_checkpoint, policy_contrasts
 from darkhole_ros.wfsc import wfsc_config_from_dict
 
-from .figures import pyplot, save_figure
-from .outputs import check_output_file
 from .summary import truth_description
 
 __all__ = ["ComparisonRow", "CurvePoint", "compare_with_baselines", "exposures_per_interaction",

@@ -40,6 +40,7 @@ import numpy as np
 
 from darkhole_ros.config_schema import section_to_dict
 from darkhole_ros.optics import Bench, BenchConfig
+from darkhole_ros.outputs import pyplot, save_figure
 from darkhole_ros.wfsc import (
     EFC,
     PairwiseProbing,
@@ -60,7 +61,6 @@ from darkhole_ros.wfsc.iefc import (
 )
 
 from .evaluation import summarise
-from .figures import pyplot, save_figure
 from .summary import truth_description
 
 __all__ = ["PERTURBATIONS", "BASELINES", "RobustnessRow", "base_truth", "robustness_levels",
@@ -333,7 +333,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def _write(rows: list[RobustnessRow], args: argparse.Namespace, truth: str, config: BenchConfig,
            wfsc: WfscConfig) -> None:
-    from .outputs import write_json
+    from darkhole_ros.outputs import write_json
 
     table = format_robustness_table(rows, args.seeds, truth, args.truth_seed)
     print(table)
@@ -355,10 +355,8 @@ def robustness_main(argv: list[str] | None = None) -> int:
     """
     from darkhole_ros.commandline import check_seeds
     from darkhole_ros.optics import load_config
+    from darkhole_ros.outputs import FIGURE_SUFFIXES, check_new_result, check_output_file
     from darkhole_ros.wfsc import load_wfsc_config
-
-    from .figures import FIGURE_SUFFIXES
-    from .outputs import check_new_result, check_output_file
 
     parser = _parser()
     args = parser.parse_args(argv)

@@ -35,11 +35,11 @@ from darkhole_ros.commandline import OneLineParser, check_episodes, check_policy
 from darkhole_ros.config_schema import merge_parameter_files, section_to_dict, shipped_config
 from darkhole_ros.dashboard.server import DEFAULT_PORT, check_port
 from darkhole_ros.optics import BenchConfig, load_config
+from darkhole_ros.outputs import check_new_result, check_output_dir, write_json
 from darkhole_ros.wfsc import PairwiseProbing, WfscConfig, load_wfsc_config, synthetic_model
 from darkhole_ros.wfsc.iefc import IefcCalibration, require_one_bench
 
 from .evaluation import summarise
-from .outputs import check_new_result, check_output_dir, write_json
 from .summary import truth_description
 
 if TYPE_CHECKING:

@@ -37,8 +37,8 @@ from stable_baselines3.common.logger import configure
 
 from darkhole_ros.commandline import CONFIG_FILES_HELP, OneLineParser, check_seeds
 from darkhole_ros.config_schema import section_to_dict
-from darkhole_ros.experiments.outputs import check_output_dir, check_output_file
 from darkhole_ros.optics import config_from_dict, load_config
+from darkhole_ros.outputs import check_output_dir, check_output_file
 from darkhole_ros.wfsc import load_wfsc_config, wfsc_config_from_dict
 
 from .bc import behaviour_clone, collect_dataset, contrast_metric

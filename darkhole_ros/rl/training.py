@@ -25,6 +25,8 @@ from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import VecEnv
 
+from darkhole_ros.outputs import pyplot, save_figure
+
 from .config import RLConfig, SacConfig
 from .critic import ContrastPolicy
 from .env import DarkHoleEnv
@@ -339,8 +341,6 @@ def _eval_rows(csv_path: Path) -> list[dict[str, str]]:
 
 
 def _save_contrast_figure(figure: Any, axes: Any, xlabel: str, png_path: Path) -> None:
-    from darkhole_ros.experiments.figures import save_figure
-
     axes.set_xlabel(xlabel)
     axes.set_ylabel("held-out median dark-hole contrast")
     axes.legend(fontsize=7)
@@ -351,8 +351,6 @@ def _save_contrast_figure(figure: Any, axes: Any, xlabel: str, png_path: Path) -
 
 def plot_curve(csv_path: Path, png_path: Path) -> None:
     """Median held-out dark-hole contrast against interactions (paper's training figure)."""
-    from darkhole_ros.experiments.figures import pyplot
-
     rows = _eval_rows(csv_path)
     x = [int(row["interactions"]) for row in rows]
     steps = [key for key in rows[0] if key.startswith("median_c")][1:]
@@ -369,8 +367,6 @@ PAPER_POINTS = ((0, 1e-4), (300_000, 1e-9))
 def plot_paper_comparison(csv_path: Path, before_csv: Path, png_path: Path) -> None:
     """Held-out median contrast after the last step against interactions: a run's
     ``eval.csv``, an earlier run's (``before_csv``, dashed) and the paper's end points."""
-    from darkhole_ros.experiments.figures import pyplot
-
     figure, axes = pyplot().subplots(figsize=(5, 3.4))
     for path, style, label in ((csv_path, "o-", "this run"), (before_csv, "s--", "before the fix")):
         rows = _eval_rows(path)

@@ -75,8 +75,8 @@ from sqlalchemy.engine import make_url
 
 from darkhole_ros.commandline import CONFIG_FILES_HELP, OneLineParser, check_seeds
 from darkhole_ros.config_schema import section_to_dict
-from darkhole_ros.experiments.outputs import check_output_dir
 from darkhole_ros.optics import load_config
+from darkhole_ros.outputs import check_output_dir
 from darkhole_ros.wfsc import load_wfsc_config
 
 from . import pipeline
