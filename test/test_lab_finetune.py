@@ -46,6 +46,10 @@ def test_a_short_lab_run_is_tabulated_with_its_exposures_map_error_and_the_basel
                                baselines["results"][0]["median"][1:], rtol=0.05)
     rl_row = next(line for line in table.splitlines() if line.startswith("| local (100 interactions) |"))
     assert rl_row.split(" | ")[-2:] == ["600", nominal[-1]]  # training exposures; the loop's are nominal's
+    assert lab_finetune_main(["--run", f"local={tmp_path / 'run'}", "--baselines",
+                              str(tmp_path / "baselines.json"), "--bench-config", *bench]) == 0
+    # its own bench named: still its exposures
+    assert rl_row in capsys.readouterr().out
     assert "gain_rms 0.1" in table
     assert robustness_main(["--perturbation", "gain", "--levels", "0.1", "--seeds", "2", "--baselines",
                             "nominal", "--truth-seed", "7", "--json", str(tmp_path / "other.json")]) == 0
@@ -72,11 +76,13 @@ def test_a_randomised_policy_on_the_adaptive_proposal_is_compared_on_a_bench_it_
     capsys.readouterr()
     lab = [str(config / "bench.yaml"), str(config / "lab_gain10.yaml")]
     assert lab_finetune_main(["--run", f"randomised={tmp_path / 'run'}", "--baselines",
-                              str(tmp_path / "baselines.json"), "--bench-config", *lab]) == 0
+                              str(tmp_path / "baselines.json"), "--bench-config", *lab,
+                              "--comparison-plot", str(tmp_path / "steps.png")]) == 0
+    assert (tmp_path / "steps.png").is_file()
     rows = {line.split(" | ")[0][2:]: line.split(" | ") for line in capsys.readouterr().out.splitlines()
             if line.startswith("| ")}
     untrained = rows["randomised untrained (adaptive model, fresh fit each episode)"]
-    trained = rows["randomised (50 interactions in simulation)"]
+    trained = rows["randomised (50 interactions on other benches)"]
     assert untrained[-2] == trained[-2] == "0"  # no exposure of the lab's bench before
     bench = Bench(load_config(lab))
     fresh = np.median([run_adaptive_episode(bench, seed, 5, WfscConfig()).contrast for seed in (0, 1)],

@@ -39,7 +39,7 @@ from .summary import truth_description
 
 __all__ = ["ComparisonRow", "CurvePoint", "compare_with_baselines", "exposures_per_interaction",
            "fine_tuning_curve", "format_comparison", "format_fine_tuning_table", "lab_finetune_main",
-           "plot_fine_tuning"]
+           "plot_comparison_steps", "plot_fine_tuning"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -168,6 +168,10 @@ class ComparisonRow:
     loop_exposures: int
 
 
+def _run_truth(run_dir: Path) -> str:
+    return truth_description(config_from_dict(yaml.safe_load((run_dir / "run.yaml").read_text())["bench"]))
+
+
 def _quartiles(contrast: np.ndarray) -> tuple[list[float], list[float], list[float]]:
     return tuple(np.percentile(contrast, q, axis=0).tolist() for q in (50, 25, 75))
 
@@ -179,9 +183,10 @@ def compare_with_baselines(baselines: dict, runs: dict[str, Path],
     :class:`ComparisonRow`.
 
     ``bench_config``: evaluate the runs on this bench instead of their own (a policy trained
-    on randomised truths, on a lab's bench); its training then cost no exposure of this
-    bench. A run on the adaptive proposal (``rl.proposal: adaptive``) also gets the row of its
-    untrained policy: the adaptive model with a fresh fit each episode.
+    on randomised truths, on a lab's bench); a run trained on other benches then cost none of
+    this one's exposures (a run trained on a bench of this truth keeps its count). A run on
+    the adaptive proposal (``rl.proposal: adaptive``) also gets the row of its untrained
+    policy: the adaptive model with a fresh fit each episode.
     """
     rows = [ComparisonRow(result["baseline"], result["median"], result["q25"], result["q75"],
                           result["exposures"]["calibration"], result["exposures"]["loop_per_episode"])
@@ -207,13 +212,31 @@ def compare_with_baselines(baselines: dict, runs: dict[str, Path],
         policies = {f"{label} ({interactions} interactions)": SAC.load(newest[0], device="cpu")}
         if rl.proposal == "adaptive":
             policies = {f"{label} untrained (adaptive model, fresh fit each episode)": None, **policies}
+        elsewhere = bench_config is not None and _run_truth(run_dir) != truth_description(bench_config)
         for name, model in policies.items():
-            trained_here = 0 if model is None or bench_config is not None else interactions
-            if model is not None and bench_config is not None:
-                name = name.replace(" interactions)", " interactions in simulation)")
+            trained_here = 0 if model is None or elsewhere else interactions
+            if model is not None and elsewhere:  # on other, simulated benches: none of this one's exposures
+                name = name.replace(" interactions)", " interactions on other benches)")
             rows.append(ComparisonRow(name, *_quartiles(policy_contrasts(model, env, baselines["seeds"])),
                                       round(exposures_per_interaction(run) * trained_here), per_episode))
     return rows
+
+
+def plot_comparison_steps(rows: Sequence[ComparisonRow], path: Path, truth: str) -> None:
+    """Median contrast per step of every method, its quartile band shaded."""
+    figure, axes = pyplot().subplots(figsize=(7, 4.2))
+    for index, row in enumerate(rows):
+        steps = range(len(row.median))
+        colour = f"C{index % 10}"
+        axes.semilogy(steps, row.median, "o-", color=colour, markersize=3, label=row.method)
+        axes.fill_between(steps, row.q25, row.q75, color=colour, alpha=0.12)
+    axes.set_xlabel("correction step")
+    axes.set_ylabel("held-out dark-hole contrast (median, 25-75 %)")
+    axes.set_title(truth or "the model's bench", fontsize=9)
+    axes.grid(True, which="both", alpha=0.3)
+    axes.legend(fontsize=6)
+    figure.tight_layout()
+    save_figure(figure, path, 100)
 
 
 def format_comparison(rows: Sequence[ComparisonRow], truth: str, seeds: int) -> str:
@@ -252,7 +275,9 @@ def _parser() -> argparse.ArgumentParser:
                         help="compare the runs on this bench, not their own (a randomised policy on a "
                              "lab's bench): " + CONFIG_FILES_HELP.format("bench"))
     parser.add_argument("--table", type=Path, help="markdown table (.md)")
-    parser.add_argument("--plot", type=Path, help="figure (.png/.pdf/.svg)")
+    parser.add_argument("--plot", type=Path, help="figure of the fine-tuning curves (.png/.pdf/.svg)")
+    parser.add_argument("--comparison-plot", type=Path, help="figure of the comparison with the baselines: "
+                        "median and quartiles per step of every method (.png/.pdf/.svg)")
     return parser
 
 
@@ -275,23 +300,26 @@ def lab_finetune_main(argv: list[str] | None = None) -> int:
         runs = _runs(args.run)
         check_output_file(args.table, "--table", (".md",))
         check_output_file(args.plot, "--plot", (".png", ".pdf", ".svg"))
-        truths = {truth_description(config_from_dict(yaml.safe_load((run / "run.yaml").read_text())["bench"]))
-                  for run in runs.values()}
-        if len(truths) != 1:
-            raise ValueError(f"--run: the runs are on different benches: {sorted(truths)}")
+        check_output_file(args.comparison_plot, "--comparison-plot", (".png", ".pdf", ".svg"))
+        if args.comparison_plot is not None and args.baselines is None:
+            raise ValueError("--comparison-plot: needs --baselines")
+        run_truths = {label: _run_truth(run) for label, run in runs.items()}
+        bench = None if args.bench_config is None else load_config(args.bench_config)
+        if bench is None and len(set(run_truths.values())) != 1:
+            raise ValueError(f"--run: the runs are on different benches: {sorted(set(run_truths.values()))} "
+                             "(compare them on one with --bench-config)")
+        truth = next(iter(run_truths.values())) if bench is None else truth_description(bench)
         curves = {label: fine_tuning_curve(run) for label, run in runs.items()}
         steps = len(next(iter(curves.values()))[0].median)
-        truth = run_truth = truths.pop()
-        bench = None if args.bench_config is None else load_config(args.bench_config)
-        if bench is not None:
-            truth = truth_description(bench)
         references = {}
         if args.baselines is not None:
             references, baseline_truth = _references(args.baselines, steps)
             if baseline_truth != truth:
                 raise ValueError(f"--baselines: {args.baselines} is on the bench '{baseline_truth}', "
                                  f"the runs on '{truth}'")
-        table = format_fine_tuning_table(curves, run_truth)
+        table = "\n".join(format_fine_tuning_table({label: curves[label] for label in curves
+                                                     if run_truths[label] == run_truth}, run_truth)
+                          for run_truth in dict.fromkeys(run_truths.values()))
         if args.baselines is not None:
             baselines = json.loads(args.baselines.read_text())
             rows = compare_with_baselines(baselines, runs, bench)
@@ -302,5 +330,9 @@ def lab_finetune_main(argv: list[str] | None = None) -> int:
     if args.table is not None:
         args.table.write_text(table)
     if args.plot is not None:
-        plot_fine_tuning(curves, references if bench is None else {}, args.plot, run_truth)
+        on_truth = all(run_truth == truth for run_truth in run_truths.values())
+        plot_fine_tuning(curves, references if on_truth else {}, args.plot, " / ".join(dict.fromkeys(
+            run_truths.values())))
+    if args.comparison_plot is not None:
+        plot_comparison_steps(rows, args.comparison_plot, truth)
     return 0
