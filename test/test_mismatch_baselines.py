@@ -3,6 +3,7 @@ optical model) and the adaptive model (DM gains fitted from the loop's own data)
 
 import numpy as np
 import pytest
+from conftest import ROOT
 
 from darkhole_ros.optics import Bench, BenchConfig
 from darkhole_ros.wfsc import PairwiseProbing, WfscConfig, dark_hole_jacobian, run_episode, synthetic_model
@@ -124,3 +125,26 @@ def test_an_adaptive_fit_that_leaves_the_probes_singular_is_not_applied(monkeypa
     bench.step(command)
     adaptive.measure(bench, command, 1)
     assert adaptive.refused_fits == 1 and adaptive.pwp is pwp  # the last model that could probe
+
+
+def test_the_fresh_adaptive_baseline_forgets_what_the_lab_fit_carries_over(tmp_path):
+    import json
+
+    from darkhole_ros.experiments.robustness import robustness_main
+
+    overlay = tmp_path / "strong_prior.yaml"
+    overlay.write_text("/**:\n  ros__parameters:\n    wfsc:\n      adaptive:\n        regularisation: 10.0\n")
+    strong = ["--wfsc-config", str(ROOT / "config" / "wfsc.yaml"), str(overlay)]
+    for name, extra in (("default.json", []), ("strong.json", strong)):
+        assert robustness_main(["--perturbation", "gain", "--levels", "0.1", "--seeds", "2", "--steps", "2",
+                                "--baselines", "adaptive", "adaptive_fresh", "--json", str(tmp_path / name),
+                                *extra]) == 0
+    runs = {name: {entry["baseline"]: np.array(entry["contrast"])
+                   for entry in json.loads((tmp_path / name).read_text())["results"]}
+            for name in ("default.json", "strong.json")}
+    carried, fresh = runs["default.json"]["adaptive"], runs["default.json"]["adaptive_fresh"]
+    np.testing.assert_array_equal(carried[0], fresh[0])  # the first episode: both fits start at the model
+    assert not np.array_equal(carried[1], fresh[1])  # the second: the carried fit knows the DM already
+    assert not np.array_equal(runs["strong.json"]["adaptive_fresh"], fresh)  # --wfsc-config applied
+    recorded = json.loads((tmp_path / "strong.json").read_text())["wfsc_config"]
+    assert recorded["adaptive"]["regularisation"] == 10.0

@@ -63,9 +63,9 @@ from darkhole_ros.wfsc.iefc import (
 from .evaluation import summarise
 from .summary import truth_description
 
-__all__ = ["PERTURBATIONS", "BASELINES", "RobustnessRow", "base_truth", "robustness_levels",
-           "robustness_study", "format_robustness_table", "plot_robustness", "plot_robustness_steps",
-           "robustness_json", "robustness_main"]
+__all__ = ["PERTURBATIONS", "BASELINES", "BASELINE_CHOICES", "RobustnessRow", "base_truth",
+           "robustness_levels", "robustness_study", "format_robustness_table", "plot_robustness",
+           "plot_robustness_steps", "robustness_json", "robustness_main"]
 
 # name -> (unit of the level, dotted truth fields set from a level)
 PERTURBATIONS: dict[str, tuple[str, Callable[[float, Bench], dict]]] = {
@@ -78,7 +78,10 @@ PERTURBATIONS: dict[str, tuple[str, Callable[[float, Bench], dict]]] = {
     "phase_step": ("rad error of the FQPM's pi step", lambda level, b: {"truth.fqpm_phase_error": level}),
     "jitter": ("lambda/D rms tip-tilt per exposure", lambda level, b: {"truth.jitter_rms": level}),
 }
-BASELINES = ("nominal", "calibrated", "measured", "adaptive", "iefc")
+BASELINES = ("nominal", "calibrated", "measured", "adaptive", "iefc")  # the study's default
+# adaptive_fresh: the adaptive model with a new fit each episode (no calibration, no memory of
+# earlier episodes; ``adaptive`` carries one fit over the study's episodes, as a lab's one DM)
+BASELINE_CHOICES = (*BASELINES, "adaptive_fresh")
 LAB_TRUTH_SEED = 424242  # the study's one true DM (issue 20's measurements use it too)
 
 
@@ -119,6 +122,8 @@ def _episode(bench: Bench, baseline: str, seed: int, steps: int, config: WfscCon
              iefc: IefcCalibration | None, identifier: GainIdentifier | None) -> np.ndarray:
     if baseline == "adaptive":
         return run_adaptive_episode(bench, seed, steps, config, identifier).contrast
+    if baseline == "adaptive_fresh":
+        return run_adaptive_episode(bench, seed, steps, config).contrast
     if baseline == "iefc":
         return run_iefc_episode(bench, ImplicitEFC(iefc, config.iefc.efc()), seed, steps).contrast
     if baseline == "nominal":
@@ -158,9 +163,9 @@ def robustness_levels(config: BenchConfig, wfsc: WfscConfig, perturbation: str, 
     """
     if perturbation not in PERTURBATIONS:
         raise ValueError(f"perturbation: must be one of {sorted(PERTURBATIONS)}, got {perturbation!r}")
-    unknown = [b for b in baselines if b not in BASELINES]
+    unknown = [b for b in baselines if b not in BASELINE_CHOICES]
     if unknown:
-        raise ValueError(f"baseline: must be among {BASELINES}, got {unknown[0]!r}")
+        raise ValueError(f"baseline: must be among {BASELINE_CHOICES}, got {unknown[0]!r}")
     fields = PERTURBATIONS[perturbation][1]
     reference = Bench(config.nominal())
     benches = [Bench(config.replace(**fields(level, reference))) for level in levels]  # every level checked
@@ -317,7 +322,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--levels", type=float, nargs="+", required=True)
     parser.add_argument("--seeds", type=int, default=12, help="seeds 0..N-1")
     parser.add_argument("--steps", type=int, default=5)
-    parser.add_argument("--baselines", nargs="+", choices=BASELINES, default=list(BASELINES))
+    parser.add_argument("--baselines", nargs="+", choices=BASELINE_CHOICES, default=list(BASELINES))
+    parser.add_argument("--wfsc-config", type=Path, nargs="+", help=CONFIG_FILES_HELP.format("wfsc"))
     parser.add_argument("--bench-config", type=Path, nargs="+", help=CONFIG_FILES_HELP.format("bench"))
     parser.add_argument("--truth-seed", type=int, default=LAB_TRUTH_SEED,
                         help=f"bench.truth.seed of every level: one true DM for every episode, as a lab has "
@@ -371,7 +377,7 @@ def robustness_main(argv: list[str] | None = None) -> int:
         check_output_file(args.json, "--json", (".json",))
         check_new_result(args.json, "--json")
         config = load_config(args.bench_config).replace(**{"truth.seed": args.truth_seed})
-        wfsc = load_wfsc_config()
+        wfsc = load_wfsc_config(args.wfsc_config)
         truth = base_truth(config, args.perturbation)
         for level_rows in robustness_levels(config, wfsc, args.perturbation, args.levels,
                                             range(args.seeds), args.steps, args.baselines, progress=True):
