@@ -1,7 +1,8 @@
 # RL wavefront control (paper, "RL-based wavefront control"): the gymnasium environment
-# and the action/observation conventions shared by training and the ROS rl_policy node.
-# This file is both the core's configuration (darkhole_ros.rl.load_rl_config) and a ROS 2
-# parameter file (--ros-args --params-file config/rl.yaml). SI units.
+# and the action/observation conventions of training (darkhole_ros.rl.load_rl_config,
+# scripts/train.py --rl-config). A trained policy keeps a copy of this section in its zip,
+# and the ROS rl_policy node reads that copy, not this file: a policy acts only with the
+# conventions it was trained with. SI units.
 /**:
   ros__parameters:
     rl:
