@@ -15,13 +15,14 @@ import numpy as np
 import pytest
 import yaml
 from conftest import ROOT, assert_as_in_process, domain
+from stable_baselines3.common.logger import configure
 
 from darkhole_ros.experiments.cli import evaluate_main
 from darkhole_ros.optics import load_config
 from darkhole_ros.rl.config import load_rl_config, load_sac_config
 from darkhole_ros.rl.env import DarkHoleEnv
 from darkhole_ros.rl.pipeline import train_main
-from darkhole_ros.rl.training import latest_checkpoint, make_sac, save_checkpoint
+from darkhole_ros.rl.training import ContrastEvalCallback, latest_checkpoint, make_sac, save_checkpoint
 from darkhole_ros.wfsc import load_wfsc_config
 
 BENCH, WFSC = ROOT / "config" / "bench.yaml", ROOT / "config" / "wfsc.yaml"
@@ -202,6 +203,29 @@ def test_an_interrupted_checkpoint_write_leaves_no_checkpoint(tmp_path, monkeypa
         save_checkpoint(model, tmp_path, save_replay_buffer=True)
     assert latest_checkpoint(tmp_path) is None
     assert not list((tmp_path / "checkpoints").glob("sac_*_steps.zip"))
+
+
+def test_an_interrupted_evaluation_write_leaves_the_runs_evaluations_whole(tmp_path, monkeypatch):
+    env = DarkHoleEnv(load_config(BENCH), load_wfsc_config(WFSC), load_rl_config().replace(episode_steps=1))
+    model = make_sac(env, load_sac_config(tiny_sac(tmp_path)), env.rl_config, seed=0)
+    model.set_logger(configure(str(tmp_path / "log"), ["csv"]))
+    evaluation = ContrastEvalCallback(env, [0], 1, tmp_path)
+    evaluation.init_callback(model)
+    evaluation.evaluate()  # a complete evaluations.npz and best_model.zip
+    before = {name: (tmp_path / name).read_bytes() for name in ("evaluations.npz", "best_model.zip")}
+    save = np.savez
+
+    def interrupted(path, *args, **kwargs):
+        save(path, *args, **kwargs)
+        Path(f"{path}.npz").write_bytes(Path(f"{path}.npz").read_bytes()[:50])  # half written
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(np, "savez", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        evaluation.evaluate()
+    monkeypatch.undo()
+    assert {name: (tmp_path / name).read_bytes() for name in before} == before
+    assert ContrastEvalCallback(env, [0], 1, tmp_path).evaluations_timesteps == [0]  # it resumes from them
 
 # --- robustness: Ctrl-C keeps the finished levels ---
 

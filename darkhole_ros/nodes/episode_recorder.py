@@ -12,9 +12,10 @@ flushed at every ``wfsc/step`` record, so the bag of the episode in progress, wh
 ``darkhole-recover`` rebuilds it. Messages go to the bag of their stamp's episode;
 received before the first marker, to ``before_first_episode/``; ``bench/reset`` (no stamp) is
 held until the next marker and goes into the bag of the episode it starts. Between a reset
-and its marker (at most ``marker_wait`` s, 1) every message is held, then filed by its
-stamp: the reset state's surface and image, which carry the marker's stamp, may be taken
-before the marker (another writer) and still go into the new episode's bag. Each
+and its marker (at most ``marker_wait`` s, 10) every message stamped after the reset was
+received is held, then filed by its stamp: the reset state's surface and image, which carry
+the marker's stamp, may be taken before the marker (another writer) and still go into the
+new episode's bag. Each
 connection carries its publisher's QoS (``offered_qos_profiles``), so a replay keeps
 latching. Beside ``bag/`` go copies of the parameter files and ``episodes.yaml`` (seed,
 start stamp, bags and ``partial`` of every episode: true until its bag was closed on
@@ -185,9 +186,9 @@ class EpisodeRecorder(Node):
         self._resets: list[tuple[int, bytes]] = []  # (received [ns], data) until the next marker
         # stamped messages received while a reset waits for its marker: (topic, stamp, received, data)
         self._held: list[tuple[str, int, int, bytes]] = []
-        self._reset_since = 0.0
-        self._marker_wait = declare_value(self, "marker_wait", 1.0, "seconds the messages received after "
-                                          "a bench/reset wait for its bench/episode marker", read_only=True)
+        self._reset_since, self._reset_received = 0.0, 0
+        self._marker_wait = declare_value(self, "marker_wait", 10.0, "seconds the states stamped after a "
+                                          "bench/reset wait for its bench/episode marker", read_only=True)
         if not 0.01 <= self._marker_wait <= 60.0:
             raise ValueError(f"marker_wait: must be in [0.01, 60] s, got {self._marker_wait}")
         self.recorded = 0
@@ -219,7 +220,7 @@ class EpisodeRecorder(Node):
             self.last_message = time.monotonic()
             if topic == "bench/reset":  # no stamp: it goes with the episode it starts
                 if not self._resets:
-                    self._reset_since = time.monotonic()
+                    self._reset_since, self._reset_received = time.monotonic(), received
                 self._resets.append((received, data))
                 return
             stamp = header_stamp(data)
@@ -228,7 +229,9 @@ class EpisodeRecorder(Node):
                     self._write_resets()
                 self._record(topic, stamp, received, data)
                 self._release_held()
-            elif self._resets:  # a reset asked for, its marker not in yet: this may be of its episode
+            elif self._resets and stamp >= self._reset_received:
+                # a state made after the reset was asked for, its marker not in yet: it may be
+                # of the episode the reset starts (an older one never is)
                 self._held.append((topic, stamp, received, data))
             else:
                 self._record(topic, stamp, received, data)

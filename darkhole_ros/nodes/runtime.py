@@ -12,7 +12,8 @@ from collections.abc import Callable
 
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation
 from rclpy.node import Node
 from rclpy.publisher import Publisher
@@ -62,7 +63,10 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
         node = factory()
         check_overrides(node)
         add_ready_service(node)
-        executor = SingleThreadedExecutor()
+        # rclpy's C++ events executor: a ROS closed-loop step took 8-11 ms with it against
+        # 15-20 ms with SingleThreadedExecutor, whose Python wait-set rebuild every
+        # spin_once dominated each of the step's 12 hops (benchmark_ros, loaded 2-core VM)
+        executor = EventsExecutor()
         executor.add_node(node)
         while not stop:
             executor.spin_once(timeout_sec=0.1)
@@ -82,7 +86,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     return status
 
 
-def _drain(executor: SingleThreadedExecutor, node: Node) -> None:
+def _drain(executor: EventsExecutor, node: Node) -> None:
     """Spin until ``node.recorded`` has stayed unchanged for ``_DRAIN_QUIET`` s since its last
     message (``node.last_message`` when it keeps one), over at least two spins that found
     nothing to record (at most ``_DRAIN_LIMIT`` s).

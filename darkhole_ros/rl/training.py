@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import os
 import re
+import shutil
 import time
 import zipfile
 from collections.abc import Callable
@@ -187,7 +188,9 @@ class ContrastEvalCallback(EvalCallback):
 
     Every evaluation runs ``len(seeds)`` deterministic episodes, one per seed, saves
     ``best_model.zip`` on a new best mean reward (a tie counts as new: with the actor frozen
-    the later model has the more trained critic) and ``evaluations.npz`` (SB3), then appends
+    the later model has the more trained critic) and ``evaluations.npz`` (SB3, which writes
+    them into ``run_dir/.staging/``; each then replaces the run's copy whole, so an interrupt
+    never leaves half of one), then appends
     a row to ``eval.csv`` (interactions, wall time, mean reward, median true contrast per
     step) and redraws ``curve.png``. A resumed run keeps the earlier rows and best reward.
 
@@ -211,9 +214,11 @@ class ContrastEvalCallback(EvalCallback):
                  interactions_offset: int = 0, wall_offset: float = 0.0,
                  on_row: Callable[[int, float], None] | None = None) -> None:
         self.held_out = HeldOutSeeds(eval_env, seeds)
+        self.staging = Path(run_dir) / ".staging"
+        shutil.rmtree(self.staging, ignore_errors=True)  # what an interrupted write left
         super().__init__(Monitor(self.held_out), n_eval_episodes=len(seeds), eval_freq=eval_freq,
-                         best_model_save_path=str(run_dir), log_path=str(run_dir), deterministic=True,
-                         verbose=0, warn=False)
+                         best_model_save_path=str(self.staging), log_path=str(self.staging),
+                         deterministic=True, verbose=0, warn=False)
         self.run_dir, self.steps = Path(run_dir), eval_env.rl_config.episode_steps
         self.interactions_offset, self.wall_offset, self.on_row = interactions_offset, wall_offset, on_row
         self.session_start = time.time()
@@ -264,6 +269,9 @@ class ContrastEvalCallback(EvalCallback):
         if np.isfinite(self.best_mean_reward):  # a tie goes to the later model (its critic trained longer)
             self.best_mean_reward = float(np.nextafter(self.best_mean_reward, -np.inf))
         continue_training = super()._on_step()
+        for name in ("evaluations.npz", "best_model.zip"):  # written whole: now replace the run's
+            if (self.staging / name).is_file():
+                os.replace(self.staging / name, self.run_dir / name)
         self._write_row(np.median(np.array(self._episodes), axis=0))
         return continue_training
 
