@@ -53,7 +53,7 @@ def training_split(sac_config: Path, interactions: int) -> str:
     """One line: a SAC interaction's wall time split into the env step (PWP+EFC measurement,
     reward), one gradient update, and the rest of SB3's collection loop, from
     ``interactions`` interactions of ``sac_config`` after its ``learning_starts``."""
-    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.logger import Logger
 
     from darkhole_ros.rl.config import load_rl_config, load_sac_config
     from darkhole_ros.rl.training import make_sac
@@ -61,7 +61,7 @@ def training_split(sac_config: Path, interactions: int) -> str:
     rl_config, sac = load_rl_config(), load_sac_config(sac_config)
     env = DarkHoleEnv(rl_config=rl_config)
     model = make_sac(env, sac, rl_config, seed=0)
-    model.set_logger(configure(None, []))
+    model.set_logger(Logger(None, []))  # no output and no folder (configure(None) makes one in /tmp)
     model.learn(int(sac.sac.get("learning_starts", 100)) + 200)
     env_step = median_ms(lambda: _step_or_reset(env), interactions)
     update = median_ms(lambda: model.train(gradient_steps=1, batch_size=model.batch_size), interactions)

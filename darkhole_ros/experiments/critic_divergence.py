@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.logger import configure
+from stable_baselines3.common.logger import Logger
 
 from darkhole_ros.commandline import OneLineParser
 
@@ -160,7 +160,7 @@ def evaluate_critic(data: Transitions, sac_config: SacConfig, terminal_at_trunca
     """
     env = DarkHoleEnv()
     model = make_sac(env, sac_config, RLConfig(), seed=seed)
-    model.set_logger(configure(None, []))
+    model.set_logger(Logger(None, []))  # no output and no folder (configure(None) makes one in /tmp)
     buffer = ReplayBuffer(len(data.rewards), env.observation_space, env.action_space, device="cpu",
                           handle_timeout_termination=False)
     dones = data.terminated | (data.truncated & terminal_at_truncation)
