@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 # DDS must never multicast off this machine (see msg_docs/README.md).
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 
-.PHONY: demo test lint benchmark wfsc-results policy rl-results rl-critic venv clean
+.PHONY: demo test test-slow lint benchmark wfsc-results policy rl-results rl-critic venv clean
 
 venv: $(STAMP)
 
@@ -30,7 +30,11 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check darkhole_ros scripts test
-	$(BIN)/python -m pytest -q test
+	$(BIN)/python -m pytest -q test -m "not slow"
+
+# The studies marked slow (test/test_hosts.py: hosts as network namespaces, needs root); .ci/run runs both
+test-slow: $(STAMP)
+	$(BIN)/python -m pytest -q test -m slow
 
 benchmark: $(STAMP)
 	$(BIN)/python scripts/benchmark_optics.py

@@ -3,9 +3,13 @@ loopback-only discovery, nodes as subprocesses that never outlive the test."""
 
 from __future__ import annotations
 
+import json
 import os
 import shlex
+import subprocess
+import sys
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +29,10 @@ DOMAIN_BASE = int(os.environ.get("DARKHOLE_TEST_DOMAIN_BASE", "40"))
 DOMAIN_OFFSETS = 64  # DDS domain ids end at 232; the default suite takes 40..103
 if not 0 <= DOMAIN_BASE <= 232 - DOMAIN_OFFSETS:
     raise ValueError(f"DARKHOLE_TEST_DOMAIN_BASE: must be in [0, {232 - DOMAIN_OFFSETS}], got {DOMAIN_BASE}")
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line("markers", "slow: a study of minutes, run by `make test-slow`, not `make test`")
 
 
 def domain(offset: int) -> int:
@@ -65,22 +73,19 @@ def domain_processes(domain_id: int) -> list[int]:
     return found
 
 
-@pytest.fixture
-def ros(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator:
-    """``(group, client)`` in the domain given by ``@pytest.mark.parametrize('ros', [id], indirect=True)``.
-
-    The test process joins the domain with a :class:`LoopClient`; every node started
-    with ``group.start`` is stopped (SIGINT, then SIGKILL) at teardown.
-    """
+@contextmanager
+def ros_domain(domain_id: int, logs: Path) -> Iterator:
+    """``(group, client)`` in ``domain_id``: the test process joins the domain with a
+    :class:`LoopClient`; every node started with ``group.start`` is stopped (SIGINT, then
+    SIGKILL) on exit."""
     import rclpy
 
     from darkhole_ros.experiments.processes import ProcessGroup, ros_environment
     from darkhole_ros.experiments.ros_client import LoopClient
 
-    domain_id = request.param
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     rclpy.init(domain_id=domain_id)
-    group = ProcessGroup(ros_environment(domain_id), tmp_path / "logs")
+    group = ProcessGroup(ros_environment(domain_id), logs)
     client = LoopClient(group, name="test_client")
     try:
         yield group, client
@@ -88,6 +93,14 @@ def ros(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator:
         group.stop()
         client.destroy_node()
         rclpy.shutdown()
+
+
+@pytest.fixture
+def ros(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator:
+    """``(group, client)`` (:func:`ros_domain`) in the domain given by
+    ``@pytest.mark.parametrize('ros', [id], indirect=True)``, stopped at teardown."""
+    with ros_domain(request.param, tmp_path / "logs") as group_and_client:
+        yield group_and_client
 
 
 def call_service(client, service_type, name: str, request, what: str, already_done=None):
@@ -206,3 +219,49 @@ def readme_commands(script: str) -> list[list[str]]:
         if line.strip().startswith(prefix):
             commands.append(shlex.split(line.split("  #")[0])[2:])
     return commands
+
+
+# The README's run_loop commands (those run on this host, not the ``sudo`` one of --hosts), in order
+RUN_LOOP_COMMANDS = readme_commands("run_loop.py")
+
+
+def readme_command(controller: str) -> list[str]:
+    """The first README run_loop command with ``--controller controller``."""
+    return next(c for c in RUN_LOOP_COMMANDS if c[c.index("--controller") + 1] == controller)
+
+
+def readme_seeds(command: list[str], episodes: int) -> list[int]:
+    """The seeds a README command runs when given ``episodes`` episodes (its own ``--seed-start``)."""
+    start = int(command[command.index("--seed-start") + 1]) if "--seed-start" in command else 0
+    return list(range(start, start + episodes))
+
+
+def run_readme_command(command: list[str], out: Path, domain_id: int, episodes: int, steps: int) -> str:
+    """Run a README run_loop command as written, with ``episodes`` episodes of ``steps`` steps, its
+    ``--out`` replaced by ``out``, in ``domain_id``; assert that it succeeds and return its output."""
+    arguments = [a.replace("results/", f"{out.parent}/") for a in command]
+    assert arguments[-2] == "--out", arguments  # replaced by out
+    arguments = arguments[:-2]
+    arguments[arguments.index("--episodes") + 1] = str(episodes)
+    process = subprocess.run([sys.executable, "-m", "darkhole_ros.experiments.ros_run", "--out", str(out),
+                              "--domain-id", str(domain_id), *arguments, "--steps", str(steps)], cwd=ROOT,
+                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=180)
+    assert process.returncode == 0, (command, process.stdout)
+    return process.stdout
+
+
+# The README's ``run_loop --controller efc`` command, 2 episodes of 3 steps (efc_run)
+EFC_RUN_STEPS = 3
+EFC_RUN_SEEDS = readme_seeds(readme_command("efc"), 2)
+EFC_RUN_DOMAIN = domain(11)
+
+
+@pytest.fixture(scope="session")
+def efc_run(tmp_path_factory) -> Path:
+    """The output folder of the README's PWP + EFC run_loop command, run once for the session
+    (test_ros_loop.py reads its results, bags and records; test_hosts.py compares a run across
+    two hosts with it): ``EFC_RUN_SEEDS``, ``EFC_RUN_STEPS`` steps each, in ``EFC_RUN_DOMAIN``."""
+    out = tmp_path_factory.mktemp("ros_efc") / "out"
+    run_readme_command(readme_command("efc"), out, EFC_RUN_DOMAIN, len(EFC_RUN_SEEDS), EFC_RUN_STEPS)
+    assert json.loads((out / "results.json").read_text())["seeds"] == EFC_RUN_SEEDS
+    return out

@@ -8,12 +8,15 @@ import sys
 import textwrap
 
 import pytest
-from conftest import assert_as_in_process, domain
+from conftest import EFC_RUN_SEEDS, EFC_RUN_STEPS, assert_as_in_process, domain
 
 from darkhole_ros.experiments.hosts import PREFIX, VirtualHosts, can_make_hosts
 
 REASON = can_make_hosts()
-pytestmark = pytest.mark.skipif(REASON is not None, reason=f"no network namespaces here: {REASON}")
+# slow (about 1.5 min: four runs across namespaces, one with a link down for 3 s, one down past
+# its 4-s timeout): run by `make test-slow` (and .ci/run), not by `make test`
+pytestmark = [pytest.mark.slow,
+              pytest.mark.skipif(REASON is not None, reason=f"no network namespaces here: {REASON}")]
 
 TALKER = textwrap.dedent("""
     import sys, time, rclpy
@@ -100,24 +103,24 @@ def bag_counts(out) -> dict:
     return dict(counts)
 
 
-def test_the_loop_across_two_hosts_equals_the_in_process_loop_and_loses_nothing(tmp_path):
+def test_the_loop_across_two_hosts_equals_the_in_process_loop_and_loses_nothing(tmp_path, efc_run):
     from darkhole_ros.optics import load_config
     from darkhole_ros.wfsc import load_wfsc_config
 
-    runs = {}
-    for hosts, offset in (("one", 23), ("bench,control", 24)):
-        out = tmp_path / hosts.replace(",", "_")
-        command = [sys.executable, "-m", "darkhole_ros.experiments.ros_run", "--out", str(out),
-                   "--domain-id", str(domain(offset)), "--episodes", "2", "--seed-start", "4", "--steps", "3",
-                   "--timeout", "60", "--hosts", hosts]
-        process = subprocess.run(command, capture_output=True, text=True, timeout=180,
-                                 env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"))
-        assert process.returncode == 0, process.stdout + process.stderr
-        runs[hosts] = out
-    results = json.loads((runs["bench,control"] / "results.json").read_text())
+    # on one host: efc_run (conftest), the same episodes on the shipped configuration
+    out = tmp_path / "bench_control"
+    command = [sys.executable, "-m", "darkhole_ros.experiments.ros_run", "--out", str(out),
+               "--domain-id", str(domain(24)), "--episodes", str(len(EFC_RUN_SEEDS)), "--seed-start",
+               str(EFC_RUN_SEEDS[0]), "--steps", str(EFC_RUN_STEPS), "--timeout", "60",
+               "--hosts", "bench,control"]
+    process = subprocess.run(command, capture_output=True, text=True, timeout=180,
+                             env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"))
+    assert process.returncode == 0, process.stdout + process.stderr
+    results = json.loads((out / "results.json").read_text())
+    assert results["seeds"] == EFC_RUN_SEEDS
     for seed, contrast in zip(results["seeds"], results["contrast"], strict=True):
-        assert_as_in_process(contrast, load_config(), seed, 3, load_wfsc_config())
-    assert bag_counts(runs["bench,control"]) == bag_counts(runs["one"])
+        assert_as_in_process(contrast, load_config(), seed, EFC_RUN_STEPS, load_wfsc_config())
+    assert bag_counts(out) == bag_counts(efc_run)
     listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, check=True).stdout
     assert PREFIX not in listed
 

@@ -16,14 +16,20 @@ import pytest
 import torch
 import yaml
 from conftest import (
+    EFC_RUN_DOMAIN,
+    EFC_RUN_SEEDS,
+    EFC_RUN_STEPS,
     ROOT,
+    RUN_LOOP_COMMANDS,
     assert_as_in_process,
     bags,
     domain,
     domain_processes,
     params_args,
-    readme_commands,
+    readme_command,
+    readme_seeds,
     rounding_bound,
+    run_readme_command,
 )
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
@@ -41,8 +47,8 @@ from darkhole_ros.rl.policy import attach_metadata
 from darkhole_ros.rl.training import make_sac
 from darkhole_ros.wfsc import load_wfsc_config, run_episode, synthetic_model
 
-STEPS, SEEDS = 3, [4, 5]  # run_loop runs consecutive seeds from --seed-start
-RUN_DOMAIN = domain(11)
+# efc_run (conftest): the README's PWP + EFC command, consecutive seeds from its --seed-start
+STEPS, SEEDS, RUN_DOMAIN = EFC_RUN_STEPS, EFC_RUN_SEEDS, EFC_RUN_DOMAIN
 
 
 def run_loop(out, domain_id, *extra, **kwargs):
@@ -52,13 +58,14 @@ def run_loop(out, domain_id, *extra, **kwargs):
     return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kwargs)
 
 
+RL_STEPS = 2
+
+
 @pytest.fixture(scope="module")
-def efc_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("ros_efc")
-    process = run_loop(out, RUN_DOMAIN, "--controller", "efc", "--episodes", str(len(SEEDS)), "--seed-start",
-                       str(SEEDS[0]), "--steps", str(STEPS), "--timeout", "60")
-    output, _ = process.communicate(timeout=120)
-    assert process.returncode == 0, output
+def rl_run(tmp_path_factory):
+    """The README's ``--controller rl`` command (the shipped policy), one episode of ``RL_STEPS``."""
+    out = tmp_path_factory.mktemp("ros_rl") / "out"
+    run_readme_command(readme_command("rl"), out, domain(14), 1, RL_STEPS)
     return out
 
 
@@ -133,26 +140,20 @@ def test_the_bench_as_two_devices_gives_the_in_process_numbers(tmp_path):
     assert domain_processes(domain(10)) == []
 
 
-def test_ros_loop_with_the_shipped_policy_matches_the_in_process_policy(tmp_path):
-    # --controller rl without --policy: the rl_policy node's default, the shipped policy (its
-    # observation's contrast scalar reads the 32FC1 science image that crossed ROS), on the
-    # coronagraph model it was trained on
+def test_ros_loop_with_the_shipped_policy_matches_the_in_process_policy(rl_run):
+    # --controller rl without --policy (the README's command): the rl_policy node's default, the
+    # shipped policy (its observation's contrast scalar reads the 32FC1 science image that crossed
+    # ROS), on the shipped configuration files, which are what it was trained on
     controller = PolicyController.load()
-    model = controller.bench_config.coronagraph.model
-    (tmp_path / "config").mkdir()
-    bench_yaml = (ROOT / "config" / "bench.yaml").read_text().replace("model: fqpm ", f"model: {model} ")
-    (tmp_path / "config" / "bench.yaml").write_text(bench_yaml)
-    params = [tmp_path / "config" / "bench.yaml", ROOT / "config" / "wfsc.yaml"]
+    params = [rl_run / "bench.yaml", rl_run / "wfsc.yaml"]  # the copies the nodes read
     assert controller.configuration_differences(load_config(params[0]), load_wfsc_config(params[1])) == []
-    process = run_loop(tmp_path / "out", domain(14), "--controller", "rl", "--episodes", "1",
-                       "--seed-start", "3", "--steps", "2", "--timeout", "60", "--params", *map(str, params))
-    output, _ = process.communicate(timeout=120)
-    assert process.returncode == 0, output
-    contrast = json.loads((tmp_path / "out" / "results.json").read_text())["contrast"][0]
+    results = json.loads((rl_run / "results.json").read_text())
+    [seed], [contrast] = results["seeds"], results["contrast"]
+    assert results["controller"] == "rl" and results["steps"] == list(range(RL_STEPS + 1))
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # as in the node processes: float32 sums in the same order
     try:
-        reference = run_policy_episode(Bench(load_config(params[0])), controller, 3, 2,
+        reference = run_policy_episode(Bench(load_config(params[0])), controller, seed, RL_STEPS,
                                        load_wfsc_config(params[1])).contrast
     finally:
         torch.set_num_threads(threads)
@@ -403,12 +404,15 @@ def test_estimator_drops_bad_input_ignores_a_state_before_any_episode_and_report
     client.wait_for(lambda: probes, 30, "the first probe of the episode")
 
 
-def test_the_readme_run_loop_commands_run_as_written_with_small_counts(tmp_path):
-    commands = readme_commands("run_loop.py")
-    assert len(commands) >= 2
-    for index, arguments in enumerate(commands):
-        arguments = [a.replace("results/", f"{tmp_path}/") for a in arguments]
-        arguments[arguments.index("--episodes") + 1] = "1"
-        process = run_loop(tmp_path / f"run{index}", domain(27), *arguments[:-2], "--steps", "1")
-        output, _ = process.communicate(timeout=180)
-        assert process.returncode == 0, (arguments, output)
+def test_the_readme_run_loop_commands_run_as_written_with_small_counts(efc_run, rl_run, tmp_path):
+    # the efc and rl commands are the runs of efc_run (2 episodes of 3 steps) and rl_run (1 of 2),
+    # which the tests above check; every other one runs here (one episode of one step)
+    assert len(RUN_LOOP_COMMANDS) >= 3
+    shared = {"efc": efc_run, "rl": rl_run}
+    for controller, out in shared.items():
+        results = json.loads((out / "results.json").read_text())
+        assert results["controller"] == controller
+        assert results["seeds"] == readme_seeds(readme_command(controller), len(results["seeds"])), controller
+    for index, command in enumerate(RUN_LOOP_COMMANDS):
+        if command not in map(readme_command, shared):
+            run_readme_command(command, tmp_path / f"run{index}", domain(27), 1, 1)

@@ -8,7 +8,7 @@ from collections import Counter
 import numpy as np
 import pytest
 import yaml
-from conftest import bags, domain, params_args
+from conftest import bags, domain, params_args, ros_domain
 from rosbags.rosbag2 import Reader
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import UInt32
@@ -43,24 +43,32 @@ def reset(client, seed):
     client.wait_for(started, 30, f"episode marker of seed {seed}")
 
 
-@pytest.mark.parametrize("ros", [domain(40)], indirect=True)
-def test_recorder_keeps_every_surface_of_a_command_burst(ros, tmp_path):
-    _, client = ros
-    client.start("bench_sim", params_args())
-    recorder = client.start("episode_recorder", ["-p", f"output:={tmp_path}"])
-    images = []
-    client.create_subscription(Image, "camera/image", images.append, reader_qos("camera/image"))
-    correction = client.create_publisher(JointState, "dm/correction", TOPICS["dm/correction"][1])
-    client.wait_matched()
-    reset(client, 1)
-    first = client.get_clock().now().to_msg()
-    for index in range(BURST):  # as fast as the test process can publish
-        values = np.full(62, 1e-10 * (index % 7))
-        correction.publish(joint_state(client.get_clock().now().to_msg(), [], values))
-    client.wait_for(lambda: sum(stamp_nanoseconds(m.header.stamp) >= stamp_nanoseconds(first)
-                                for m in images) == BURST, 60, f"{BURST} exposures")
-    assert recorder.stop() == 0
-    counts = sum((topic_counts(path) for path in bags(tmp_path)), Counter())
+@pytest.fixture(scope="module")
+def burst(tmp_path_factory):
+    """bench_sim and the recorder, a reset, then ``BURST`` corrections as fast as the test
+    process can publish, all exposed; the recorder stopped: ``(its output, its exit status)``."""
+    output = tmp_path_factory.mktemp("burst")
+    with ros_domain(domain(40), output / "logs") as (_, client):
+        client.start("bench_sim", params_args())
+        recorder = client.start("episode_recorder", ["-p", f"output:={output}"])
+        images = []
+        client.create_subscription(Image, "camera/image", images.append, reader_qos("camera/image"))
+        correction = client.create_publisher(JointState, "dm/correction", TOPICS["dm/correction"][1])
+        client.wait_matched()
+        reset(client, 1)
+        first = client.get_clock().now().to_msg()
+        for index in range(BURST):
+            values = np.full(62, 1e-10 * (index % 7))
+            correction.publish(joint_state(client.get_clock().now().to_msg(), [], values))
+        client.wait_for(lambda: sum(stamp_nanoseconds(m.header.stamp) >= stamp_nanoseconds(first)
+                                    for m in images) == BURST, 60, f"{BURST} exposures")
+        return output, recorder.stop()
+
+
+def test_recorder_keeps_every_surface_of_a_command_burst(burst):
+    output, status = burst
+    assert status == 0
+    counts = sum((topic_counts(path) for path in bags(output)), Counter())
     assert counts["/dm/correction"] == BURST
     assert counts["/dm/surface"] == counts["/camera/image"] >= BURST + 1, counts  # + the reset state
 
@@ -92,14 +100,11 @@ def test_finished_episodes_survive_a_sigkill_of_the_recorder(ros, tmp_path):
         "episode_002_seed_5"]
 
 
-@pytest.mark.parametrize("ros", [domain(42)], indirect=True)
-def test_bags_carry_the_publishers_qos(ros, tmp_path):
-    _, client = ros
-    client.start("bench_sim", params_args())
-    recorder = client.start("episode_recorder", ["-p", f"output:={tmp_path}"])
-    reset(client, 2)
-    assert recorder.stop() == 0
-    with Reader(bags(tmp_path)[-1]) as reader:
+def test_bags_carry_the_publishers_qos(burst):
+    # the burst's recording: bench_sim's topics and the contract's others, one connection each
+    output, status = burst
+    assert status == 0
+    with Reader(bags(output)[-1]) as reader:
         offered = {c.topic.lstrip("/"): c.ext.offered_qos_profiles for c in reader.connections}
     assert offered.keys() == TOPICS.keys()
     for topic, (_, qos, _) in TOPICS.items():
