@@ -20,12 +20,9 @@ from threadpoolctl import threadpool_limits
 
 from darkhole_ros.commandline import OneLineParser
 from darkhole_ros.rl import DarkHoleEnv, PolicyController
-from darkhole_ros.timing import wall_times
+from darkhole_ros.wfsc import run_episode
 
-
-def median_ms(function, repeats: int) -> float:
-    """Median wall time of ``function()`` in milliseconds."""
-    return 1e3 * float(np.median(wall_times(function, repeats)))
+from .wfsc import median_ms
 
 
 def measure(controller: PolicyController, repeats: int) -> str:
@@ -44,9 +41,23 @@ def measure(controller: PolicyController, repeats: int) -> str:
 
     increment_ms = median_ms(increment, repeats)
     step_ms = median_ms(lambda: env.step(np.zeros(env.action_space.shape, np.float32)), repeats // 4)
+    steps = env.rl_config.episode_steps
+
+    def env_episode() -> None:  # the zero action: PWP+EFC's increments, through the env
+        env.reset(seed=0)
+        for _ in range(steps):
+            env.step(np.zeros(env.action_space.shape, np.float32))
+
+    def loop_episode() -> None:  # the same episode in process
+        run_episode(env.bench, "pwp", 0, steps, env.wfsc_config, pwp=env.pwp, efc=env.efc)
+
+    env_ms = median_ms(env_episode, max(repeats // 20, 5)) / steps
+    loop_ms = median_ms(loop_episode, max(repeats // 20, 5)) / steps
     return (f"forward pass {forward_first:.2f} ms (first step) / {forward_later:.2f} ms (later steps), "
             f"PolicyController.increment {increment_ms:.2f} ms; env step (PWP+EFC measurement) "
-            f"{step_ms:.2f} ms; ratio forward(first) / env step {forward_first / step_ms:.2f}")
+            f"{step_ms:.2f} ms; ratio forward(first) / env step {forward_first / step_ms:.2f}; per step of a "
+            f"{steps}-step episode, reset included: env {env_ms:.2f} ms, in-process loop {loop_ms:.2f} ms, "
+            f"ratio {env_ms / loop_ms:.2f}")
 
 
 def training_split(sac_config: Path, interactions: int) -> str:

@@ -19,7 +19,7 @@ from darkhole_ros.wfsc.jacobian import clear_jacobian_cache, model_field_jacobia
 from darkhole_ros.wfsc.loop import apply_increment, measure_step
 
 
-def best_of(function, repeats: int) -> float:
+def median_ms(function, repeats: int) -> float:
     """Median wall time of ``function()`` in milliseconds."""
     return 1e3 * float(np.median(wall_times(function, repeats)))
 
@@ -37,15 +37,15 @@ def measure(bench_config, config) -> str:
         clear_jacobian_cache(model)
         model_field_jacobian(model)
 
-    jacobian_ms = best_of(build_jacobian, 20)
-    setup_ms = best_of(lambda: (PairwiseProbing(model, config.pwp), EFC(model, config.efc)), 10)
+    jacobian_ms = median_ms(build_jacobian, 20)
+    setup_ms = median_ms(lambda: (PairwiseProbing(model, config.pwp), EFC(model, config.efc)), 10)
     pwp, efc = PairwiseProbing(model, config.pwp), EFC(model, config.efc)
     bench = Bench(bench_config)
     bench.reset(seed=0)
     flat = np.zeros(bench.n_actuators)
-    step_ms = best_of(lambda: one_step(bench, pwp, efc, flat), 200)
+    step_ms = median_ms(lambda: one_step(bench, pwp, efc, flat), 200)
     seeds = iter(range(10**6))
-    episode_ms = best_of(lambda: run_episode(bench, "pwp", next(seeds), 5, config, pwp=pwp, efc=efc), 100)
+    episode_ms = median_ms(lambda: run_episode(bench, "pwp", next(seeds), 5, config, pwp=pwp, efc=efc), 100)
     return (f"Jacobian build {jacobian_ms:.1f} ms, PWP+EFC setup (Jacobian + SVD) {setup_ms:.1f} ms, "
             f"one PWP+EFC step {step_ms:.2f} ms, 5-step episode (reset + 5 steps + final image "
             f"+ true contrasts) {episode_ms:.2f} ms")
