@@ -97,23 +97,24 @@ class AdaptiveModel:
         self.identifier = (GainIdentifier(self.nominal, config.adaptive.regularisation)
                            if identifier is None else identifier)
         self.refused_fits = 0
-        self._build()
+        self.pwp, self.efc = self._controllers()
         self._pending: tuple[np.ndarray, np.ndarray] | None = None  # probes and state of u_t
         self._previous: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # ... and delta_t
 
-    def _build(self) -> None:
-        """PWP and EFC on the fitted gains; a fit that leaves the probe set singular (a
+    def _controllers(self) -> tuple[PairwiseProbing, EFC]:
+        """PWP and EFC on the fitted gains (``ValueError`` when the probe set is singular)."""
+        jacobian = self.nominal * self.identifier.gains
+        pwp = PairwiseProbing(self.model, self.config.pwp, jacobian)
+        return pwp, EFC(self.model, self.config.efc, jacobian)
+
+    def _refit(self) -> None:
+        """The controllers on the updated fit. A fit that leaves the probe set singular (a
         probe actuator's fitted gain near 0, after steps far from linear) is not applied:
         the model stays the last one that could probe, and ``refused_fits`` counts it."""
-        jacobian = self.nominal * self.identifier.gains
         try:
-            pwp = PairwiseProbing(self.model, self.config.pwp, jacobian)
+            self.pwp, self.efc = self._controllers()
         except ValueError:
-            if not hasattr(self, "pwp"):  # the model's own gains: a configuration error
-                raise
             self.refused_fits += 1
-            return
-        self.pwp, self.efc = pwp, EFC(self.model, self.config.efc, jacobian)
 
     def restart(self, forget: bool = False) -> None:
         """A new episode: the next :meth:`measure` has no step before it; the fit is kept
@@ -121,7 +122,7 @@ class AdaptiveModel:
         self._pending = self._previous = None
         if forget:
             self.identifier = GainIdentifier(self.nominal, self.config.adaptive.regularisation)
-            self._build()
+            self.pwp, self.efc = self._controllers()
 
     def commanded(self, increment: np.ndarray) -> None:
         """The increment commanded after the last :meth:`measure` [m]."""
@@ -140,7 +141,7 @@ class AdaptiveModel:
             frames, at, increment = self._previous
             before, after = self.pwp.estimate(frames, at), self.pwp.estimate(probe_images, command)
             self.identifier.update((after.field - before.field)[bench.dark_hole], increment)
-            self._build()
+            self._refit()
             self._previous = None
         self._pending = (probe_images, command)
         estimate = self.pwp.estimate(probe_images, command)
