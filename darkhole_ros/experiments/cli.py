@@ -14,7 +14,7 @@ from pathlib import Path
 
 from darkhole_ros.commandline import CONFIG_FILES_HELP, OneLineParser, check_episodes, check_policy
 from darkhole_ros.optics import load_config
-from darkhole_ros.optics.config import CORONAGRAPH_MODELS
+from darkhole_ros.optics.config import ABERRATION_BASES, CORONAGRAPH_MODELS
 from darkhole_ros.outputs import (
     FIGURE_SUFFIXES,
     check_new_result,
@@ -23,6 +23,7 @@ from darkhole_ros.outputs import (
     write_json,
 )
 from darkhole_ros.wfsc import load_wfsc_config
+from darkhole_ros.wfsc.config import PROBE_MODELS
 
 from .evaluation import CONTROLLERS, RESULT_KEYS, evaluate
 from .figures import plot_comparison, plot_state
@@ -48,9 +49,9 @@ def _evaluate_parser() -> argparse.ArgumentParser:
     parser.add_argument("--snr", type=float, default=math.inf, help="dark-hole SNR; inf = noiseless")
     parser.add_argument("--bench-config", type=Path, nargs="+", help=CONFIG_FILES_HELP.format("bench"))
     parser.add_argument("--wfsc-config", type=Path, nargs="+", help=CONFIG_FILES_HELP.format("wfsc"))
-    parser.add_argument("--probe-model", choices=("flat", "relinearised"), default=None)
+    parser.add_argument("--probe-model", choices=PROBE_MODELS, default=None)
     parser.add_argument("--coronagraph", choices=CORONAGRAPH_MODELS, help="bench.coronagraph.model")
-    parser.add_argument("--basis", choices=("all", "active"), help="bench.aberration.basis")
+    parser.add_argument("--basis", choices=ABERRATION_BASES, help="bench.aberration.basis")
     parser.add_argument("--out", type=Path, help="result JSON")
     parser.add_argument("--plot", type=Path, help="contrast-per-step figure (.png/.pdf/.svg)")
     parser.add_argument("--state-plot", type=Path, help="state figure of --state-episode (.png/.pdf/.svg)")

@@ -100,6 +100,7 @@ class DMConfig:
 
 
 CORONAGRAPH_MODELS = ("fqpm", "ideal", "physical")
+ABERRATION_BASES = ("all", "active")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -203,7 +204,7 @@ class AberrationConfig:
         require(self.rms >= 0.0 and math.isfinite(self.rms), f"{prefix}.rms",
                  "must be finite and >= 0", self.rms)
         require(self.psd_knee > 0.0, f"{prefix}.psd_knee", "must be > 0", self.psd_knee)
-        require(self.basis in ("all", "active"), f"{prefix}.basis", "must be all or active", self.basis)
+        require(self.basis in ABERRATION_BASES, f"{prefix}.basis", "must be all or active", self.basis)
 
 
 @dataclasses.dataclass(frozen=True)
