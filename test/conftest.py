@@ -265,3 +265,25 @@ def efc_run(tmp_path_factory) -> Path:
     run_readme_command(readme_command("efc"), out, EFC_RUN_DOMAIN, len(EFC_RUN_SEEDS), EFC_RUN_STEPS)
     assert json.loads((out / "results.json").read_text())["seeds"] == EFC_RUN_SEEDS
     return out
+
+
+class LabDevices:
+    """A bench as a lab has it, a DM and a camera without truth: the simulator behind only
+    :class:`BenchDevice`'s methods."""
+
+    def __init__(self, simulator) -> None:
+        self._simulator = simulator
+        self.config, self.n_actuators = simulator.config, simulator.n_actuators
+        self.dark_hole = simulator.dark_hole
+
+    def reset(self, seed=None):
+        self._simulator.reset(seed=seed)
+
+    def image(self, command):
+        return self._simulator.image(command)
+
+    def step(self, command):
+        self._simulator.step(command)
+
+    def contrast(self, image):
+        return self._simulator.contrast(image)

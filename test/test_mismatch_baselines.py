@@ -3,7 +3,7 @@ optical model) and the adaptive model (DM gains fitted from the loop's own data)
 
 import numpy as np
 import pytest
-from conftest import ROOT
+from conftest import ROOT, LabDevices
 
 from darkhole_ros.optics import Bench, BenchConfig
 from darkhole_ros.wfsc import PairwiseProbing, WfscConfig, dark_hole_jacobian, run_episode, synthetic_model
@@ -49,6 +49,18 @@ def test_a_calibration_counts_its_exposures_and_is_reused_from_its_file(bad_gain
                     for used in (loaded, calibration))
     np.testing.assert_array_equal(again, first)
 
+
+
+def test_iefc_calibrates_and_digs_on_a_bench_that_has_only_its_devices(bad_gains):
+    bench, calibration = bad_gains
+    lab = LabDevices(Bench(bench.config))
+    probes = PairwiseProbing(synthetic_model(bench.config), CONFIG.pwp).probe_commands
+    again = calibrate_in_dark_hole(lab, probes, CONFIG.iefc, TRUTH_SEED)  # the same exposures, in order
+    np.testing.assert_array_equal(again.response, calibration.response)
+    record = run_iefc_episode(lab, ImplicitEFC(again, LOOP), 1, 3)
+    simulated = run_iefc_episode(Bench(bench.config), ImplicitEFC(calibration, LOOP), 1, 3)
+    np.testing.assert_array_equal(record.measured_contrast, simulated.measured_contrast)
+    np.testing.assert_array_equal(record.contrast, record.measured_contrast)  # scored by what it sees
 
 def test_a_file_that_is_no_calibration_is_refused_in_one_line(tmp_path):
     np.savez(tmp_path / "other.npz", response=np.zeros((4, 2)))

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import LabDevices
 
 from darkhole_ros.optics import Bench, BenchConfig, load_config
 from darkhole_ros.wfsc import (
@@ -249,28 +250,6 @@ def test_the_loop_keeps_the_dm_within_its_stroke_as_the_driver_does(config):
     assert np.abs(record.commands).max() == pytest.approx(limit)
     reached = np.clip(record.increments[0], -limit, limit)
     assert record.contrast[1] == pytest.approx(bench.noiseless_contrast(reached))
-
-
-class LabDevices:
-    """A bench as a lab has it, a DM and a camera without truth: the simulator behind only
-    :class:`BenchDevice`'s methods."""
-
-    def __init__(self, simulator: Bench) -> None:
-        self._simulator = simulator
-        self.config, self.n_actuators = simulator.config, simulator.n_actuators
-        self.dark_hole = simulator.dark_hole
-
-    def reset(self, seed=None):
-        self._simulator.reset(seed=seed)
-
-    def image(self, command):
-        return self._simulator.image(command)
-
-    def step(self, command):
-        self._simulator.step(command)
-
-    def contrast(self, image):
-        return self._simulator.contrast(image)
 
 
 def test_the_loop_runs_on_a_bench_that_has_only_its_devices():

@@ -10,6 +10,11 @@ unchanged on it.
 control: the noiseless dark-hole contrast of a command, the true field (the ``perfect``
 estimator) and the episode's aberration. On a bench without it an episode records the
 measured contrast as its contrast.
+
+iEFC drives a bench through the calls of the DM + camera driver contract instead
+(:class:`darkhole_ros.wfsc.iefc.DmCamera`: reset, correct, probe, each one exposure), because
+over ROS that is all a driver offers; in process :class:`darkhole_ros.wfsc.iefc.SimulatedDriver`
+gives those calls on any :class:`BenchDevice`, as ``bench_sim`` does on the simulator.
 """
 
 from __future__ import annotations

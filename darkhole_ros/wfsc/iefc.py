@@ -28,7 +28,8 @@ Two measured refinements (no model either):
 Every measurement goes through the DM + camera driver contract of ``msg_docs/README.md``
 (:class:`DmCamera`): a reset, a correction (the DM moves, one exposure) or a probe (an
 offset on the probe channel around the correction, one exposure). :class:`SimulatedDriver`
-is that contract on a :class:`Bench`, as ``bench_sim`` implements it, so a calibration
+is that contract on an in-process bench (:class:`~darkhole_ros.wfsc.bench_interface.BenchDevice`:
+the simulator, or a lab's devices behind it), as ``bench_sim`` implements it, so a calibration
 measured over ROS (``darkhole_ros.experiments.ros_client.RosDriver``, which works with a
 hardware driver too) takes the same exposures in the same order as in process.
 
@@ -48,8 +49,9 @@ from typing import Protocol
 import numpy as np
 
 from darkhole_ros.driver import DMChannels
-from darkhole_ros.optics import Bench, BenchConfig
+from darkhole_ros.optics import BenchConfig
 
+from .bench_interface import BenchDevice, BenchTruth
 from .config import EfcConfig, IefcConfig
 from .control import control_matrix
 from .loop import EpisodeRecord
@@ -94,22 +96,25 @@ class DmCamera(Protocol):
 
 
 class SimulatedDriver:
-    """:class:`DmCamera` on a :class:`Bench`, as ``bench_sim`` drives it: the channels are
+    """:class:`DmCamera` on an in-process bench
+    (:class:`~darkhole_ros.wfsc.bench_interface.BenchDevice`: the simulator, or a lab's devices
+    behind it), as ``bench_sim`` drives it: the channels are
     :class:`darkhole_ros.driver.DMChannels` (summed, clamped to the stroke limit), a correction
     is a bench step (drift, exposure adaptation).
 
     Parameters
     ----------
-    bench : Bench
+    bench : BenchDevice
 
     Attributes
     ----------
     true_contrast : list of float
-        Noiseless dark-hole contrast of every reset and correction state, when exposed
-        (what only a simulator knows).
+        Noiseless dark-hole contrast of every reset and correction state, when exposed, on
+        a bench with :class:`~darkhole_ros.wfsc.bench_interface.BenchTruth` (only a simulator
+        knows it; empty on another).
     """
 
-    def __init__(self, bench: Bench) -> None:
+    def __init__(self, bench: BenchDevice) -> None:
         self.bench, self.n_actuators, self.dark_hole = bench, bench.n_actuators, bench.dark_hole
         self.channels = DMChannels(bench.n_actuators, bench.config.dm.max_stroke)
         self.surface = np.zeros(bench.n_actuators)
@@ -124,7 +129,7 @@ class SimulatedDriver:
 
     def correct(self, command: np.ndarray) -> np.ndarray:
         """Correction channel ``command``, probe channel zero, ``bench.step``; its exposure."""
-        self.channels.command("correction", self.bench.check_command(command))
+        self.channels.command("correction", command)  # checked there, as bench_sim checks it
         return self._state(step=True)
 
     def probe(self, offset: np.ndarray) -> np.ndarray:
@@ -137,13 +142,14 @@ class SimulatedDriver:
         self.surface = self.channels.applied()[0]
         if step:
             self.bench.step(self.surface)
-        self.true_contrast.append(self.bench.noiseless_contrast(self.surface))
+        if isinstance(self.bench, BenchTruth):
+            self.true_contrast.append(self.bench.noiseless_contrast(self.surface))
         self.exposures += 1
         return self.bench.image(self.surface)
 
 
-def _driver(bench: Bench | DmCamera) -> DmCamera:
-    return SimulatedDriver(bench) if isinstance(bench, Bench) else bench
+def _driver(bench: BenchDevice | DmCamera) -> DmCamera:
+    return SimulatedDriver(bench) if isinstance(bench, BenchDevice) else bench
 
 
 def image_differences(images: np.ndarray, dark_hole: np.ndarray) -> np.ndarray:
@@ -260,7 +266,7 @@ class IefcCalibration:
                              f"pixels, the bench's has {dark_hole_pixels}: calibrate again")
 
 
-def calibrate_iefc(bench: Bench | DmCamera, probe_commands: np.ndarray, amplitude: float,
+def calibrate_iefc(bench: BenchDevice | DmCamera, probe_commands: np.ndarray, amplitude: float,
                    modes: np.ndarray | None = None) -> IefcCalibration:
     """Measure the iEFC response around the current DM state (module docstring).
 
@@ -272,9 +278,9 @@ def calibrate_iefc(bench: Bench | DmCamera, probe_commands: np.ndarray, amplitud
 
     Parameters
     ----------
-    bench : Bench or DmCamera
+    bench : BenchDevice or DmCamera
         The driver, in the state to poke around (its aberration cancels in the central
-        difference); a :class:`Bench` (reset) is driven at flat DM.
+        difference); an in-process bench (reset) is driven at flat DM.
     probe_commands : ndarray
         ``(2 n_pairs, n_act)`` probes, ``+p1, -p1, ...`` [m].
     amplitude : float
@@ -353,7 +359,7 @@ class IefcDig:
     increments: np.ndarray
 
 
-def iefc_dig(bench: Bench | DmCamera, controller: ImplicitEFC, seed: int, steps: int) -> IefcDig:
+def iefc_dig(bench: BenchDevice | DmCamera, controller: ImplicitEFC, seed: int, steps: int) -> IefcDig:
     """Reset with ``seed`` and run ``steps`` iEFC corrections from a flat DM.
 
     Each step: the probe images around ``u_t`` (4 exposures), the increment, the correction
@@ -362,8 +368,8 @@ def iefc_dig(bench: Bench | DmCamera, controller: ImplicitEFC, seed: int, steps:
 
     Parameters
     ----------
-    bench : Bench or DmCamera
-        The driver (a :class:`Bench` is driven in process by a :class:`SimulatedDriver`).
+    bench : BenchDevice or DmCamera
+        The driver (an in-process bench is driven by a :class:`SimulatedDriver`).
     controller : ImplicitEFC
     seed : int
         The reset's seed (aberration and noise on a simulator).
@@ -383,7 +389,7 @@ def iefc_dig(bench: Bench | DmCamera, controller: ImplicitEFC, seed: int, steps:
                    np.array(increments).reshape(steps, driver.n_actuators))
 
 
-def calibrate_in_dark_hole(bench: Bench | DmCamera, probe_commands: np.ndarray, config: IefcConfig,
+def calibrate_in_dark_hole(bench: BenchDevice | DmCamera, probe_commands: np.ndarray, config: IefcConfig,
                            seed: int) -> IefcCalibration:
     """Calibrate at flat, then ``config.calibration_rounds - 1`` times: dig
     ``config.calibration_steps`` iEFC steps on the aberration of ``seed``, move the DM to the
@@ -391,8 +397,8 @@ def calibrate_in_dark_hole(bench: Bench | DmCamera, probe_commands: np.ndarray, 
 
     Parameters
     ----------
-    bench : Bench or DmCamera
-        The driver (a :class:`Bench` is driven in process by a :class:`SimulatedDriver`).
+    bench : BenchDevice or DmCamera
+        The driver (an in-process bench is driven by a :class:`SimulatedDriver`).
     probe_commands : ndarray
         ``(2 n_pairs, n_act)`` the loop's probes, ``+p1, -p1, ...`` [m].
     config : IefcConfig
@@ -419,15 +425,18 @@ def calibrate_in_dark_hole(bench: Bench | DmCamera, probe_commands: np.ndarray, 
     return dataclasses.replace(calibration, exposures=driver.exposures - before)
 
 
-def run_iefc_episode(bench: Bench, controller: ImplicitEFC, seed: int, steps: int) -> EpisodeRecord:
-    """:func:`iefc_dig` on ``bench`` in process, with the noiseless contrast of every state."""
+def run_iefc_episode(bench: BenchDevice, controller: ImplicitEFC, seed: int, steps: int) -> EpisodeRecord:
+    """:func:`iefc_dig` on ``bench`` in process, with the noiseless contrast of every state
+    (the measured one on a bench without :class:`~darkhole_ros.wfsc.bench_interface.BenchTruth`)."""
     driver = SimulatedDriver(bench)
     dug = iefc_dig(driver, controller, seed, steps)
+    measured = np.asarray(bench.contrast(dug.science), dtype=np.float64)
+    truth = isinstance(bench, BenchTruth)
     return EpisodeRecord(
-        seed=seed, estimator="iefc", controller="iefc", contrast=np.array(driver.true_contrast),
-        measured_contrast=np.asarray(bench.contrast(dug.science), dtype=np.float64),
+        seed=seed, estimator="iefc", controller="iefc",
+        contrast=np.array(driver.true_contrast) if truth else measured.copy(), measured_contrast=measured,
         science_images=dug.science, estimates=[], commands=dug.commands, increments=dug.increments,
-        entrance_phase=bench.entrance_phase.copy())
+        entrance_phase=bench.entrance_phase.copy() if truth else np.zeros((0, 0)))
 
 
 def require_one_bench(config: BenchConfig, who: str) -> None:
