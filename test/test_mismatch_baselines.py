@@ -51,7 +51,7 @@ def test_a_calibration_counts_its_exposures_and_is_reused_from_its_file(bad_gain
 
 
 
-def test_iefc_calibrates_and_digs_on_a_bench_that_has_only_its_devices(bad_gains):
+def test_iefc_and_the_adaptive_model_run_on_a_bench_that_has_only_its_devices(bad_gains):
     bench, calibration = bad_gains
     lab = LabDevices(Bench(bench.config))
     probes = PairwiseProbing(synthetic_model(bench.config), CONFIG.pwp).probe_commands
@@ -61,6 +61,9 @@ def test_iefc_calibrates_and_digs_on_a_bench_that_has_only_its_devices(bad_gains
     simulated = run_iefc_episode(Bench(bench.config), ImplicitEFC(calibration, LOOP), 1, 3)
     np.testing.assert_array_equal(record.measured_contrast, simulated.measured_contrast)
     np.testing.assert_array_equal(record.contrast, record.measured_contrast)  # scored by what it sees
+    adaptive = run_adaptive_episode(LabDevices(Bench(bench.config)), 1, 3, CONFIG)
+    np.testing.assert_array_equal(adaptive.measured_contrast,
+                                  run_adaptive_episode(Bench(bench.config), 1, 3, CONFIG).measured_contrast)
 
 def test_a_file_that_is_no_calibration_is_refused_in_one_line(tmp_path):
     np.savez(tmp_path / "other.npz", response=np.zeros((4, 2)))

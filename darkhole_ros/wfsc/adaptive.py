@@ -18,13 +18,22 @@ from __future__ import annotations
 
 import numpy as np
 
-from darkhole_ros.optics import Bench, BenchConfig
+from darkhole_ros.optics import BenchConfig
 
+from .bench_interface import BenchDevice
 from .config import WfscConfig
 from .control import EFC
 from .estimation import PairwiseProbing
 from .jacobian import dark_hole_jacobian
-from .loop import EpisodeRecord, StepMeasurement, apply_increment, synthetic_model, within_stroke
+from .loop import (
+    EpisodeRecord,
+    StepMeasurement,
+    apply_increment,
+    episode_record,
+    synthetic_model,
+    true_contrast,
+    within_stroke,
+)
 
 __all__ = ["AdaptiveModel", "GainIdentifier", "run_adaptive_episode"]
 
@@ -131,7 +140,7 @@ class AdaptiveModel:
         self._previous = (*self._pending, np.asarray(increment, dtype=np.float64))
         self._pending = None
 
-    def measure(self, bench: Bench, command: np.ndarray, step: int) -> StepMeasurement:
+    def measure(self, bench: BenchDevice, command: np.ndarray, step: int) -> StepMeasurement:
         """Science frame, probe frames, the fit's update and the estimate and EFC proposal at
         ``command`` (class docstring)."""
         science = bench.image(command)
@@ -148,7 +157,7 @@ class AdaptiveModel:
         return StepMeasurement(science, estimate, self.efc.correction(estimate, command, step))
 
 
-def run_adaptive_episode(bench: Bench, seed: int, steps: int, config: WfscConfig,
+def run_adaptive_episode(bench: BenchDevice, seed: int, steps: int, config: WfscConfig,
                          identifier: GainIdentifier | None = None) -> EpisodeRecord:
     """PWP + EFC on the adaptive model (:class:`AdaptiveModel`) from a flat DM.
 
@@ -162,7 +171,7 @@ def run_adaptive_episode(bench: Bench, seed: int, steps: int, config: WfscConfig
     command = np.zeros(bench.n_actuators)
     commands, increments, images, estimates, contrasts = [command], [], [], [], []
     for step in range(steps + 1):
-        contrasts.append(bench.noiseless_contrast(command))
+        contrasts.append(true_contrast(bench, command))
         measured = adaptive.measure(bench, command, step)
         images.append(measured.science)
         if step == steps:
@@ -172,9 +181,5 @@ def run_adaptive_episode(bench: Bench, seed: int, steps: int, config: WfscConfig
         estimates.append(measured.estimate)
         increments.append(measured.efc_increment)
         commands.append(command)
-    return EpisodeRecord(
-        seed=seed, estimator="pwp", controller="adaptive", contrast=np.array(contrasts),
-        measured_contrast=np.asarray(bench.contrast(np.array(images)), dtype=np.float64),
-        science_images=np.array(images), estimates=estimates, commands=np.array(commands),
-        increments=np.array(increments).reshape(steps, bench.n_actuators),
-        entrance_phase=bench.entrance_phase.copy())
+    return episode_record(bench, contrasts, images, steps, seed=seed, estimator="pwp", controller="adaptive",
+                          estimates=estimates, commands=np.array(commands), increments=increments)

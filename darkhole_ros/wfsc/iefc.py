@@ -51,10 +51,10 @@ import numpy as np
 from darkhole_ros.driver import DMChannels
 from darkhole_ros.optics import BenchConfig
 
-from .bench_interface import BenchDevice, BenchTruth
+from .bench_interface import BenchDevice
 from .config import EfcConfig, IefcConfig
 from .control import control_matrix
-from .loop import EpisodeRecord
+from .loop import EpisodeRecord, episode_record, true_contrast
 
 __all__ = ["CALIBRATION_SEED", "DmCamera", "IefcCalibration", "IefcDig", "ImplicitEFC", "SimulatedDriver",
            "calibrate_iefc", "calibrate_in_dark_hole", "calibration_offsets", "image_differences", "iefc_dig",
@@ -108,10 +108,9 @@ class SimulatedDriver:
 
     Attributes
     ----------
-    true_contrast : list of float
-        Noiseless dark-hole contrast of every reset and correction state, when exposed, on
-        a bench with :class:`~darkhole_ros.wfsc.bench_interface.BenchTruth` (only a simulator
-        knows it; empty on another).
+    true_contrast : list of float or None
+        Noiseless dark-hole contrast of every reset and correction state, when exposed
+        (:func:`~darkhole_ros.wfsc.loop.true_contrast`: ``None`` on a bench without truth).
     """
 
     def __init__(self, bench: BenchDevice) -> None:
@@ -142,8 +141,7 @@ class SimulatedDriver:
         self.surface = self.channels.applied()[0]
         if step:
             self.bench.step(self.surface)
-        if isinstance(self.bench, BenchTruth):
-            self.true_contrast.append(self.bench.noiseless_contrast(self.surface))
+        self.true_contrast.append(true_contrast(self.bench, self.surface))
         self.exposures += 1
         return self.bench.image(self.surface)
 
@@ -430,13 +428,8 @@ def run_iefc_episode(bench: BenchDevice, controller: ImplicitEFC, seed: int, ste
     (the measured one on a bench without :class:`~darkhole_ros.wfsc.bench_interface.BenchTruth`)."""
     driver = SimulatedDriver(bench)
     dug = iefc_dig(driver, controller, seed, steps)
-    measured = np.asarray(bench.contrast(dug.science), dtype=np.float64)
-    truth = isinstance(bench, BenchTruth)
-    return EpisodeRecord(
-        seed=seed, estimator="iefc", controller="iefc",
-        contrast=np.array(driver.true_contrast) if truth else measured.copy(), measured_contrast=measured,
-        science_images=dug.science, estimates=[], commands=dug.commands, increments=dug.increments,
-        entrance_phase=bench.entrance_phase.copy() if truth else np.zeros((0, 0)))
+    return episode_record(bench, driver.true_contrast, list(dug.science), steps, seed=seed, estimator="iefc",
+                          controller="iefc", estimates=[], commands=dug.commands, increments=dug.increments)
 
 
 def require_one_bench(config: BenchConfig, who: str) -> None:

@@ -37,7 +37,8 @@ from .control import EFC
 from .estimation import FieldEstimate, PairwiseProbing, PerfectEstimator
 
 __all__ = ["EpisodeRecord", "StepMeasurement", "measure_step", "estimate_at", "apply_increment",
-           "within_stroke", "run_episode", "synthetic_model", "controllers_for", "ESTIMATORS"]
+           "within_stroke", "run_episode", "synthetic_model", "controllers_for", "true_contrast",
+           "episode_record", "ESTIMATORS"]
 
 ESTIMATORS = ("pwp", "perfect")
 
@@ -86,6 +87,26 @@ class EpisodeRecord:
     entrance_phase: np.ndarray
     final_estimate: FieldEstimate | None = None
     controller: str = "efc"
+
+
+def true_contrast(bench: BenchDevice, command: np.ndarray) -> float | None:
+    """The noiseless dark-hole contrast at ``command`` on a bench with :class:`BenchTruth`;
+    ``None`` on one without (a lab's devices)."""
+    return bench.noiseless_contrast(command) if isinstance(bench, BenchTruth) else None
+
+
+def episode_record(bench: BenchDevice, true_contrasts: list[float | None], images: list[np.ndarray],
+                   steps: int, **fields) -> EpisodeRecord:
+    """The :class:`EpisodeRecord` of an episode on ``bench``: the measured contrast of its
+    science ``images``, scored by ``true_contrasts`` (:func:`true_contrast` of each state)
+    where the bench knows them and by the measured contrast where it does not. ``fields``:
+    the record's others (``increments`` as a list of ``steps`` vectors)."""
+    measured = np.asarray(bench.contrast(np.array(images)), dtype=np.float64)
+    truth = isinstance(bench, BenchTruth)
+    fields["increments"] = np.array(fields["increments"]).reshape(steps, bench.n_actuators)
+    return EpisodeRecord(contrast=np.array(true_contrasts, dtype=np.float64) if truth else measured.copy(),
+                         measured_contrast=measured, science_images=np.array(images),
+                         entrance_phase=bench.entrance_phase.copy() if truth else np.zeros((0, 0)), **fields)
 
 
 @functools.lru_cache(maxsize=4)
@@ -180,8 +201,7 @@ def run_episode(bench: BenchDevice, estimator: str = "pwp", seed: int = 0, steps
     """
     if estimator not in ESTIMATORS:
         raise ValueError(f"estimator: must be one of {ESTIMATORS}, got {estimator!r}")
-    truth = bench if isinstance(bench, BenchTruth) else None
-    if estimator == "perfect" and truth is None:
+    if estimator == "perfect" and not isinstance(bench, BenchTruth):
         raise ValueError("estimator perfect: reads the true field, which only a simulated bench knows")
     config = config if config is not None else WfscConfig()
     steps = config.steps if steps is None else steps
@@ -195,8 +215,7 @@ def run_episode(bench: BenchDevice, estimator: str = "pwp", seed: int = 0, steps
     commands, increments, estimates, images = [command], [], [], []
     contrasts = []  # true contrast of each state when it is imaged (the aberration may drift)
     for step in range(steps):
-        if truth is not None:
-            contrasts.append(truth.noiseless_contrast(command))
+        contrasts.append(true_contrast(bench, command))
         measured = measure_step(bench, pwp, efc, command, step, estimator)
         increment = measured.efc_increment
         if policy is not None:
@@ -206,16 +225,9 @@ def run_episode(bench: BenchDevice, estimator: str = "pwp", seed: int = 0, steps
         estimates.append(measured.estimate)
         increments.append(increment)
         commands.append(command)
-    if truth is not None:
-        contrasts.append(truth.noiseless_contrast(command))
+    contrasts.append(true_contrast(bench, command))
     images.append(bench.image(command))
     last = estimate_at(bench, estimator, pwp, command) if final_estimate else None
-    commands = np.array(commands)
-    measured_contrast = np.asarray(bench.contrast(np.array(images)), dtype=np.float64)
-    return EpisodeRecord(
-        seed=seed, estimator=estimator, controller=controller,
-        contrast=np.array(contrasts) if truth is not None else measured_contrast.copy(),
-        measured_contrast=measured_contrast, science_images=np.array(images), estimates=estimates,
-        commands=commands, increments=np.array(increments).reshape(steps, bench.n_actuators),
-        entrance_phase=truth.entrance_phase.copy() if truth is not None else np.zeros((0, 0)),
-        final_estimate=last)
+    return episode_record(bench, contrasts, images, steps, seed=seed, estimator=estimator,
+                          controller=controller, estimates=estimates, commands=np.array(commands),
+                          increments=increments, final_estimate=last)
