@@ -18,12 +18,17 @@ from darkhole_ros.wfsc import WfscConfig
 from darkhole_ros.wfsc.adaptive import run_adaptive_episode
 
 
-def test_a_short_lab_run_is_tabulated_with_its_exposures_map_error_and_the_baselines(tmp_path, capsys):
+def tiny_lab_sac(tmp_path, n_timesteps: int, buffer_size: int, learning_starts: int, eval_seeds: int) -> None:
+    """``tmp_path/sac.yaml``: the lab recipe, shrunk to a run of seconds (one evaluation every 50)."""
     data = load_sac_config(ROOT / "config" / "sac_lab.yaml").to_dict()
-    data.update(n_timesteps=100, buffer_size=200, learning_starts=40, batch_size=16)
-    data["training"].update(actor_warmup_steps=10, eval_freq=50, checkpoint_freq=50, eval_seeds=2,
+    data.update(n_timesteps=n_timesteps, buffer_size=buffer_size, learning_starts=learning_starts,
+                batch_size=16)
+    data["training"].update(actor_warmup_steps=10, eval_freq=50, checkpoint_freq=50, eval_seeds=eval_seeds,
                             save_replay_buffer=False)
     (tmp_path / "sac.yaml").write_text(yaml.safe_dump({"DarkHole-v0": data}))
+
+def test_a_short_lab_run_is_tabulated_with_its_exposures_map_error_and_the_baselines(tmp_path, capsys):
+    tiny_lab_sac(tmp_path, n_timesteps=100, buffer_size=200, learning_starts=40, eval_seeds=2)
     bench = [str(ROOT / "config" / "bench.yaml"), str(ROOT / "config" / "lab_gain10.yaml")]
     assert train_main(["--run-dir", str(tmp_path / "run"), "--sac-config", str(tmp_path / "sac.yaml"),
                        "--bench-config", *bench, "--no-progress"]) == 0
@@ -62,11 +67,7 @@ def test_a_short_lab_run_is_tabulated_with_its_exposures_map_error_and_the_basel
 
 
 def test_a_randomised_policy_on_the_adaptive_proposal_is_compared_on_a_bench_it_never_saw(tmp_path, capsys):
-    data = load_sac_config(ROOT / "config" / "sac_lab.yaml").to_dict()
-    data.update(n_timesteps=50, buffer_size=100, learning_starts=20, batch_size=16)
-    data["training"].update(actor_warmup_steps=10, eval_freq=50, checkpoint_freq=50, eval_seeds=1,
-                            save_replay_buffer=False)
-    (tmp_path / "sac.yaml").write_text(yaml.safe_dump({"DarkHole-v0": data}))
+    tiny_lab_sac(tmp_path, n_timesteps=50, buffer_size=100, learning_starts=20, eval_seeds=1)
     config = ROOT / "config"
     assert train_main(["--run-dir", str(tmp_path / "run"), "--sac-config", str(tmp_path / "sac.yaml"),
                        "--bench-config", str(config / "bench.yaml"), str(config / "lab_randomised.yaml"),

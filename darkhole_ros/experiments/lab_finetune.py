@@ -199,8 +199,8 @@ def compare_with_baselines(baselines: dict, runs: dict[str, Path],
             raise ValueError(f"--run: {run_dir} has no checkpoint to compare")
         interactions = int(newest[0].stem.split("_")[1])
         rl = rl_config_from_dict(run["rl"]).replace(episode_steps=steps)
-        wfsc = wfsc_config_from_dict(run["wfsc"])
-        env = DarkHoleEnv(config_from_dict(run["bench"]) if bench_config is None else bench_config, wfsc, rl)
+        wfsc, own_bench = wfsc_config_from_dict(run["wfsc"]), config_from_dict(run["bench"])
+        env = DarkHoleEnv(own_bench if bench_config is None else bench_config, wfsc, rl)
         snr, baseline_snr = env.bench.config.noise.snr, float(baselines["bench_config"]["noise"]["snr"])
         if snr != baseline_snr:
             raise ValueError(f"--baselines: measured at SNR {baseline_snr:g}, the run {run_dir} evaluates at "
@@ -212,7 +212,8 @@ def compare_with_baselines(baselines: dict, runs: dict[str, Path],
         policies = {f"{label} ({interactions} interactions)": SAC.load(newest[0], device="cpu")}
         if rl.proposal == "adaptive":
             policies = {f"{label} untrained (adaptive model, fresh fit each episode)": None, **policies}
-        elsewhere = bench_config is not None and _run_truth(run_dir) != truth_description(bench_config)
+        elsewhere = (bench_config is not None
+                     and truth_description(own_bench) != truth_description(bench_config))
         for name, model in policies.items():
             trained_here = 0 if model is None or elsewhere else interactions
             if model is not None and elsewhere:  # on other, simulated benches: none of this one's exposures
