@@ -39,6 +39,7 @@ setup(
         f"darkhole-evaluate = {PACKAGE}.experiments.cli:evaluate_main",
         f"darkhole-train = {PACKAGE}.rl.pipeline:train_main",
         f"darkhole-tune = {PACKAGE}.rl.tuning:tune_main",
+        f"darkhole-ladder = {PACKAGE}.rl.ladder:ladder_main",
         f"darkhole-run-loop = {PACKAGE}.experiments.ros_run:run_loop_main",
         f"darkhole-robustness = {PACKAGE}.experiments.robustness:robustness_main",
         f"darkhole-lab-finetune = {PACKAGE}.experiments.lab_finetune:lab_finetune_main",

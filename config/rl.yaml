@@ -23,3 +23,6 @@
       # whose EFC proposal the observation holds and the residual adds to: nominal (PWP+EFC on
       # the model) | adaptive (on the model whose DM gains each episode fits from its own steps)
       proposal: nominal
+      # -1: a new aberration each episode (the task); a seed: every episode on that one
+      # aberration (the learning ladder's first rung, darkhole-ladder)
+      aberration_seed: -1

@@ -71,6 +71,10 @@ class RLConfig:
         PWP+EFC on the model; ``adaptive``, PWP+EFC on the model whose DM gains are fitted
         from the episode's own steps (:class:`darkhole_ros.wfsc.adaptive.AdaptiveModel`, a
         fresh fit each episode: no calibration).
+    aberration_seed : int
+        -1: every episode draws a new aberration (the task); a seed >= 0: every episode,
+        training and evaluation alike, corrects the aberration of that seed (the learning
+        ladder's first rung, :mod:`darkhole_ros.rl.ladder`).
     """
 
     formulation: str = "residual"
@@ -83,6 +87,7 @@ class RLConfig:
     observation_clip: float = 100.0
     snr: float = math.nan
     proposal: str = "nominal"
+    aberration_seed: int = -1
 
     def validate(self, prefix: str = "rl") -> None:
         """Raise ``ValueError`` naming the first out-of-range field."""
@@ -97,6 +102,8 @@ class RLConfig:
             ("observation_clip", _positive(self.observation_clip), "must be positive and finite"),
             ("snr", math.isnan(self.snr) or self.snr > 0.0, "must be > 0, .inf or .nan"),
             ("proposal", self.proposal in PROPOSALS, f"must be one of {PROPOSALS}"),
+            ("aberration_seed", -1 <= self.aberration_seed < 2**63, "must be -1 (a new aberration "
+             "each episode) or a seed in [0, 2**63)"),
         ]
         _check(self, checks, prefix)
 

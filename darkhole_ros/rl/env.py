@@ -111,8 +111,11 @@ class DarkHoleEnv(gym.Env):
     def reset(self, *, seed: int | None = None,
               options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         """Draw a new aberration (``bench.reset(seed)`` when a seed is given, so that the
-        same seed gives the same aberration as :func:`run_episode`) and measure the flat DM."""
+        same seed gives the same aberration as :func:`run_episode`; ``rl.aberration_seed`` >= 0
+        replaces any seed) and measure the flat DM."""
         super().reset(seed=seed)
+        if self.rl_config.aberration_seed >= 0:
+            seed = self.rl_config.aberration_seed
         self.bench.reset(seed=seed if seed is not None else int(self.np_random.integers(2**63)))
         self.command = np.zeros(self.bench.n_actuators)
         self._step = 0

@@ -1,0 +1,440 @@
+"""The learning ladder (issue 19): where plain SAC's precision is lost, rung by rung (``darkhole-ladder``).
+
+The paper's formulation (``rl.formulation: plain``, increment = ``rl.stroke`` x action,
+compact observation) learnt from the reward alone, on three rungs of rising difficulty:
+
+- ``a``: one fixed aberration (``rl.aberration_seed``), one step: nothing to generalise;
+- ``b``: a new aberration every episode, one step: the map from the observed EFC proposal
+  to the action;
+- ``c``: five steps, the task.
+
+Each rung is trained with each critic (``contrast``: :class:`~darkhole_ros.rl.critic.ContrastPolicy`;
+``mlp``: SB3's ``MlpPolicy`` critic), both with the same linear actor, as a ``darkhole-train``
+run of its own (``<out>/<rung>_<critic>/``, resumable: the same command goes on where it
+stopped). Its ``sac.yaml`` and ``rl.yaml`` are the base files with the rung's changes.
+
+Then, on the held-out episodes of the deterministic policy, every state it acts in is
+examined (:func:`diagnose`). With the compact observation the policy sees the field only
+through the EFC proposal ``p`` (in action units), so the best it can do is the identity
+``a = p``: the actor's map is fitted as ``a ~ g p`` (gain ``g``, and its error
+``stroke * rms(a - p)`` in nm). On the states the policy reaches, its one-step contrast is
+compared with PWP+EFC's from the same state, and so is that of the critic's own best action
+(``argmax_a min(Q1, Q2)`` by projected gradient ascent from the actor's action): a critic
+whose best action is good but an actor that does not follow it, or the reverse, shows here.
+On rung ``a`` the ideal action is known: EFC on the true field (perfect estimation). The TD
+loss is SB3's ``train/critic_loss`` over the last tenth of the run; the exploration width is
+the actor's pre-tanh standard deviation at those states, in nm.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import math
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import yaml
+from stable_baselines3 import SAC
+
+from darkhole_ros.commandline import OneLineParser
+from darkhole_ros.config_schema import section_to_dict
+from darkhole_ros.optics import config_from_dict
+from darkhole_ros.outputs import FIGURE_SUFFIXES, check_output_dir, check_output_file, pyplot, save_figure
+from darkhole_ros.wfsc import wfsc_config_from_dict
+from darkhole_ros.wfsc.estimation import PerfectEstimator
+from darkhole_ros.wfsc.loop import within_stroke
+
+from . import pipeline
+from .config import (
+    ENV_ID,
+    RLConfig,
+    SacConfig,
+    load_rl_config,
+    load_sac_config,
+    rl_config_from_dict,
+    sac_config_from_dict,
+)
+from .env import DarkHoleEnv
+from .policy import actor_action
+
+__all__ = ["CRITICS", "RUNGS", "Rung", "diagnose", "ladder", "ladder_main", "ladder_table", "rung_configs"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Rung:
+    """One rung of the ladder.
+
+    Attributes
+    ----------
+    name : str
+    description : str
+    episode_steps : int
+    aberration_seed : int
+        -1: a new aberration each episode; else the one aberration of every episode.
+    timesteps : int
+        SAC interactions (the issue: each rung <= 15 min of one core).
+    eval_freq : int
+        Interactions between held-out evaluations (and checkpoints).
+    eval_seeds : int
+        Held-out episodes per evaluation (1 on a fixed aberration: they would all be the same).
+    """
+
+    name: str
+    description: str
+    episode_steps: int
+    aberration_seed: int
+    timesteps: int
+    eval_freq: int
+    eval_seeds: int
+
+
+RUNGS: dict[str, Rung] = {
+    "a": Rung("a", "one fixed aberration (seed 7), one step", 1, 7, 15_000, 2_500, 1),
+    "b": Rung("b", "random aberrations, one step", 1, -1, 40_000, 5_000, 20),
+    "c": Rung("c", "random aberrations, five steps (the task)", 5, -1, 40_000, 10_000, 20),
+}
+# critic -> (SB3 policy, critic hidden layers); the actor stays the base file's (linear)
+CRITICS: dict[str, tuple[str, list[int]]] = {"contrast": ("ContrastPolicy", [64, 64]),
+                                             "mlp": ("MlpPolicy", [256, 256])}
+_GRADIENT_ASCENT_STEPS = 300
+_GRADIENT_ASCENT_RATE = 0.01  # action units per Adam step
+
+
+def rung_configs(rung: Rung, critic: str, rl: RLConfig, sac: SacConfig,
+                 timesteps: int | None = None) -> tuple[RLConfig, SacConfig]:
+    """The base configurations with the rung's and the critic's changes.
+
+    The replay buffer holds the whole run (``buffer_size`` = its interactions), so a
+    checkpoint's buffer is no larger than the run.
+    """
+    policy, hidden = CRITICS[critic]
+    timesteps = rung.timesteps if timesteps is None else timesteps
+    rl = rl.replace(formulation="plain", observation="compact", episode_steps=rung.episode_steps,
+                    aberration_seed=rung.aberration_seed)
+    data = sac.to_dict()
+    data.update(n_timesteps=timesteps, policy=policy, buffer_size=max(timesteps, 1))
+    data["policy_kwargs"] = {**data.get("policy_kwargs", {}),
+                             "net_arch": {**data.get("policy_kwargs", {}).get("net_arch", {"pi": []}),
+                                          "qf": list(hidden)}}
+    data["training"].update(eval_freq=rung.eval_freq, checkpoint_freq=rung.eval_freq,
+                            eval_seeds=rung.eval_seeds, save_replay_buffer=True)
+    return rl, sac_config_from_dict(data)
+
+
+def _write_configs(run_dir: Path, rl: RLConfig, sac: SacConfig) -> tuple[Path, Path]:
+    """The rung's files in its run folder (a resume writes the same ones)."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    rl_path, sac_path = run_dir / "rl.yaml", run_dir / "sac.yaml"
+    rl_path.write_text(yaml.safe_dump({"/**": {"ros__parameters": {"rl": section_to_dict(rl)}}}))
+    sac_path.write_text(yaml.safe_dump({ENV_ID: sac.to_dict()}, sort_keys=False))
+    return rl_path, sac_path
+
+
+def train_rung(run_dir: Path, rl: RLConfig, sac: SacConfig, seed: int, threads: int) -> SAC:
+    """Train (or resume, or reload when done) one rung's run as ``darkhole-train`` would."""
+    rl_path, sac_path = _write_configs(run_dir, rl, sac)
+    args = pipeline.parse_args(["--run-dir", str(run_dir), "--rl-config", str(rl_path), "--sac-config",
+                                str(sac_path), "--seed", str(seed), "--threads", str(threads),
+                                "--no-progress"])
+    return pipeline.train_sac(pipeline.resolve_run(args), run_dir, progress=False)
+
+
+def critic_best_action(model: SAC, obs: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """``argmax_a min(Q1, Q2)(obs, a)`` over ``[-1, 1]^n``: projected Adam ascent from ``start``."""
+    critic = model.critic
+    obs_t = torch.as_tensor(np.asarray(obs, np.float32)[None])
+    action = torch.tensor(np.asarray(start, np.float32)[None], requires_grad=True)
+    optimizer = torch.optim.Adam([action], lr=_GRADIENT_ASCENT_RATE)
+    for _ in range(_GRADIENT_ASCENT_STEPS):
+        value = torch.min(torch.cat(critic(obs_t, action), dim=1))
+        optimizer.zero_grad()
+        (-value).backward()
+        optimizer.step()
+        with torch.no_grad():
+            action.clamp_(-1.0, 1.0)
+    return action.detach()[0].numpy().astype(np.float64)
+
+
+def _exploration_std(model: SAC, obs: np.ndarray) -> float:
+    """Median over actuators of the actor's pre-tanh standard deviation [action units]."""
+    with torch.no_grad():
+        _, log_std, _ = model.actor.get_action_dist_params(torch.as_tensor(np.asarray(obs, np.float32)[None]))
+    return float(np.median(np.exp(log_std.numpy())))
+
+
+def _one_step(env: DarkHoleEnv, increment: np.ndarray) -> float:
+    """True contrast one increment away from the env's current state (the bench is unchanged)."""
+    return env.bench.noiseless_contrast(within_stroke(env.bench, env.command + increment))
+
+
+def _state_row(model: SAC, env: DarkHoleEnv, obs: np.ndarray, fixed_aberration: bool) -> dict[str, Any]:
+    """What :func:`diagnose` records at one state, before the policy acts."""
+    stroke = env.rl_config.stroke
+    proposal = env.efc_proposal / stroke
+    action = actor_action(model, obs)
+    best = critic_best_action(model, obs, action)
+    row = {"step": env._step, "proposal": proposal, "action": action, "critic_action": best,
+           "efc": _one_step(env, env.efc_proposal), "critic": _one_step(env, stroke * best),
+           "std": _exploration_std(model, obs)}
+    if fixed_aberration:  # the ideal action: EFC on the true field
+        ideal = env.efc.correction(PerfectEstimator(env.bench).estimate(env.command), env.command, env._step)
+        row.update(ideal_action=ideal / stroke, ideal=_one_step(env, ideal))
+    return row
+
+
+def _states(model: SAC, env: DarkHoleEnv,
+            seeds: Sequence[int]) -> tuple[list[dict[str, Any]], np.ndarray, np.ndarray]:
+    """Every state of the deterministic policy's held-out episodes (:func:`_state_row` plus the
+    contrast the policy's action reached), and the true contrast per step of the policy's and
+    of PWP+EFC's episodes, ``(len(seeds), steps + 1)`` each (an early end repeats its last)."""
+    fixed = env.rl_config.aberration_seed >= 0
+    rows, episodes = [], {"policy": [], "efc": []}
+    for seed in seeds:
+        for controller, contrasts in episodes.items():
+            obs, info = env.reset(seed=seed)
+            contrast, done = [info["initial_contrast"]], False
+            while not done:
+                if controller == "policy":
+                    row = _state_row(model, env, obs, fixed)
+                    obs, _, terminated, truncated, info = env.step(row["action"])
+                    rows.append({**row, "policy": info["contrast"]})
+                else:
+                    obs, _, terminated, truncated, info = env.apply_increment(env.efc_proposal)
+                contrast.append(info["contrast"])
+                done = terminated or truncated
+            contrasts.append(contrast + contrast[-1:] * (env.rl_config.episode_steps + 1 - len(contrast)))
+    return rows, np.array(episodes["policy"]), np.array(episodes["efc"])
+
+
+def _row_rms(vectors: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.mean(np.square(vectors), axis=1))
+
+
+def _step_summary(rows: list[dict[str, Any]], stroke: float) -> dict[str, float]:
+    """Medians over the states of one step index (the module docstring's quantities)."""
+    proposals = np.array([r["proposal"] for r in rows])
+    actions = np.array([r["action"] for r in rows])
+    critic = np.array([r["critic_action"] for r in rows])
+    nm = 1e9 * stroke
+    summary = {
+        "policy_over_efc": float(np.median([r["policy"] / r["efc"] for r in rows])),
+        "critic_over_efc": float(np.median([r["critic"] / r["efc"] for r in rows])),
+        "gain": float(np.sum(actions * proposals) / np.sum(proposals * proposals)),
+        "actor_error_nm": nm * float(np.median(_row_rms(actions - proposals))),
+        "actor_relative_error": float(np.median(_row_rms(actions - proposals) / _row_rms(proposals))),
+        "critic_error_nm": nm * float(np.median(_row_rms(critic - proposals))),
+        "exploration_nm": nm * float(np.median([r["std"] for r in rows])),
+        "proposal_nm": nm * float(np.median(_row_rms(proposals))),
+    }
+    if "ideal" in rows[0]:
+        ideal = np.array([r["ideal_action"] for r in rows])
+        summary["actor_ideal_error_nm"] = nm * float(np.median(_row_rms(actions - ideal)))
+        summary["ideal_over_efc"] = float(np.median([r["ideal"] / r["efc"] for r in rows]))
+    return summary
+
+
+def _td_loss(run_dir: Path) -> float:
+    """Median of SB3's logged ``train/critic_loss`` over the last tenth of the run's interactions."""
+    points = []
+    for path in sorted((run_dir / "logs").glob("*/progress.csv")):
+        with path.open() as handle:
+            for row in csv.DictReader(handle):
+                if row.get("train/critic_loss"):
+                    points.append((float(row["time/total_timesteps"]), float(row["train/critic_loss"])))
+    if not points:
+        return math.nan
+    end = max(t for t, _ in points)
+    return float(np.median([loss for t, loss in points if t >= 0.9 * end]))
+
+
+def diagnose(model: SAC, run: dict[str, Any], run_dir: Path) -> dict[str, Any]:
+    """The ladder's measurements of one trained rung (module docstring), on its held-out seeds.
+
+    Returns
+    -------
+    dict
+        ``interactions``, ``wall_s``, ``rate`` (interactions/s), ``policy`` and ``efc``
+        (median true contrast per step of the policy's and PWP+EFC's held-out episodes),
+        ``td_loss`` and ``steps``: per step index, :func:`_step_summary`.
+    """
+    rl = rl_config_from_dict(run["rl"])
+    env = DarkHoleEnv(config_from_dict(run["bench"]), wfsc_config_from_dict(run["wfsc"]), rl)
+    seeds = list(range(sac_config_from_dict(run["sac"]).training.eval_seeds))
+    rows, policy, efc = _states(model, env, seeds)
+    record = run["record"]
+    return {"interactions": record["sac_interactions"], "wall_s": record["sac_wall_s"],
+            "rate": record["sac_interactions"] / max(record["sac_wall_s"], 1e-9),
+            "policy": np.median(policy, axis=0).tolist(), "efc": np.median(efc, axis=0).tolist(),
+            "td_loss": _td_loss(run_dir),
+            "steps": {step: _step_summary([r for r in rows if r["step"] == step], rl.stroke)
+                      for step in sorted({r["step"] for r in rows})}}
+
+
+def _cells(result: dict[str, Any], rung: Rung, critic: str) -> list[str]:
+    first = result["steps"][0]
+    final, efc = result["policy"][-1], result["efc"][-1]
+    ideal = f"{first['actor_ideal_error_nm']:.2g}" if "actor_ideal_error_nm" in first else "-"
+    return [rung.name, critic, f"{result['interactions']:.0f}", f"{result['wall_s']:.0f}",
+            f"{result['rate']:.0f}", f"{final:.2g} / {efc:.2g}", f"{final / efc:.3g}",
+            f"{first['policy_over_efc']:.3g}", f"{first['gain']:.3f}",
+            f"{first['actor_error_nm']:.2g} ({first['actor_relative_error']:.2g})", ideal,
+            f"{first['critic_error_nm']:.2g}", f"{first['critic_over_efc']:.3g}", f"{result['td_loss']:.3g}",
+            f"{first['exploration_nm']:.2g}"]
+
+
+_HEADER = ("rung", "critic", "interactions", "wall [s]", "interactions/s",
+           "final median: policy / PWP+EFC", "ratio", "first step on the policy's states: policy / PWP+EFC",
+           "actor gain g (1: the identity)", "actor error [nm rms] (relative)",
+           "actor vs perfect-estimation EFC [nm rms]", "critic's best action: error [nm rms]",
+           "critic's best action: contrast / PWP+EFC", "TD loss (last tenth)", "exploration [nm]")
+_STEP_HEADER = ("rung", "critic", "step", "policy / PWP+EFC (same states)", "gain g", "actor error [nm rms]",
+                "EFC proposal [nm rms]", "critic's best action: error [nm], contrast / PWP+EFC",
+                "exploration [nm]")
+
+
+def _markdown(header: Sequence[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header),
+            *("| " + " | ".join(row) + " |" for row in rows)]
+
+
+def ladder_table(results: dict[tuple[str, str], dict[str, Any]], command: str) -> str:
+    """The ladder's Markdown table (one row per rung and critic) and the per-step table."""
+    rows, step_rows = [], []
+    for (rung, critic), result in results.items():
+        rows.append(_cells(result, RUNGS[rung], critic))
+        for step, summary in result["steps"].items():
+            step_rows.append([rung, critic, str(step + 1), f"{summary['policy_over_efc']:.3g}",
+                              f"{summary['gain']:.3f}", f"{summary['actor_error_nm']:.2g}",
+                              f"{summary['proposal_nm']:.2g}",
+                              f"{summary['critic_error_nm']:.2g}, {summary['critic_over_efc']:.3g}",
+                              f"{summary['exploration_nm']:.2g}"])
+    rungs = "; ".join(f"({r.name}) {r.description}" for r in RUNGS.values())
+    lines = ["# The learning ladder (issue 19, target 1)", "",
+             f"Made by `{command}` (`darkhole_ros/rl/ladder.py`). Rungs: {rungs}. The paper's plain "
+             "formulation from the reward alone, the linear actor of `config/sac_plain.yaml`; held-out "
+             "seeds, deterministic policy, true contrast. A ratio is policy / PWP+EFC (1: as good).", "",
+             *_markdown(_HEADER, rows), "", "Per step (the state the policy acts in):", "",
+             *_markdown(_STEP_HEADER, step_rows), ""]
+    return "\n".join(lines)
+
+
+def plot_ladder(run_dirs: dict[tuple[str, str], Path], results: dict[tuple[str, str], dict[str, Any]],
+                path: Path) -> None:
+    """Held-out median final contrast against interactions, one panel per rung, PWP+EFC dashed."""
+    plt = pyplot()
+    rungs = list(dict.fromkeys(rung for rung, _ in run_dirs))
+    figure, axes = plt.subplots(1, len(rungs), figsize=(4.2 * len(rungs), 3.6), squeeze=False)
+    for axis, rung in zip(axes[0], rungs, strict=True):
+        for (name, critic), run_dir in run_dirs.items():
+            if name != rung:
+                continue
+            with (run_dir / "eval.csv").open() as handle:
+                table = list(csv.DictReader(handle))
+            final = f"median_c{RUNGS[rung].episode_steps}"
+            line, = axis.semilogy([float(r["sac_interactions"]) for r in table],
+                                  [float(r[final]) for r in table], marker="o", label=f"SAC, {critic} critic")
+            axis.axhline(results[(rung, critic)]["efc"][-1], color="k", linestyle="--", linewidth=1)
+        axis.set_title(f"({rung}) {RUNGS[rung].description}", fontsize=9)
+        axis.set_xlabel("SAC interactions")
+        axis.set_ylabel("held-out median final contrast")
+        axis.legend(fontsize=8, title="dashed: PWP+EFC", title_fontsize=8)
+    save_figure(figure, path, dpi=120)
+
+
+def _write_text(path: Path, text: str) -> None:
+    """Replace ``path`` whole (through a temporary file)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(f".{path.name}.tmp")
+    temporary.write_text(text)
+    os.replace(temporary, path)
+
+
+def _timesteps(values: Sequence[str]) -> dict[str, int]:
+    """``rung=N`` pairs of ``--timesteps`` (ValueError naming a bad one)."""
+    result = {}
+    for value in values:
+        rung, _, count = value.partition("=")
+        if rung not in RUNGS or not count.isdigit() or int(count) < 1:
+            raise ValueError(f"--timesteps: expected RUNG=N with RUNG in {sorted(RUNGS)} and N >= 1, "
+                             f"got {value!r}")
+        result[rung] = int(count)
+    return result
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    """``darkhole-ladder``'s command line, checked (one line, status 2)."""
+    parser = OneLineParser(prog="darkhole-ladder", description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path("runs/ladder"),
+                        help="one run folder per rung and critic")
+    parser.add_argument("--rungs", nargs="+", choices=sorted(RUNGS), default=sorted(RUNGS))
+    parser.add_argument("--critics", nargs="+", choices=sorted(CRITICS), default=sorted(CRITICS))
+    parser.add_argument("--timesteps", nargs="+", default=[], metavar="RUNG=N",
+                        help="interactions of a rung (default: " +
+                             ", ".join(f"{r.name}={r.timesteps}" for r in RUNGS.values()) + ")")
+    parser.add_argument("--rl-config", type=Path, help="base RL file (default: the shipped config/rl.yaml)")
+    parser.add_argument("--sac-config", type=Path, default=Path("config/sac_plain.yaml"),
+                        help="base SAC file (default: config/sac_plain.yaml)")
+    parser.add_argument("--table", type=Path, help="write the Markdown table here (after each run)")
+    parser.add_argument("--plot", type=Path, help="write the curves here (after each run)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the training episodes")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    args = parser.parse_args(argv)
+    try:
+        args.timesteps = _timesteps(args.timesteps)
+        check_output_dir(args.out, "--out")
+        check_output_file(args.table, "--table", (".md",))
+        check_output_file(args.plot, "--plot", FIGURE_SUFFIXES)
+        if args.threads < 1:
+            raise ValueError(f"--threads: must be >= 1, got {args.threads}")
+    except ValueError as error:
+        parser.error(str(error))
+    return args
+
+
+def ladder(args: argparse.Namespace, argv: Sequence[str]) -> dict[tuple[str, str], dict[str, Any]]:
+    """Train (or resume) every rung with every critic in turn, rung by rung, and measure each;
+    the table and figure are rewritten after each run, so a stopped ladder reports as far as it got."""
+    torch.set_num_threads(args.threads)
+    base_rl, base_sac = load_rl_config(args.rl_config), load_sac_config(args.sac_config)
+    command = " ".join(["darkhole-ladder", *argv])
+    results, run_dirs = {}, {}
+    for rung in sorted(args.rungs):
+        for critic in args.critics:
+            run_dir = args.out / f"{rung}_{critic}"
+            rl, sac = rung_configs(RUNGS[rung], critic, base_rl, base_sac, args.timesteps.get(rung))
+            model = train_rung(run_dir, rl, sac, args.seed, args.threads)
+            run = yaml.safe_load((run_dir / "run.yaml").read_text())
+            results[(rung, critic)], run_dirs[(rung, critic)] = diagnose(model, run, run_dir), run_dir
+            result = results[(rung, critic)]
+            print(f"rung {rung}, {critic} critic: final median {result['policy'][-1]:.3g} against PWP+EFC's "
+                  f"{result['efc'][-1]:.3g} after {result['interactions']} interactions "
+                  f"({result['rate']:.0f}/s)", flush=True)
+            if args.table is not None:
+                _write_text(args.table, ladder_table(results, command))
+            if args.plot is not None:
+                plot_ladder(run_dirs, results, args.plot)
+    return results
+
+
+def ladder_main(argv: list[str] | None = None) -> int:
+    """``darkhole-ladder`` / ``scripts/ladder.py``: 2 after one line on a bad argument or
+    configuration, 130 on Ctrl-C (the runs keep their checkpoints: the same command resumes)."""
+    argv = sys.argv[1:] if argv is None else argv
+    args = parse_args(argv)
+    try:
+        ladder(args, argv)
+    except ValueError as error:
+        print(f"ladder: error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("ladder: interrupted: each run keeps its newest checkpoint; the same command resumes",
+              file=sys.stderr, flush=True)
+        return 130
+    return 0
