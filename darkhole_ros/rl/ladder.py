@@ -24,6 +24,11 @@ whose best action is good but an actor that does not follow it, or the reverse, 
 On rung ``a`` the ideal action is known: EFC on the true field (perfect estimation). The TD
 loss is SB3's ``train/critic_loss`` over the last tenth of the run; the exploration width is
 the actor's pre-tanh standard deviation at those states, in nm.
+
+Whatever the critic, SAC squashes the actor's output with tanh, so a linear actor can only
+approach the identity: :func:`squashing_ceiling` measures that ceiling (the action
+``tanh(p)``) for several strokes per action unit, without training. ``--stroke`` trains the
+ladder at another stroke (the exploration keeps its width in metres).
 """
 
 from __future__ import annotations
@@ -64,7 +69,8 @@ from .config import (
 from .env import DarkHoleEnv
 from .policy import actor_action
 
-__all__ = ["CRITICS", "RUNGS", "Rung", "diagnose", "ladder", "ladder_main", "ladder_table", "rung_configs"]
+__all__ = ["CEILING_STROKES", "CRITICS", "RUNGS", "Rung", "diagnose", "ladder", "ladder_main", "ladder_table",
+           "rung_configs", "squashing_ceiling"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -107,18 +113,23 @@ _GRADIENT_ASCENT_STEPS = 300
 _GRADIENT_ASCENT_RATE = 0.01  # action units per Adam step
 
 
-def rung_configs(rung: Rung, critic: str, rl: RLConfig, sac: SacConfig,
-                 timesteps: int | None = None) -> tuple[RLConfig, SacConfig]:
+def rung_configs(rung: Rung, critic: str, rl: RLConfig, sac: SacConfig, timesteps: int | None = None,
+                 stroke: float | None = None) -> tuple[RLConfig, SacConfig]:
     """The base configurations with the rung's and the critic's changes.
 
     The replay buffer holds the whole run (``buffer_size`` = its interactions), so a
-    checkpoint's buffer is no larger than the run.
+    checkpoint's buffer is no larger than the run. ``stroke`` [m per action unit] replaces
+    ``rl.stroke``, and the initial exploration width (``training.exploration_log_std``, in
+    action units) follows it so that it stays the same in metres.
     """
     policy, hidden = CRITICS[critic]
     timesteps = rung.timesteps if timesteps is None else timesteps
+    data = sac.to_dict()
+    if stroke is not None:
+        data["training"]["exploration_log_std"] -= math.log(stroke / rl.stroke)
+        rl = rl.replace(stroke=stroke)
     rl = rl.replace(formulation="plain", observation="compact", episode_steps=rung.episode_steps,
                     aberration_seed=rung.aberration_seed)
-    data = sac.to_dict()
     data.update(n_timesteps=timesteps, policy=policy, buffer_size=max(timesteps, 1))
     data["policy_kwargs"] = {**data.get("policy_kwargs", {}),
                              "net_arch": {**data.get("policy_kwargs", {}).get("net_arch", {"pi": []}),
@@ -141,8 +152,8 @@ def train_rung(run_dir: Path, rl: RLConfig, sac: SacConfig, seed: int, threads: 
     """Train (or resume, or reload when done) one rung's run as ``darkhole-train`` would."""
     rl_path, sac_path = _write_configs(run_dir, rl, sac)
     args = pipeline.parse_args(["--run-dir", str(run_dir), "--rl-config", str(rl_path), "--sac-config",
-                                str(sac_path), "--seed", str(seed), "--threads", str(threads),
-                                "--no-progress"])
+                                str(sac_path), "--timesteps", str(sac.sac["n_timesteps"]), "--seed",
+                                str(seed), "--threads", str(threads), "--no-progress"])
     return pipeline.train_sac(pipeline.resolve_run(args), run_dir, progress=False)
 
 
@@ -277,6 +288,47 @@ def diagnose(model: SAC, run: dict[str, Any], run_dir: Path) -> dict[str, Any]:
                       for step in sorted({r["step"] for r in rows})}}
 
 
+CEILING_STROKES = (3e-8, 6e-8, 1e-7, 2e-7, 5e-7)
+
+
+def squashing_ceiling(run: dict[str, Any],
+                      strokes: Sequence[float] = CEILING_STROKES) -> list[dict[str, Any]]:
+    """What a perfect linear actor can reach through SAC's tanh: the action ``tanh(p)`` for the
+    observed EFC proposal ``p`` (the identity before the squashing) at each ``rl.stroke``.
+
+    A proposal entry of ``p`` action units comes out as ``tanh(p)``, short by about ``p^3 / 3``:
+    the larger the entries in action units (the smaller the stroke per unit), the further
+    from EFC's step. No training; the run's bench, wfsc, RL configuration and held-out seeds.
+
+    Returns
+    -------
+    list of dict
+        Per stroke: ``stroke``, ``first_step_over_efc`` (median over seeds of the first step's
+        contrast / PWP+EFC's), ``final`` and ``efc_final`` (median final contrasts).
+    """
+    bench, wfsc = config_from_dict(run["bench"]), wfsc_config_from_dict(run["wfsc"])
+    seeds = range(sac_config_from_dict(run["sac"]).training.eval_seeds)
+    rows = []
+    for stroke in strokes:
+        env = DarkHoleEnv(bench, wfsc, rl_config_from_dict(run["rl"]).replace(stroke=stroke))
+        episodes = {"identity": [], "efc": []}
+        for seed in seeds:
+            for controller, contrasts in episodes.items():
+                env.reset(seed=seed)
+                contrast, done = [env.initial_contrast], False
+                while not done:
+                    increment = (env.efc_proposal if controller == "efc"
+                                 else stroke * np.tanh(env.efc_proposal / stroke))
+                    _, _, terminated, truncated, info = env.apply_increment(increment)
+                    contrast.append(info["contrast"])
+                    done = terminated or truncated
+                contrasts.append(contrast + contrast[-1:] * (env.rl_config.episode_steps + 1 - len(contrast)))
+        identity, efc = np.array(episodes["identity"]), np.array(episodes["efc"])
+        rows.append({"stroke": stroke, "first_step_over_efc": float(np.median(identity[:, 1] / efc[:, 1])),
+                     "final": float(np.median(identity[:, -1])), "efc_final": float(np.median(efc[:, -1]))})
+    return rows
+
+
 def _cells(result: dict[str, Any], rung: Rung, critic: str) -> list[str]:
     first = result["steps"][0]
     final, efc = result["policy"][-1], result["efc"][-1]
@@ -304,8 +356,17 @@ def _markdown(header: Sequence[str], rows: list[list[str]]) -> list[str]:
             *("| " + " | ".join(row) + " |" for row in rows)]
 
 
-def ladder_table(results: dict[tuple[str, str], dict[str, Any]], command: str) -> str:
-    """The ladder's Markdown table (one row per rung and critic) and the per-step table."""
+_CEILING_HEADER = ("rung", "stroke [nm per action unit]", "first step: tanh(identity) / PWP+EFC",
+                   "final median: tanh(identity) / PWP+EFC")
+
+
+def ladder_table(results: dict[tuple[str, str], dict[str, Any]], command: str,
+                 ceilings: dict[str, list[dict[str, Any]]]) -> str:
+    """The ladder's Markdown tables: one row per rung and critic, per step, and
+    :func:`squashing_ceiling` per rung."""
+    ceiling_rows = [[rung, f"{1e9 * row['stroke']:.0f}", f"{row['first_step_over_efc']:.3g}",
+                     f"{row['final']:.2g} / {row['efc_final']:.2g}"]
+                    for rung, rows in ceilings.items() for row in rows]
     rows, step_rows = [], []
     for (rung, critic), result in results.items():
         rows.append(_cells(result, RUNGS[rung], critic))
@@ -321,7 +382,10 @@ def ladder_table(results: dict[tuple[str, str], dict[str, Any]], command: str) -
              "formulation from the reward alone, the linear actor of `config/sac_plain.yaml`; held-out "
              "seeds, deterministic policy, true contrast. A ratio is policy / PWP+EFC (1: as good).", "",
              *_markdown(_HEADER, rows), "", "Per step (the state the policy acts in):", "",
-             *_markdown(_STEP_HEADER, step_rows), ""]
+             *_markdown(_STEP_HEADER, step_rows), "",
+             "The squashing's ceiling: the best a linear actor can do through SAC's tanh, the "
+             "identity on the EFC proposal squashed (`squashing_ceiling`, no training), against the "
+             "stroke per action unit:", "", *_markdown(_CEILING_HEADER, ceiling_rows), ""]
     return "\n".join(lines)
 
 
@@ -383,6 +447,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         help="base SAC file (default: config/sac_plain.yaml)")
     parser.add_argument("--table", type=Path, help="write the Markdown table here (after each run)")
     parser.add_argument("--plot", type=Path, help="write the curves here (after each run)")
+    parser.add_argument("--stroke", type=float, help="rl.stroke [m per action unit] (default: the base "
+                        "file's); the initial exploration keeps its width in metres")
     parser.add_argument("--seed", type=int, default=0, help="seed of the training episodes")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     args = parser.parse_args(argv)
@@ -391,6 +457,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         check_output_dir(args.out, "--out")
         check_output_file(args.table, "--table", (".md",))
         check_output_file(args.plot, "--plot", FIGURE_SUFFIXES)
+        if args.stroke is not None and not (args.stroke > 0 and math.isfinite(args.stroke)):
+            raise ValueError(f"--stroke: must be a positive OPD in metres, got {args.stroke}")
         if args.threads < 1:
             raise ValueError(f"--threads: must be >= 1, got {args.threads}")
     except ValueError as error:
@@ -404,20 +472,23 @@ def ladder(args: argparse.Namespace, argv: Sequence[str]) -> dict[tuple[str, str
     torch.set_num_threads(args.threads)
     base_rl, base_sac = load_rl_config(args.rl_config), load_sac_config(args.sac_config)
     command = " ".join(["darkhole-ladder", *argv])
-    results, run_dirs = {}, {}
+    results, run_dirs, ceilings = {}, {}, {}
     for rung in sorted(args.rungs):
         for critic in args.critics:
             run_dir = args.out / f"{rung}_{critic}"
-            rl, sac = rung_configs(RUNGS[rung], critic, base_rl, base_sac, args.timesteps.get(rung))
+            rl, sac = rung_configs(RUNGS[rung], critic, base_rl, base_sac, args.timesteps.get(rung),
+                                   args.stroke)
             model = train_rung(run_dir, rl, sac, args.seed, args.threads)
             run = yaml.safe_load((run_dir / "run.yaml").read_text())
             results[(rung, critic)], run_dirs[(rung, critic)] = diagnose(model, run, run_dir), run_dir
+            if rung not in ceilings:
+                ceilings[rung] = squashing_ceiling(run, sorted({*CEILING_STROKES, rl.stroke}))
             result = results[(rung, critic)]
             print(f"rung {rung}, {critic} critic: final median {result['policy'][-1]:.3g} against PWP+EFC's "
                   f"{result['efc'][-1]:.3g} after {result['interactions']} interactions "
                   f"({result['rate']:.0f}/s)", flush=True)
             if args.table is not None:
-                _write_text(args.table, ladder_table(results, command))
+                _write_text(args.table, ladder_table(results, command, ceilings))
             if args.plot is not None:
                 plot_ladder(run_dirs, results, args.plot)
     return results

@@ -1,0 +1,162 @@
+"""The learning ladder (darkhole_ros/rl/ladder.py): the rungs' configurations, a fixed
+aberration, the measurements of a trained rung, and the resumable command."""
+
+from __future__ import annotations
+
+import types
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from darkhole_ros.config_schema import section_to_dict
+from darkhole_ros.optics import load_config
+from darkhole_ros.rl import training
+from darkhole_ros.rl.config import load_rl_config, load_sac_config, sac_config_from_dict
+from darkhole_ros.rl.env import DarkHoleEnv
+from darkhole_ros.rl.ladder import (
+    RUNGS,
+    _td_loss,
+    critic_best_action,
+    diagnose,
+    ladder_main,
+    rung_configs,
+    squashing_ceiling,
+)
+from darkhole_ros.rl.training import make_sac
+from darkhole_ros.wfsc import load_wfsc_config
+
+
+@pytest.fixture(autouse=True)
+def no_curve(monkeypatch):
+    """No ``curve.png`` per evaluation (0.4-1.5 s a drawing here; test_rl_policy checks the curve)."""
+    monkeypatch.setattr(training, "plot_curve", lambda csv_path, png_path: None)
+
+
+def test_a_fixed_aberration_seed_gives_every_episode_the_same_aberration():
+    config = load_rl_config().replace(aberration_seed=7, episode_steps=1)
+    env = DarkHoleEnv(rl_config=config)
+    first = env.reset(seed=1)[1]["initial_contrast"]
+    assert env.reset(seed=2)[1]["initial_contrast"] == env.reset()[1]["initial_contrast"] == first
+    assert env.reset(seed=7)[1]["initial_contrast"] == first
+    free = DarkHoleEnv(rl_config=config.replace(aberration_seed=-1))
+    assert free.reset(seed=7)[1]["initial_contrast"] == first
+    assert free.reset(seed=1)[1]["initial_contrast"] != first
+    with pytest.raises(ValueError, match="rl.aberration_seed"):
+        config.replace(aberration_seed=-2)
+
+
+def test_rung_configurations_change_only_the_rung_and_the_critic():
+    rl, sac = load_rl_config(), load_sac_config("config/sac_plain.yaml")
+    rung_rl, rung_sac = rung_configs(RUNGS["a"], "mlp", rl, sac)
+    assert (rung_rl.formulation, rung_rl.observation, rung_rl.episode_steps, rung_rl.aberration_seed) == \
+        ("plain", "compact", 1, 7)
+    assert rung_sac.sac["policy"] == "MlpPolicy"
+    assert rung_sac.sac["policy_kwargs"]["net_arch"] == {"pi": [], "qf": [256, 256]}  # the actor stays linear
+    assert rung_sac.sac["buffer_size"] == rung_sac.sac["n_timesteps"] == RUNGS["a"].timesteps
+    assert rung_sac.training.eval_seeds == 1 and rung_sac.training.save_replay_buffer
+    for key in ("learning_rate", "gamma", "batch_size", "ent_coef"):
+        assert rung_sac.sac[key] == sac.sac[key], key
+    rung_rl, rung_sac = rung_configs(RUNGS["c"], "contrast", rl, sac, timesteps=123)
+    assert (rung_rl.episode_steps, rung_rl.aberration_seed, rung_sac.sac["n_timesteps"]) == (5, -1, 123)
+    assert rung_sac.sac["policy"] == "ContrastPolicy"
+
+
+def test_critic_best_action_climbs_to_the_critic_maximum_within_the_action_box():
+    target = torch.tensor([[0.3, -0.5, 2.0]])  # the last one outside [-1, 1]: the box's edge is best
+
+    def critic(obs, action):
+        value = -torch.sum((action - target) ** 2, dim=1, keepdim=True)
+        return value, value + 1.0
+
+    model = types.SimpleNamespace(critic=critic)
+    best = critic_best_action(model, np.zeros(4), np.zeros(3))
+    np.testing.assert_allclose(best, [0.3, -0.5, 1.0], atol=1e-3)
+
+
+def test_td_loss_is_the_median_of_the_last_tenth_of_the_run(tmp_path):
+    for session, rows in (("1", range(0, 50)), ("2", range(50, 101))):
+        folder = tmp_path / "logs" / session
+        folder.mkdir(parents=True)
+        lines = ["time/total_timesteps,train/critic_loss"] + [f"{10 * t},{t}" for t in rows]
+        (folder / "progress.csv").write_text("\n".join(lines) + "\n")
+    assert _td_loss(tmp_path) == 95.0  # the rows at 900..1000 interactions: losses 90..100
+
+
+def _plain_model(rung: str, seeds: int):
+    plain = load_sac_config("config/sac_plain.yaml")
+    rl, sac = rung_configs(RUNGS[rung], "contrast", load_rl_config(), plain)
+    data = sac.to_dict()
+    data["training"]["eval_seeds"] = seeds
+    bench, wfsc = load_config(), load_wfsc_config()
+    env = DarkHoleEnv(bench, wfsc, rl)
+    sac = sac_config_from_dict(data)
+    run = {"bench": section_to_dict(bench), "wfsc": section_to_dict(wfsc), "rl": section_to_dict(rl),
+           "sac": sac.to_dict(), "record": {"sac_interactions": 0, "sac_wall_s": 0.0}}
+    return make_sac(env, sac, rl, seed=0), run
+
+
+def test_diagnose_tells_an_untrained_actor_from_one_that_follows_the_efc_proposal(tmp_path):
+    model, run = _plain_model("b", seeds=2)
+    untrained = diagnose(model, run, tmp_path)["steps"][0]
+    assert untrained["gain"] == 0.0 and untrained["actor_relative_error"] == pytest.approx(1.0)
+    assert untrained["actor_error_nm"] == pytest.approx(untrained["proposal_nm"])
+    assert untrained["policy_over_efc"] > 100  # no correction against PWP+EFC's step
+    with torch.no_grad():  # the mean reads the proposal block (the first 62 entries) as the identity
+        model.actor.mu.weight[:, :62] = torch.eye(62)
+    following = diagnose(model, run, tmp_path)
+    step = following["steps"][0]
+    assert 0.5 < step["gain"] <= 1.0  # tanh(p) / p <= 1: the squashing shortens every entry
+    assert step["actor_relative_error"] < 0.3
+    # a map error r of the correction leaves about r^2 of the aberration's contrast: r < 0.3, < 0.1
+    assert step["policy_over_efc"] < 0.1 * untrained["policy_over_efc"]
+    assert following["policy"][0] == following["efc"][0]  # the same held-out aberrations
+    # the same actor computed directly: float32 actions (relative error 6e-8) move a contrast ratio
+    # near 20 by about 6e-8 sqrt(C_0 / C_1) < 1e-6 relative
+    ceiling = squashing_ceiling(run, [load_rl_config().stroke])[0]
+    assert step["policy_over_efc"] == pytest.approx(ceiling["first_step_over_efc"], rel=1e-4)
+    assert following["policy"][-1] == pytest.approx(ceiling["final"], rel=1e-4)
+
+
+def test_a_larger_stroke_per_action_unit_lifts_the_squashing_ceiling():
+    _, run = _plain_model("b", seeds=3)
+    rows = squashing_ceiling(run, [3e-8, 2e-7])
+    assert rows[0]["efc_final"] == rows[1]["efc_final"]
+    # the first-step proposal entries are O(0.3-1) action units at 30 nm: tanh loses 5-25 % of each;
+    # at 200 nm they are 0.05-0.15 units, tanh loses < 1 %
+    assert rows[0]["first_step_over_efc"] > 5.0
+    assert 1.0 <= rows[1]["first_step_over_efc"] < 2.0
+
+
+def test_the_ladder_command_trains_measures_and_resumes(tmp_path, capsys):
+    base = load_sac_config("config/sac_plain.yaml").to_dict()
+    base.update(learning_starts=20)
+    base["training"]["actor_warmup_steps"] = 10
+    sac_path = tmp_path / "sac.yaml"
+    sac_path.write_text(yaml.safe_dump({"DarkHole-v0": base}))
+    out, table, plot = tmp_path / "ladder", tmp_path / "ladder.md", tmp_path / "ladder.png"
+    argv = ["--out", str(out), "--rungs", "a", "--critics", "contrast", "--timesteps", "a=60",
+            "--sac-config", str(sac_path), "--table", str(table), "--plot", str(plot)]
+    assert ladder_main(argv) == 0
+    rows = [line for line in table.read_text().splitlines() if line.startswith("| a | contrast |")]
+    assert len(rows) == 2 and rows[0].split(" | ")[2] == "60"  # the main table's row and the step's
+    assert plot.stat().st_size > 0
+    checkpoints = sorted((out / "a_contrast" / "checkpoints").iterdir())
+    first_table = table.read_text()
+    assert ladder_main(argv) == 0  # done: reloaded, measured again, nothing trained
+    assert sorted((out / "a_contrast" / "checkpoints").iterdir()) == checkpoints
+    assert table.read_text().split("| a | contrast |")[1:] == first_table.split("| a | contrast |")[1:]
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--timesteps", "d=10"], "--timesteps: expected RUNG=N"),
+    (["--timesteps", "a=0"], "--timesteps: expected RUNG=N"),
+    (["--table", "out.txt"], "--table: out.txt must end with one of .md"),
+])
+def test_bad_ladder_arguments_are_one_line(argv, message, capsys):
+    with pytest.raises(SystemExit) as raised:
+        ladder_main(argv)
+    assert raised.value.code == 2
+    error = capsys.readouterr().err.strip().splitlines()
+    assert len(error) == 1 and message in error[0]
