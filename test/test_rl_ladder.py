@@ -60,6 +60,7 @@ def test_rung_configurations_change_only_the_rung_and_the_critic():
         assert rung_sac.sac[key] == sac.sac[key], key
     rung_rl, rung_sac = rung_configs(RUNGS["c"], "contrast", rl, sac, timesteps=123)
     assert (rung_rl.episode_steps, rung_rl.aberration_seed, rung_sac.sac["n_timesteps"]) == (5, -1, 123)
+    assert rung_sac.sac["buffer_size"] == RUNGS["c"].timesteps  # a run extended keeps its buffer
     assert rung_sac.sac["policy"] == "ContrastPolicy"
 
 

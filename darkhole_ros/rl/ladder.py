@@ -68,6 +68,7 @@ from .config import (
 )
 from .env import DarkHoleEnv
 from .policy import actor_action
+from .training import latest_checkpoint
 
 __all__ = ["CEILING_STROKES", "CRITICS", "RUNGS", "Rung", "diagnose", "ladder", "ladder_main", "ladder_table",
            "rung_configs", "squashing_ceiling"]
@@ -117,8 +118,9 @@ def rung_configs(rung: Rung, critic: str, rl: RLConfig, sac: SacConfig, timestep
                  stroke: float | None = None) -> tuple[RLConfig, SacConfig]:
     """The base configurations with the rung's and the critic's changes.
 
-    The replay buffer holds the whole run (``buffer_size`` = its interactions), so a
-    checkpoint's buffer is no larger than the run. ``stroke`` [m per action unit] replaces
+    The replay buffer holds the rung's default run (``buffer_size`` = :attr:`Rung.timesteps`),
+    so a checkpoint's buffer is no larger than that run, and ``timesteps`` (a shorter or
+    longer run, or a resumed run extended) leaves it unchanged. ``stroke`` [m per action unit] replaces
     ``rl.stroke``, and the initial exploration width (``training.exploration_log_std``, in
     action units) follows it so that it stays the same in metres.
     """
@@ -130,7 +132,7 @@ def rung_configs(rung: Rung, critic: str, rl: RLConfig, sac: SacConfig, timestep
         rl = rl.replace(stroke=stroke)
     rl = rl.replace(formulation="plain", observation="compact", episode_steps=rung.episode_steps,
                     aberration_seed=rung.aberration_seed)
-    data.update(n_timesteps=timesteps, policy=policy, buffer_size=max(timesteps, 1))
+    data.update(n_timesteps=timesteps, policy=policy, buffer_size=rung.timesteps)
     data["policy_kwargs"] = {**data.get("policy_kwargs", {}),
                              "net_arch": {**data.get("policy_kwargs", {}).get("net_arch", {"pi": []}),
                                           "qf": list(hidden)}}
@@ -140,21 +142,28 @@ def rung_configs(rung: Rung, critic: str, rl: RLConfig, sac: SacConfig, timestep
 
 
 def _write_configs(run_dir: Path, rl: RLConfig, sac: SacConfig) -> tuple[Path, Path]:
-    """The rung's files in its run folder (a resume writes the same ones)."""
-    run_dir.mkdir(parents=True, exist_ok=True)
-    rl_path, sac_path = run_dir / "rl.yaml", run_dir / "sac.yaml"
+    """The rung's files, beside its run folder (``<out>/configs/``: a run set aside by
+    :func:`~darkhole_ros.rl.pipeline.resolve_run` takes its folder's files with it)."""
+    folder = run_dir.parent / "configs"
+    folder.mkdir(parents=True, exist_ok=True)
+    rl_path, sac_path = folder / f"{run_dir.name}_rl.yaml", folder / f"{run_dir.name}_sac.yaml"
     rl_path.write_text(yaml.safe_dump({"/**": {"ros__parameters": {"rl": section_to_dict(rl)}}}))
     sac_path.write_text(yaml.safe_dump({ENV_ID: sac.to_dict()}, sort_keys=False))
     return rl_path, sac_path
 
 
 def train_rung(run_dir: Path, rl: RLConfig, sac: SacConfig, seed: int, threads: int) -> SAC:
-    """Train (or resume, or reload when done) one rung's run as ``darkhole-train`` would."""
+    """Train (or resume) one rung's run as ``darkhole-train`` would; returns its newest
+    checkpoint, so a finished run measured again is measured on the same model. (When the run's
+    length is a multiple of its evaluation period, that is the model of its last ``eval.csv``
+    row; the model in memory after SB3's last update is one update further.)"""
     rl_path, sac_path = _write_configs(run_dir, rl, sac)
     args = pipeline.parse_args(["--run-dir", str(run_dir), "--rl-config", str(rl_path), "--sac-config",
                                 str(sac_path), "--timesteps", str(sac.sac["n_timesteps"]), "--seed",
                                 str(seed), "--threads", str(threads), "--no-progress"])
-    return pipeline.train_sac(pipeline.resolve_run(args), run_dir, progress=False)
+    pipeline.train_sac(pipeline.resolve_run(args), run_dir, progress=False)
+    checkpoint, _ = latest_checkpoint(run_dir)
+    return SAC.load(checkpoint, device="cpu")
 
 
 def critic_best_action(model: SAC, obs: np.ndarray, start: np.ndarray) -> np.ndarray:
