@@ -4,7 +4,8 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-# DDS must never multicast off this machine (see msg_docs/README.md).
+# DDS must never multicast off this machine: the value of darkhole_ros/environment.py (LOCALHOST),
+# for every command below (msg_docs/README.md).
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 
 .PHONY: demo test test-slow lint benchmark wfsc-results policy rl-results rl-critic venv clean

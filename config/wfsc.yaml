@@ -2,6 +2,8 @@
 # config/bench.yaml. This file is both the core's configuration
 # (darkhole_ros.wfsc.load_wfsc_config) and a ROS 2 parameter file
 # (--ros-args --params-file config/wfsc.yaml). ROS 2 arrays are flat and homogeneous.
+# Each parameter's comment (on its line, or the lines right above it) is also its ROS parameter
+# description (ros2 param describe).
 /**:
   ros__parameters:
     wfsc:
@@ -12,20 +14,20 @@
         # central pokes as in Asterix; see darkhole_ros/wfsc/estimation.py for the choice.
         probe_actuators: [27, 35]
         probe_amplitude: 2.0e-8   # [m] OPD of each signed probe (paper: 20 nm)
-        probe_model: flat         # flat (paper: iC[A phi] at flat DM) | relinearised (model at current DM)
-        max_condition: 100.0      # pixels whose 2x2 probe matrix is worse conditioned are not trusted
+        probe_model: flat         # probe model: flat (paper: iC[A phi] at flat DM) | relinearised (at the current DM)
+        max_condition: 100.0      # largest trusted per-pixel probe-matrix condition number (others zeroed)
       efc:
-        regularisation: tikhonov  # tikhonov | truncation (SVD of the real-valued dark-hole Jacobian)
+        regularisation: tikhonov  # EFC regularisation: tikhonov | truncation (SVD of the real dark-hole Jacobian)
         # log10(alpha^2 / s_max^2) per step, the last entry repeating (FALCO's log10reg schedules).
         schedule: [-6.0]
         gain: 1.0                 # loop gain on the EFC increment
-        relinearise: false        # rebuild G at the current DM command every step (slow)
+        relinearise: false        # rebuild the Jacobian at the current DM command every step (slow)
       iefc:                       # implicit EFC on the same probes: calibrated on the bench, no model
         poke_amplitude: 2.0e-8    # [m] OPD of each signed calibration poke
-        calibration_rounds: 3     # calibrate at flat, then twice: dig, recalibrate around the state reached
+        calibration_rounds: 3     # calibrations: at flat DM, then after each dig around the state it reached
         calibration_steps: 5      # iEFC steps of each calibration dig
-        calibration_schedule: [-3.5]  # Tikhonov log10(alpha^2 / s_max^2) of the calibration digs
-        schedule: [-3.0, -4.0]    # ... of the loop, per step (the last repeating)
+        calibration_schedule: [-3.5]  # Tikhonov log10(alpha^2 / s_max^2) of the calibration digs, per step
+        schedule: [-3.0, -4.0]    # Tikhonov log10(alpha^2 / s_max^2) of the loop, per step (the last repeating)
         gain: 1.0                 # loop gain on the iEFC increment
       adaptive:                   # PWP + EFC whose DM gains are fitted from the loop's own field changes
-        regularisation: 0.1       # weight of the prior (gains 1) against one step's data
+        regularisation: 0.1       # weight of the adaptive fit's prior (gains 1) against one step's data

@@ -22,7 +22,8 @@ from typing import Any, TypeVar
 import yaml
 
 __all__ = ["require", "build_section", "section_to_dict", "replace_fields", "read_parameter_file",
-           "read_parameters", "require_complete", "merge_parameter_files", "shipped_config"]
+           "read_parameters", "require_complete", "merge_parameter_files", "shipped_config",
+           "parameter_comments"]
 
 Section = TypeVar("Section")
 
@@ -147,6 +148,50 @@ def shipped_config(name: str) -> Path:
             return prefix / "config" / name
     raise ValueError(f"{name}: no shipped configuration file found (looked in {prefixes[0]}/config and "
                      f"{prefixes[1]}/config)")
+
+
+_KEY_LINE = re.compile(r"^(?P<indent> *)(?P<key>[A-Za-z_]\w*):(?P<rest>.*)$")
+# a parameter a file leaves out, written commented out: ``# dead_actuators: [3, 17]  # what it is``
+_LEFT_OUT = re.compile(r"^(?P<indent> *)# *(?P<key>[A-Za-z_]\w*): +\S.*? +# +(?P<text>.+)$")
+
+
+def parameter_comments(path: Path) -> dict[str, str]:
+    """What a YAML parameter file says of each parameter: ``{dotted name: comment}``.
+
+    In the shipped files (``config/bench.yaml``, ``config/wfsc.yaml``) a parameter's comment,
+    with its unit, follows its value on its line or, for a long one, fills the comment lines
+    right above it; a parameter the file leaves out (``truth.dead_actuators``) is a
+    commented-out line ``# name: example  # comment``. The ROS parameter descriptors are
+    these comments (:mod:`darkhole_ros.nodes.params`).
+    Names are dotted from the section down (``bench.dm.max_stroke``); a mapping's own
+    comment (``truth:  # ...``) names no parameter.
+    """
+    comments: dict[str, str] = {}
+    parents: list[tuple[int, str]] = []  # (indentation, key) of the mappings the line is in
+    above: list[str] = []
+
+    def dotted(indent: int, key: str) -> str:
+        keys = [name for level, name in parents if level < indent]
+        return ".".join([*keys, key]).removeprefix("ros__parameters.")
+
+    for line in path.read_text(encoding="utf-8").splitlines():
+        if line.lstrip().startswith("#"):
+            left_out = _LEFT_OUT.match(line)
+            if left_out:
+                comments[dotted(len(left_out["indent"]), left_out["key"])] = left_out["text"].strip()
+            above.append(line.lstrip().lstrip("#").strip())
+            continue
+        match = _KEY_LINE.match(line)
+        if match:
+            indent = len(match["indent"])
+            parents = [(level, name) for level, name in parents if level < indent]
+            value, _, comment = match["rest"].partition(" #")
+            if value.strip():
+                comments[dotted(indent, match["key"])] = comment.strip() or " ".join(above)
+            else:
+                parents.append((indent, match["key"]))
+        above = []
+    return comments
 
 
 def _ros_parameters(path: Path) -> dict[str, Any]:

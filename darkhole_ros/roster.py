@@ -4,8 +4,10 @@
 arguments (:mod:`darkhole_ros.experiments.ros_run`), the orchestrator's ready checks
 (:class:`darkhole_ros.experiments.ros_client.LoopClient`) and the contract's publisher column
 (:data:`darkhole_ros.nodes.contract.TOPICS`) are all read from it. A new controller is its
-node module and one :class:`NodeEntry` here; a lab's DM + camera driver is its node modules,
-their entries (role ``bench``) and a line of :data:`BENCHES`.
+node module and one :class:`NodeEntry` here (and, in process, one row of
+:data:`darkhole_ros.experiments.evaluation.CONTROLLERS`, which holds every choice of
+:data:`CONTROLLERS`); a lab's DM + camera driver is its node modules, their entries (role
+``bench``) and a line of :data:`BENCHES`.
 
 Only the standard library is imported: ``setup.py`` reads this file before anything is
 installed.

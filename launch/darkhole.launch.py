@@ -17,7 +17,7 @@ bench_sim logs ``reset: seed 3`` for every reset it performs. ``scripts/run_loop
 does the same without launch. Every node is required: when one exits (a recorder
 refusing an existing bag, a missing policy, a crash) the whole launch shuts down, with
 exit status 1 when that node failed (a non-zero status). ``ROS_AUTOMATIC_DISCOVERY_RANGE``
-defaults to ``LOCALHOST``; a value set by the user is kept.
+defaults to ``LOCALHOST`` (:mod:`darkhole_ros.environment`); a value set by the user is kept.
 """
 
 import os
@@ -31,11 +31,11 @@ from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 
 from darkhole_ros import roster
+from darkhole_ros.environment import DISCOVERY_RANGE, LOCALHOST
 
 # the roster's controllers but those whose node needs a calibration file (iEFC: run_loop measures it)
 CONTROLLERS = [choice for choice in roster.CONTROLLERS
                if not any("calibration" in node.parameters for node in roster.NODES if choice in node.serves)]
-DISCOVERY_RANGE = "ROS_AUTOMATIC_DISCOVERY_RANGE"
 
 
 def required_node(executable: str, **kwargs) -> Node:
@@ -92,7 +92,7 @@ def generate_launch_description() -> LaunchDescription:
     return LaunchDescription([
         # a default, not an override: the user's own setting wins
         SetEnvironmentVariable(DISCOVERY_RANGE,
-                               EnvironmentVariable(DISCOVERY_RANGE, default_value="LOCALHOST")),
+                               EnvironmentVariable(DISCOVERY_RANGE, default_value=LOCALHOST)),
         DeclareLaunchArgument("controller", default_value="efc", choices=CONTROLLERS,
                               description="which controller commands the DM: efc (PWP+EFC) or rl (the "
                                           "SAC policy; the shipped one's actor is zero: exactly PWP+EFC)"),

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from threadpoolctl import threadpool_limits
 
-# The node processes run BLAS on one thread (experiments.processes.ros_environment), so the
+# The node processes run BLAS on one thread (darkhole_ros.environment.ros_environment), so the
 # in-process references computed here do too: with two threads OpenBLAS sums in another order,
 # and a perturbed, slowly converging loop carries that to 4e-6 relative after 3 steps.
 threadpool_limits(1, user_api="blas")
@@ -25,10 +25,15 @@ ROOT = Path(__file__).resolve().parents[1]
 PARAMS = [str(ROOT / "config" / "bench.yaml"), str(ROOT / "config" / "wfsc.yaml")]
 # Every integration test has its own DDS domain, ``DOMAIN_BASE + offset``; a second suite on
 # the same machine moves its base (``DARKHOLE_TEST_DOMAIN_BASE=120 make test``) to stay apart.
-DOMAIN_BASE = int(os.environ.get("DARKHOLE_TEST_DOMAIN_BASE", "40"))
-DOMAIN_OFFSETS = 64  # DDS domain ids end at 232; the default suite takes 40..103
+# pytest-xdist's workers (``make test`` runs two) each take the next 64 domains: worker gw1 of
+# the default suite takes 104..167.
+DOMAIN_OFFSETS = 64  # DDS domain ids end at 232; the default suite's first worker takes 40..103
+_WORKER = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw"))
+_SUITE_BASE = int(os.environ.get("DARKHOLE_TEST_DOMAIN_BASE", "40"))
+DOMAIN_BASE = _SUITE_BASE + DOMAIN_OFFSETS * _WORKER
 if not 0 <= DOMAIN_BASE <= 232 - DOMAIN_OFFSETS:
-    raise ValueError(f"DARKHOLE_TEST_DOMAIN_BASE: must be in [0, {232 - DOMAIN_OFFSETS}], got {DOMAIN_BASE}")
+    raise ValueError(f"DARKHOLE_TEST_DOMAIN_BASE: must be in [0, {232 - DOMAIN_OFFSETS * (_WORKER + 1)}] "
+                     f"with {_WORKER + 1} pytest-xdist workers, got {_SUITE_BASE}")
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -80,10 +85,11 @@ def ros_domain(domain_id: int, logs: Path) -> Iterator:
     SIGKILL) on exit."""
     import rclpy
 
-    from darkhole_ros.experiments.processes import ProcessGroup, ros_environment
+    from darkhole_ros.environment import ros_environment, stay_on_loopback
+    from darkhole_ros.experiments.processes import ProcessGroup
     from darkhole_ros.experiments.ros_client import LoopClient
 
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    stay_on_loopback(keep_users=False)
     rclpy.init(domain_id=domain_id)
     group = ProcessGroup(ros_environment(domain_id), logs)
     client = LoopClient(group, name="test_client")

@@ -36,17 +36,17 @@ def test_ready_reply_is_documented_as_the_nodes_send_it():
     # subscribers to its publisher, written with the documented placeholders, is the
     # documented reply.
     import json
-    import os
     import time
 
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from std_srvs.srv import Trigger
 
+    from darkhole_ros.environment import stay_on_loopback
     from darkhole_ros.nodes.runtime import add_ready_service
 
     purpose = table_rows()["<node>/ready"][3]
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    stay_on_loopback(keep_users=False)
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain(28))
     executor = SingleThreadedExecutor(context=context)

@@ -13,7 +13,7 @@ from conftest import ROOT, readme_commands
 from darkhole_ros.experiments.cli import evaluate_main
 from darkhole_ros.experiments.evaluation import evaluate
 from darkhole_ros.optics import Bench, BenchConfig
-from darkhole_ros.wfsc import WfscConfig, run_episode
+from darkhole_ros.wfsc import PairwiseProbing, WfscConfig, run_episode, synthetic_model
 
 
 def test_evaluate_matches_step_zero_across_controllers_and_the_loop(tmp_path):
@@ -205,3 +205,54 @@ def test_the_critic_divergence_study_replays_one_dataset_to_each_variant(tmp_pat
     table = report(results, fitted, transitions, 1.0)
     assert "ContrastPolicy, terminal: TD loss" in table and table.count("\n| 4 |") == 2  # both tables
     assert "ContrastPolicy, terminal: rms mu(s_0)" in table and "MLP critic, bootstrapped: rms" not in table
+
+
+def test_the_evaluation_s_choices_are_one_table_and_a_new_row_is_a_new_choice(tmp_path, monkeypatch):
+    from darkhole_ros import roster
+    from darkhole_ros.experiments.evaluation import CONTROLLERS, ControllerChoice, Runner
+
+    assert set(roster.CONTROLLERS) <= set(CONTROLLERS)  # every loop over ROS has its in-process reference
+
+    def untouched(bench, config, options):  # a controller that never moves the DM
+        return Runner(lambda seed, steps, final: run_episode(bench, "pwp", seed, steps, config,
+                                                             policy=lambda image, estimate, efc: 0 * efc))
+
+    monkeypatch.setitem(CONTROLLERS, "untouched", ControllerChoice("no correction", untouched))
+    out = tmp_path / "untouched.json"
+    assert evaluate_main(["--controller", "untouched", "--episodes", "2", "--steps", "2", "--out", str(out),
+                          "--no-progress"]) == 0
+    result = json.loads(out.read_text())
+    assert result["controller"] == "untouched" and result["label"] == "no correction, SNR inf"
+    assert all(len(set(contrast)) == 1 for contrast in result["contrast"])  # the DM stayed flat
+
+
+def test_iefc_and_the_adaptive_model_evaluate_in_process_as_the_study_runs_them(tmp_path, capsys):
+    from darkhole_ros.experiments.robustness import robustness_study
+    from darkhole_ros.wfsc.iefc import CALIBRATION_SEED, ImplicitEFC, calibrate_in_dark_hole, run_iefc_episode
+
+    config, wfsc = BenchConfig().replace(**{"truth.gain_rms": 0.1, "truth.seed": 424242}), WfscConfig()
+    bench = Bench(config)
+    probes = PairwiseProbing(synthetic_model(config), wfsc.pwp).probe_commands
+    calibration = calibrate_in_dark_hole(bench, probes, wfsc.iefc, CALIBRATION_SEED)
+    controller = ImplicitEFC(calibration, wfsc.iefc.efc())
+    iefc = evaluate(config, wfsc, "iefc", [3, 4], 2, progress=False)
+    assert iefc["label"] == "iEFC, calibrated once on the bench, SNR inf, truth: gain_rms 0.1, seed 424242"
+    np.testing.assert_array_equal(iefc["contrast"], [run_iefc_episode(bench, controller, seed, 2).contrast
+                                                     for seed in (3, 4)])
+    adaptive = evaluate(config, wfsc, "adaptive", [3, 4], 2, progress=False)
+    study = {row.baseline: row.contrast for row in
+             robustness_study(config.replace(**{"truth.gain_rms": 0.0}), wfsc, "gain", [0.1], [3, 4], 2,
+                              ("adaptive", "iefc", "adaptive_fresh"))}
+    assert adaptive["contrast"] == study["adaptive"] != study["adaptive_fresh"]  # one fit over the episodes
+    assert iefc["contrast"] == study["iefc"]
+    drawn = tmp_path / "drawn.yaml"  # a true DM drawn anew every episode: no one bench to calibrate
+    drawn.write_text("/**:\n  ros__parameters:\n    bench:\n      truth:\n        gain_rms: 0.1\n")
+    for arguments, message in [(["--bench-config", str(ROOT / "config" / "bench.yaml"), str(drawn)],
+                                "--controller iefc: calibrates one bench, but bench.truth.seed is -1"),
+                               (["--state-plot", str(tmp_path / "s.png")],
+                                "--state-plot: shows a field estimate, which --controller iefc does not")]:
+        with pytest.raises(SystemExit) as exit_info:
+            evaluate_main(["--controller", "iefc", "--episodes", "1", "--out", str(tmp_path / "r.json"),
+                           "--no-progress", *arguments])
+        assert exit_info.value.code == 2 and message in capsys.readouterr().err
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["drawn.yaml"]

@@ -10,6 +10,7 @@ import textwrap
 import pytest
 from conftest import EFC_RUN_SEEDS, EFC_RUN_STEPS, assert_as_in_process, domain
 
+from darkhole_ros.environment import DISCOVERY_RANGE, LOCALHOST, SUBNET, ros_environment
 from darkhole_ros.experiments.hosts import PREFIX, VirtualHosts, can_make_hosts
 
 REASON = can_make_hosts()
@@ -65,11 +66,11 @@ def exchange(hosts: VirtualHosts, env_talker: dict, env_listener: dict, seconds:
 def test_nodes_on_two_hosts_discover_each_other(discovery):
     with VirtualHosts(["bench", "control"]) as hosts:
         if discovery == "multicast":
-            env_a = env_b = host_environment(domain(17), ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET")
+            env_a = env_b = host_environment(domain(17), **{DISCOVERY_RANGE: SUBNET})
         else:  # a network that blocks multicast: multicast stays on each host, unicast to the named peer
-            env_a = host_environment(domain(18), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+            env_a = host_environment(domain(18), **{DISCOVERY_RANGE: LOCALHOST},
                                      ROS_STATIC_PEERS=hosts.address("control"))
-            env_b = host_environment(domain(18), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+            env_b = host_environment(domain(18), **{DISCOVERY_RANGE: LOCALHOST},
                                      ROS_STATIC_PEERS=hosts.address("bench"))
         assert exchange(hosts, env_a, env_b) == "across hosts"
 
@@ -77,7 +78,7 @@ def test_nodes_on_two_hosts_discover_each_other(discovery):
 def test_a_pulled_link_stops_the_traffic():
     with VirtualHosts(["bench", "control"]) as hosts:
         hosts.link("control", up=False)
-        env = host_environment(domain(19), ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET")
+        env = host_environment(domain(19), **{DISCOVERY_RANGE: SUBNET})
         assert exchange(hosts, env, env, seconds=4.0) == "nothing"
 
 
@@ -114,7 +115,7 @@ def test_the_loop_across_two_hosts_equals_the_in_process_loop_and_loses_nothing(
                str(EFC_RUN_SEEDS[0]), "--steps", str(EFC_RUN_STEPS), "--timeout", "60",
                "--hosts", "bench,control"]
     process = subprocess.run(command, capture_output=True, text=True, timeout=180,
-                             env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"))
+                             env=ros_environment())
     assert process.returncode == 0, process.stdout + process.stderr
     results = json.loads((out / "results.json").read_text())
     assert results["seeds"] == EFC_RUN_SEEDS
@@ -135,7 +136,7 @@ def test_the_dm_and_the_camera_on_two_hosts_give_the_in_process_numbers(tmp_path
                "--domain-id", str(domain(28)), "--bench", "split", "--hosts", "devices,control",
                "--episodes", "1", "--seed-start", "4", "--steps", "3", "--timeout", "60"]
     process = subprocess.run(command, capture_output=True, text=True, timeout=180,
-                             env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"))
+                             env=ros_environment())
     assert process.returncode == 0, process.stdout + process.stderr
     results = json.loads((tmp_path / "out" / "results.json").read_text())
     assert_as_in_process(results["contrast"][0], load_config(), 4, 3, load_wfsc_config())
@@ -147,8 +148,8 @@ def run_across(hosts: VirtualHosts, out, domain_id: int, *arguments: str) -> sub
     """``run_loop`` on the ``control`` host with bench_sim on ``bench`` (what ``--hosts`` does)."""
     from darkhole_ros.experiments.processes import HOSTS_ENV
 
-    layout = {"discovery": "SUBNET", "prefixes": {"bench_sim": hosts.exec_prefix("bench")}}
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET", **{HOSTS_ENV: json.dumps(layout)})
+    layout = {"discovery": SUBNET, "prefixes": {"bench_sim": hosts.exec_prefix("bench")}}
+    env = dict(os.environ, **{DISCOVERY_RANGE: SUBNET, HOSTS_ENV: json.dumps(layout)})
     command = [*hosts.exec_prefix("control"), sys.executable, "-m", "darkhole_ros.experiments.ros_run",
                "--out", str(out), "--domain-id", str(domain_id), *arguments]
     return subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

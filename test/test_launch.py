@@ -15,6 +15,7 @@ import pytest
 from conftest import ROOT, domain, domain_processes
 
 from darkhole_ros import roster
+from darkhole_ros.environment import DISCOVERY_RANGE, LOCALHOST
 
 pytest.importorskip("launch.launch_service", reason="ros2/launch is not installed (no PyPI wheel)")
 pytest.importorskip("launch_ros", reason="ros2/launch_ros is not installed (no PyPI wheel)")
@@ -33,7 +34,8 @@ service = LaunchService()
 service.include_launch_description(LaunchDescription([IncludeLaunchDescription(
     PythonLaunchDescriptionSource(sys.argv[1]), launch_arguments=arguments.items())]))
 status = service.run()
-print("discovery range:", os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE"))
+from darkhole_ros.environment import DISCOVERY_RANGE
+print("discovery range:", os.environ.get(DISCOVERY_RANGE))
 sys.exit(status)
 """
 
@@ -97,13 +99,13 @@ def test_launch_shuts_down_when_a_required_node_exits(prefix, tmp_path, case):
 @pytest.mark.parametrize("user", ["OFF", None])
 def test_discovery_range_is_a_default_not_an_override(prefix, tmp_path, user):
     # OFF (no discovery at all) stands for the user's choice: nothing leaves the machine either way
-    env = {name: value for name, value in os.environ.items() if name != "ROS_AUTOMATIC_DISCOVERY_RANGE"}
+    env = {name: value for name, value in os.environ.items() if name != DISCOVERY_RANGE}
     if user is not None:
-        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = user
+        env[DISCOVERY_RANGE] = user
     (tmp_path / "bag").mkdir()  # the recorder exits at once and the launch shuts down
     _, output = launch(prefix, domain(49), f"bag:={tmp_path}", env=env)
     assert "was required" in output, output
-    assert f"discovery range: {user or 'LOCALHOST'}" in output, output
+    assert f"discovery range: {user or LOCALHOST}" in output, output
 
 
 def test_a_required_node_that_fails_fails_the_launch(prefix, tmp_path):

@@ -15,6 +15,7 @@ ALLOWED = {
     "wfsc": {"optics", "driver", "wfsc", "config_schema"},
     "rl": {"optics", "driver", "wfsc", "rl", "config_schema", "commandline", "outputs"},
     "outputs.py": set(),
+    "environment.py": set(),
 }
 
 

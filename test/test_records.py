@@ -17,6 +17,7 @@ import yaml
 from conftest import ROOT, assert_as_in_process, domain
 from stable_baselines3.common.logger import configure
 
+from darkhole_ros.environment import stay_on_loopback
 from darkhole_ros.experiments.cli import evaluate_main
 from darkhole_ros.optics import load_config
 from darkhole_ros.rl.config import load_rl_config, load_sac_config
@@ -293,7 +294,8 @@ def test_the_hosts_usage_shows_the_real_choices():
 
 
 def test_the_abort_line_quotes_a_dead_node_s_last_log_line_as_that(tmp_path):
-    from darkhole_ros.experiments.processes import ProcessGroup, ros_environment
+    from darkhole_ros.environment import ros_environment
+    from darkhole_ros.experiments.processes import ProcessGroup
 
     with ProcessGroup(ros_environment(), tmp_path / "logs") as group:
         group.start("no_such_node").popen.wait(timeout=60)
@@ -307,7 +309,7 @@ def test_the_abort_line_quotes_a_dead_node_s_last_log_line_as_that(tmp_path):
 # --- run_loop: the record is what the nodes ran ---
 
 def test_run_loop_records_the_merged_parameter_files_the_nodes_ran(tmp_path, gain_file):
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    stay_on_loopback(keep_users=False)
     out = tmp_path / "out"
     process = command("run_loop.py", "--out", "out", "--domain-id", str(domain(29)),
                       "--episodes", "1", "--seed-start", "2", "--steps", "2", "--timeout", "60", "--params",

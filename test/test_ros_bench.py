@@ -11,6 +11,7 @@ from lifecycle_msgs.msg import Transition
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import UInt32
 
+from darkhole_ros.environment import ros_environment
 from darkhole_ros.nodes.contract import (
     TOPICS,
     image_to_array,
@@ -272,7 +273,6 @@ def test_every_document_gives_the_same_waiting_hand_reset():
 @pytest.mark.parametrize("ros", [domain(3)], indirect=True)
 def test_the_documented_hand_reset_reaches_bench_sim(ros, tmp_path):
     pytest.importorskip("ros2topic", reason="ros2cli is not installed (no PyPI wheel)")
-    import os
     import shlex
     import subprocess
     import sys
@@ -282,7 +282,37 @@ def test_the_documented_hand_reset_reaches_bench_sim(ros, tmp_path):
     client.start("episode_recorder", ["-p", f"output:={tmp_path / 'rec'}"])
     command = [sys.executable, "-c", "import sys; from ros2cli.cli import main; sys.exit(main())",
                *shlex.split(HAND_RESET)[1:]]
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain(3)), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=60)
+    done = subprocess.run(command, env=ros_environment(domain(3)), capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stdout + done.stderr
     client.wait_for(lambda: "reset: seed 3" in bench.output(), 30, "bench_sim's reset log line")
+
+
+@pytest.mark.parametrize("ros", [domain(7)], indirect=True)
+def test_a_node_the_project_starts_discovers_on_loopback_whatever_the_shell_says(ros, tmp_path, monkeypatch):
+    """run_loop's processes get LOCALHOST (darkhole_ros.environment.ros_environment); a node started
+    by hand keeps the range the user set (run_node)."""
+    import os
+    import time
+    from pathlib import Path
+
+    import rclpy
+
+    from darkhole_ros.environment import DISCOVERY_RANGE
+    from darkhole_ros.experiments.processes import ProcessGroup
+
+    _, client = ros
+    # the user's shell says OFF: a node that kept it would discover no peer at all (measured: no
+    # match in 15 s, where a loopback node matches in under a second)
+    monkeypatch.setenv(DISCOVERY_RANGE, "OFF")
+    with ProcessGroup(ros_environment(domain(7)), tmp_path / "project") as project, \
+            ProcessGroup(dict(os.environ, ROS_DOMAIN_ID=str(domain(7))), tmp_path / "by_hand") as by_hand:
+        started = project.start("bench_sim", params_args())  # as run_loop starts it
+        by_hand.start("camera_sim", params_args())  # as a user starts it: the shell's range kept
+        client.wait_for(lambda: client.subscribed("bench_sim", "bench/reset"), 30, "bench_sim on loopback")
+        environ = (Path("/proc") / str(started.popen.pid) / "environ").read_bytes().split(b"\0")
+        assert f"{DISCOVERY_RANGE}=LOCALHOST".encode() in environ
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline:
+            rclpy.spin_once(client, timeout_sec=0.1)
+        assert not client.subscribed("camera_sim", "dm/surface")  # the node started by hand kept OFF
+        assert by_hand.processes["camera_sim"].alive

@@ -4,7 +4,6 @@ runs the loop with ``iefc_controller`` as the in-process loop does, reuses a cal
 file, and refuses a file or a bench it cannot use in one line."""
 
 import json
-import os
 import subprocess
 import sys
 
@@ -12,6 +11,7 @@ import numpy as np
 import pytest
 from conftest import ROOT, assert_as_in_process, domain, params_args
 
+from darkhole_ros.environment import ros_environment
 from darkhole_ros.experiments.kill_study import recorded_counts
 from darkhole_ros.optics import Bench, load_config
 from darkhole_ros.wfsc import PairwiseProbing, load_wfsc_config, synthetic_model
@@ -147,9 +147,9 @@ def test_run_loop_refuses_what_iefc_cannot_use_before_starting_a_node(tmp_path, 
 
 
 def test_iefc_controller_without_a_calibration_stops_with_one_line(tmp_path):
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain(9)), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     process = subprocess.run([sys.executable, "-m", "darkhole_ros.nodes.iefc_controller", "--ros-args",
-                              *params_args()], env=env, capture_output=True, text=True, timeout=60)
+                              *params_args()], env=ros_environment(domain(9)), capture_output=True, text=True,
+                             timeout=60)
     assert process.returncode == 1, process.stderr
     assert process.stderr.strip() == ("[ERROR] calibration: no iEFC calibration file given (-p calibration:="
                                       "<file.npz>; run_loop --controller iefc measures one)")

@@ -192,3 +192,58 @@ def test_dead_actuators_is_an_integer_array_that_may_be_empty(ros, tmp_path):
     assert set_parameter(client, "bench_sim", name, [7]).successful
     assert change_state(client, "bench_sim", Transition.TRANSITION_CONFIGURE)
     assert "configured: 62 actuators" in bench.output()
+
+
+def test_each_parameter_s_meaning_is_written_once_in_its_shipped_file():
+    from darkhole_ros.config_schema import parameter_comments
+    from darkhole_ros.nodes.params import section_names
+
+    for path in PARAMS:
+        comments = parameter_comments(Path(path))
+        section = next(iter(comments)).split(".")[0]
+        assert sorted(comments) == sorted(section_names(section)), path  # every field, nothing else
+        assert all(comments.values()), [name for name, text in comments.items() if not text]
+    bench, wfsc = (parameter_comments(Path(path)) for path in PARAMS)
+    assert bench["bench.dm.max_stroke"] == "[m] OPD limit per actuator, clamped by the DM driver"  # its line
+    assert wfsc["wfsc.efc.schedule"].startswith("log10(alpha^2 / s_max^2) per step")  # the line above it
+    assert bench["bench.aberration.basis"].endswith("| active, only the 62 controlled ones (no floor)")
+    assert bench["bench.truth.dead_actuators"].startswith("active-actuator indices")  # left out, commented
+
+
+@pytest.mark.parametrize("ros", [domain(42)], indirect=True)
+def test_every_declared_parameter_is_described_by_its_comment_in_the_shipped_file(ros, tmp_path):
+    from conftest import call_service
+    from rcl_interfaces.srv import DescribeParameters, ListParameters
+
+    from darkhole_ros.config_schema import parameter_comments
+    from darkhole_ros.optics import Bench, BenchConfig
+    from darkhole_ros.wfsc import PairwiseProbing, WfscConfig, synthetic_model
+    from darkhole_ros.wfsc.iefc import CALIBRATION_SEED, calibrate_in_dark_hole
+
+    group, client = ros
+    written = {**parameter_comments(Path(PARAMS[0])), **parameter_comments(Path(PARAMS[1]))}
+    wfsc = WfscConfig()
+    probes = PairwiseProbing(synthetic_model(BenchConfig()), wfsc.pwp).probe_commands
+    calibrate_in_dark_hole(Bench(BenchConfig()), probes, wfsc.iefc, CALIBRATION_SEED).save(tmp_path / "c.npz")
+    arguments = {"bench_sim": params_args("autostart:=false"), "pwp_estimator": params_args(),
+                 "efc_controller": params_args(), "rl_policy": params_args(),
+                 "iefc_controller": params_args(f"calibration:={tmp_path / 'c.npz'}"),
+                 "episode_recorder": ["-p", f"output:={tmp_path / 'rec'}"],
+                 "dashboard": params_args("port:=0")}
+    rclpy_own = {"use_sim_time", "start_type_description_service"}  # declared by rclpy, not by the nodes
+    described = set()
+    for node, ros_args in arguments.items():  # every module that declares parameters, one node at a time
+        group.start(node, ros_args)
+        names = call_service(client, ListParameters, f"{node}/list_parameters", ListParameters.Request(),
+                             f"parameters of {node}").result.names
+        request = DescribeParameters.Request(names=names)
+        descriptors = call_service(client, DescribeParameters, f"{node}/describe_parameters", request,
+                                   f"descriptors of {node}").descriptors
+        for descriptor in descriptors:
+            if descriptor.name in rclpy_own:
+                continue
+            assert descriptor.description, (node, descriptor.name)
+            if descriptor.name.split(".")[0] in ("bench", "wfsc"):
+                assert descriptor.description == written[descriptor.name], (node, descriptor.name)
+                described.add(descriptor.name)
+    assert described == set(written)  # every parameter of both files is declared by some node

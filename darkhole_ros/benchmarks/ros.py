@@ -30,7 +30,8 @@ from threadpoolctl import threadpool_info
 
 from darkhole_ros.commandline import OneLineParser
 from darkhole_ros.config_schema import shipped_config
-from darkhole_ros.experiments.processes import ProcessGroup, ros_environment
+from darkhole_ros.environment import ros_environment
+from darkhole_ros.experiments.processes import ProcessGroup
 from darkhole_ros.experiments.ros_client import LoopClient
 from darkhole_ros.optics import Bench, load_config
 from darkhole_ros.wfsc import load_wfsc_config, run_episode

@@ -12,6 +12,7 @@ import math
 import sys
 from pathlib import Path
 
+from darkhole_ros import roster
 from darkhole_ros.commandline import CONFIG_FILES_HELP, OneLineParser, check_episodes, check_policy
 from darkhole_ros.optics import load_config
 from darkhole_ros.optics.config import ABERRATION_BASES, CORONAGRAPH_MODELS
@@ -40,7 +41,9 @@ def _evaluate_parser() -> argparse.ArgumentParser:
         prog="darkhole-evaluate",
         description="N in-process episodes of one controller on matched aberrations (seed i = episode i).")
     parser.add_argument("--controller", choices=sorted(CONTROLLERS), default="efc",
-                        help="; ".join(f"{name}: {text}" for name, text in CONTROLLERS.items()))
+                        help="; ".join(f"{name}: {choice.label}" + (" (also over ROS: run_loop)"
+                                                                     if name in roster.CONTROLLERS else "")
+                                       for name, choice in CONTROLLERS.items()))
     parser.add_argument("--policy", type=Path, help="rl: SB3 SAC zip (default: the shipped policy)")
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--seed-start", type=int, default=0)
@@ -81,6 +84,11 @@ def _check_evaluate_args(args: argparse.Namespace) -> None:
     if args.state_plot is not None and not 0 <= args.state_episode < args.episodes:
         raise ValueError(f"--state-episode: must be in [0, {args.episodes}), got {args.state_episode}")
     check_policy(args.policy, args.controller)
+    if not CONTROLLERS[args.controller].estimates:
+        for given, flag in ((args.state_plot, "--state-plot"), (args.save_fits, "--save-fits")):
+            if given is not None:
+                raise ValueError(f"{flag}: shows a field estimate, which --controller {args.controller} "
+                                 "does not make")
     check_output_file(args.out, "--out", (".json",))
     check_new_result(args.out, "--out")
     check_output_file(args.state_plot, "--state-plot", FIGURE_SUFFIXES)

@@ -6,6 +6,10 @@ aberration (the paper's matched comparison). The result is a JSON-ready mapping:
 dark-hole contrasts per episode, step 0 before correction), ``measured_contrast`` (from the
 science images), ``median``/``q25``/``q75`` per step, the configurations used, and
 ``aborted`` when it was interrupted (then it holds the episodes that finished).
+
+The controllers are one table, :data:`CONTROLLERS`: each choice's label and the factory of
+its episode runner. ``darkhole-evaluate --controller`` offers its keys, and the robustness
+study runs its ``nominal``, ``adaptive`` and ``iefc`` baselines from its rows.
 """
 
 from __future__ import annotations
@@ -14,55 +18,170 @@ import math
 import sys
 from collections.abc import Callable, Iterable
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 from darkhole_ros.config_schema import section_to_dict
 from darkhole_ros.optics import Bench, BenchConfig
-from darkhole_ros.wfsc import EpisodeRecord, WfscConfig, run_episode
+from darkhole_ros.wfsc import (
+    EpisodeRecord,
+    PairwiseProbing,
+    WfscConfig,
+    dark_hole_jacobian,
+    run_episode,
+    synthetic_model,
+)
+from darkhole_ros.wfsc.adaptive import GainIdentifier, run_adaptive_episode
+from darkhole_ros.wfsc.iefc import (
+    CALIBRATION_SEED,
+    ImplicitEFC,
+    calibrate_in_dark_hole,
+    require_one_bench,
+    run_iefc_episode,
+)
 
 from .summary import truth_description
 
-__all__ = ["CONTROLLERS", "EpisodeRunner", "episode_runner", "evaluate", "summarise", "RESULT_KEYS"]
+__all__ = ["CONTROLLERS", "ControllerChoice", "EpisodeRunner", "Runner", "RunnerFactory", "RunnerOptions",
+           "episode_runner", "evaluate", "summarise", "RESULT_KEYS"]
 
-# name -> what it is (the command-line help)
-CONTROLLERS = {"efc": "PWP+EFC", "perfect": "EFC on the true field (perfect estimation)", "rl": "SAC policy"}
 RESULT_KEYS = ("controller", "seeds", "steps", "contrast", "median", "q25", "q75")
 
 EpisodeRunner = Callable[[int, int, bool], EpisodeRecord]
 """``run(seed, steps, final_estimate)``: resets the bench with ``seed`` and runs one episode."""
 
 
-def episode_runner(name: str, bench: Bench, config: WfscConfig, policy: Path | None = None,
-                   warn: Callable[[str], None] = lambda line: print(f"warning: {line}", file=sys.stderr)
-                   ) -> EpisodeRunner:
-    """The episode runner of controller ``name`` (a key of :data:`CONTROLLERS`).
+def _warn(line: str) -> None:
+    print(f"warning: {line}", file=sys.stderr)
 
-    Parameters
+
+class RunnerOptions(NamedTuple):
+    """What a runner factory may need besides the bench and the loop's configuration.
+
+    Attributes
     ----------
     policy : Path, optional
         ``rl``: SB3 SAC zip (default: the shipped policy).
     warn : callable
         Receives one line per setting that differs from the policy's training (``rl``).
+    who : str
+        How the user chose it (``--controller iefc``, ``baseline iefc``; default
+        ``controller <name>``): the start of a refusal's message.
+    """
+
+    policy: Path | None = None
+    warn: Callable[[str], None] = _warn
+    who: str = ""
+
+
+class Runner(NamedTuple):
+    """A choice set up on one bench.
+
+    Attributes
+    ----------
+    run : EpisodeRunner
+        Runs one episode.
+    calibration_exposures : int
+        Exposures its set-up took on the bench (iEFC's calibration; 0 for a controller on the model).
+    calibration_per_episode : int
+        Exposures it calibrates with before each episode.
+    """
+
+    run: EpisodeRunner
+    calibration_exposures: int = 0
+    calibration_per_episode: int = 0
+
+
+RunnerFactory = Callable[[Bench, WfscConfig, RunnerOptions], Runner]
+"""``factory(bench, config, options)``: what a choice builds once per bench (a loaded policy, a
+calibration, a fit that carries over the episodes), and the runner of its episodes."""
+
+
+class ControllerChoice(NamedTuple):
+    """One row of :data:`CONTROLLERS`.
+
+    Attributes
+    ----------
+    label : str
+        What it is (the command-line help, and the result's label with the SNR).
+    runner : RunnerFactory
+        Builds its :class:`Runner` on a bench.
+    estimates : bool
+        Whether its episodes record field estimates (``--state-plot`` and ``--save-fits``
+        show the last one).
+    """
+
+    label: str
+    runner: RunnerFactory
+    estimates: bool = True
+
+
+def _estimated_efc(estimator: str) -> RunnerFactory:
+    """EFC on the estimates of ``estimator`` (``pwp`` or ``perfect``)."""
+    def factory(bench: Bench, config: WfscConfig, options: RunnerOptions) -> Runner:
+        return Runner(lambda seed, steps, final: run_episode(bench, estimator, seed, steps, config,
+                                                             final_estimate=final))
+    return factory
+
+
+def _policy(bench: Bench, config: WfscConfig, options: RunnerOptions) -> Runner:
+    """The SAC policy of ``options.policy``; a warning per setting it was not trained with."""
+    from darkhole_ros.rl import PolicyController
+    from darkhole_ros.rl.episode import run_policy_episode
+
+    controller = PolicyController.load(options.policy)
+    for line in controller.configuration_differences(bench.config, config):
+        options.warn(f"not the policy's training set-up: {line}")
+    return Runner(lambda seed, steps, final: run_policy_episode(bench, controller, seed, steps, config,
+                                                                final))
+
+
+def _iefc(bench: Bench, config: WfscConfig, options: RunnerOptions) -> Runner:
+    """iEFC calibrated once on the bench, on :data:`~darkhole_ros.wfsc.iefc.CALIBRATION_SEED`'s
+    aberration (no evaluation seed draws it), with the loop's probes, as ``run_loop`` does."""
+    require_one_bench(bench.config, options.who)
+    probes = PairwiseProbing(synthetic_model(bench.config), config.pwp).probe_commands
+    calibration = calibrate_in_dark_hole(bench, probes, config.iefc, CALIBRATION_SEED)
+    controller = ImplicitEFC(calibration, config.iefc.efc())
+    return Runner(lambda seed, steps, final: run_iefc_episode(bench, controller, seed, steps),
+                  calibration.exposures)
+
+
+def _adaptive(bench: Bench, config: WfscConfig, options: RunnerOptions) -> Runner:
+    """The adaptive model with one gain fit carried over the episodes (a lab's one DM)."""
+    identifier = GainIdentifier(dark_hole_jacobian(synthetic_model(bench.config)),
+                                config.adaptive.regularisation)
+    return Runner(lambda seed, steps, final: run_adaptive_episode(bench, seed, steps, config, identifier))
+
+
+# --controller choice -> what it is and how it runs in process. The ROS side is the roster
+# (``darkhole_ros.roster.CONTROLLERS``: the choices a node serves); every one of them is here too,
+# so a run over ROS has its in-process reference. ``perfect`` is an estimator choice (the true
+# field instead of PWP, then EFC): in process only, since no lab has the true field.
+CONTROLLERS: dict[str, ControllerChoice] = {
+    "efc": ControllerChoice("PWP+EFC", _estimated_efc("pwp")),
+    "perfect": ControllerChoice("EFC on the true field (perfect estimation)", _estimated_efc("perfect")),
+    "rl": ControllerChoice("SAC policy", _policy),
+    "iefc": ControllerChoice("iEFC, calibrated once on the bench", _iefc, estimates=False),
+    "adaptive": ControllerChoice("PWP+EFC on the adaptive model (one gain fit over the episodes)", _adaptive),
+}
+
+
+def episode_runner(name: str, bench: Bench, config: WfscConfig, options: RunnerOptions | None = None
+                   ) -> Runner:
+    """The runner of controller ``name`` (a key of :data:`CONTROLLERS`) on ``bench``.
 
     Raises
     ------
     ValueError
-        On an unknown controller or a policy that cannot be loaded.
+        On an unknown controller, a policy that cannot be loaded or a bench the choice
+        refuses (iEFC on a true DM drawn anew every episode).
     """
-    if name in ("efc", "perfect"):
-        estimator = "pwp" if name == "efc" else "perfect"
-        return lambda seed, steps, final: run_episode(bench, estimator, seed, steps, config,
-                                                      final_estimate=final)
-    if name == "rl":
-        from darkhole_ros.rl import PolicyController
-        from darkhole_ros.rl.episode import run_policy_episode
-
-        controller = PolicyController.load(policy)
-        for line in controller.configuration_differences(bench.config, config):
-            warn(f"not the policy's training set-up: {line}")
-        return lambda seed, steps, final: run_policy_episode(bench, controller, seed, steps, config, final)
-    raise ValueError(f"controller: must be one of {sorted(CONTROLLERS)}, got {name!r}")
+    if name not in CONTROLLERS:
+        raise ValueError(f"controller: must be one of {sorted(CONTROLLERS)}, got {name!r}")
+    options = options or RunnerOptions()
+    return CONTROLLERS[name].runner(bench, config, options._replace(who=options.who or f"controller {name}"))
 
 
 def summarise(contrast: np.ndarray) -> dict[str, list[float]]:
@@ -100,7 +219,8 @@ def evaluate(bench_config: BenchConfig, wfsc_config: WfscConfig, controller: str
     seeds = list(seeds)
     steps = wfsc_config.steps if steps is None else steps
     bench = Bench(bench_config)
-    run = episode_runner(controller, bench, wfsc_config, policy)
+    run = episode_runner(controller, bench, wfsc_config,
+                         RunnerOptions(policy=policy, who=f"--controller {controller}")).run
     contrasts, measured = [], []
     aborted = False
     iterator = enumerate(seeds)
@@ -118,7 +238,7 @@ def evaluate(bench_config: BenchConfig, wfsc_config: WfscConfig, controller: str
         aborted = True
     snr = bench_config.noise.snr
     truth = truth_description(bench_config)
-    default_label = f"{CONTROLLERS[controller]}, SNR {snr:g}" + (f", truth: {truth}" if truth else "")
+    default_label = f"{CONTROLLERS[controller].label}, SNR {snr:g}" + (f", truth: {truth}" if truth else "")
     result = {"controller": controller, "label": label or default_label,
               "snr": None if math.isinf(snr) else snr, "probe_model": wfsc_config.pwp.probe_model,
               "seeds": seeds[:len(contrasts)], "steps": list(range(steps + 1)),

@@ -18,6 +18,7 @@ import yaml
 from rosbags.rosbag2 import Reader
 
 from darkhole_ros.commandline import OneLineParser
+from darkhole_ros.environment import ros_environment
 from darkhole_ros.outputs import check_output_dir
 
 from .recover import bags_to_recover, recover_bag
@@ -70,8 +71,8 @@ def kill_once(out: Path, domain_id: int, delay: float, steps: int = 1) -> dict:
     """
     command = [sys.executable, "-m", "darkhole_ros.experiments.ros_run", "--out", str(out), "--domain-id",
                str(domain_id), "--episodes", "2000", "--steps", str(steps), "--timeout", "60"]
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                               env=ros_environment())
     try:
         for line in process.stdout:
             if line.startswith("seed 0:"):

@@ -15,8 +15,9 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from darkhole_ros import roster
+from darkhole_ros.environment import LOCALHOST
 
-__all__ = ["NodeProcess", "ProcessGroup", "ros_environment", "HOSTS_ENV"]
+__all__ = ["NodeProcess", "ProcessGroup", "run_discovery", "HOSTS_ENV"]
 
 # Set by ``run_loop --hosts`` for the run it starts inside a network namespace: JSON
 # ``{"discovery": "SUBNET", "prefixes": {node: [command prefix], ...}}`` (e.g. ``ip netns
@@ -25,26 +26,21 @@ HOSTS_ENV = "DARKHOLE_HOSTS"
 
 
 def _hosts() -> dict:
-    return json.loads(os.environ.get(HOSTS_ENV, '{"discovery": "LOCALHOST", "prefixes": {}}'))
+    return json.loads(os.environ.get(HOSTS_ENV, json.dumps({"discovery": LOCALHOST, "prefixes": {}})))
+
+
+def run_discovery() -> str:
+    """The discovery range of a run's processes (:func:`darkhole_ros.environment.ros_environment`):
+    :data:`~darkhole_ros.environment.SUBNET` inside the namespaces of ``run_loop --hosts``, else
+    loopback only."""
+    return _hosts()["discovery"]
+
 
 # Exec the node with PR_SET_PDEATHSIG = SIGTERM: it stops when its parent dies, even by SIGKILL.
 _EXEC_WITH_PARENT_DEATH_SIGNAL = (
     "import ctypes, os, sys; ctypes.CDLL(None).prctl(1, 15); "
     "os.execv(sys.executable, [sys.executable, '-m', *sys.argv[1:]])"
 )
-
-def ros_environment(domain_id: int | None = None) -> dict[str, str]:
-    """Environment of a ROS process of this project: loopback-only DDS (the subnet of the
-    namespaces when run by ``run_loop --hosts``), optional domain."""
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE=_hosts()["discovery"])
-    # Several node processes share the cores: BLAS worker threads spinning in each of them
-    # cost far more latency than the small per-node matrix products gain.
-    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        env.setdefault(name, "1")
-    env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
-    if domain_id is not None:
-        env["ROS_DOMAIN_ID"] = str(domain_id)
-    return env
 
 
 class NodeProcess:
@@ -58,7 +54,7 @@ class NodeProcess:
     ros_args : list of str
         Arguments after ``--ros-args`` (``--params-file``, ``-p name:=value``).
     env : dict
-        Environment (see :func:`ros_environment`).
+        Environment (see :func:`darkhole_ros.environment.ros_environment`).
     log : Path
         File receiving the node's stdout and stderr.
     prefix : iterable of str

@@ -41,29 +41,14 @@ import numpy as np
 from darkhole_ros.config_schema import section_to_dict
 from darkhole_ros.optics import Bench, BenchConfig
 from darkhole_ros.outputs import pyplot, save_figure
-from darkhole_ros.wfsc import (
-    EFC,
-    PairwiseProbing,
-    WfscConfig,
-    dark_hole_jacobian,
-    run_episode,
-    synthetic_model,
-)
-from darkhole_ros.wfsc.adaptive import GainIdentifier, run_adaptive_episode
+from darkhole_ros.wfsc import EFC, EpisodeRecord, PairwiseProbing, WfscConfig, run_episode, synthetic_model
+from darkhole_ros.wfsc.adaptive import run_adaptive_episode
 from darkhole_ros.wfsc.calibration import calibration_exposures, measure_jacobian
-from darkhole_ros.wfsc.iefc import (
-    CALIBRATION_SEED,
-    IefcCalibration,
-    ImplicitEFC,
-    calibrate_in_dark_hole,
-    require_one_bench,
-    run_iefc_episode,
-)
 
-from .evaluation import summarise
+from .evaluation import CONTROLLERS, Runner, RunnerFactory, RunnerOptions, summarise
 from .summary import truth_description
 
-__all__ = ["PERTURBATIONS", "BASELINES", "BASELINE_CHOICES", "RobustnessRow", "base_truth",
+__all__ = ["PERTURBATIONS", "BASELINES", "BASELINE_CHOICES", "RUNNERS", "RobustnessRow", "base_truth",
            "robustness_levels", "robustness_study", "format_robustness_table", "plot_robustness",
            "plot_robustness_steps", "robustness_json", "robustness_main"]
 
@@ -79,9 +64,6 @@ PERTURBATIONS: dict[str, tuple[str, Callable[[float, Bench], dict]]] = {
     "jitter": ("lambda/D rms tip-tilt per exposure", lambda level, b: {"truth.jitter_rms": level}),
 }
 BASELINES = ("nominal", "calibrated", "measured", "adaptive", "iefc")  # the study's default
-# adaptive_fresh: the adaptive model with a new fit each episode (no calibration, no memory of
-# earlier episodes; ``adaptive`` carries one fit over the study's episodes, as a lab's one DM)
-BASELINE_CHOICES = (*BASELINES, "adaptive_fresh")
 LAB_TRUTH_SEED = 424242  # the study's one true DM (issue 20's measurements use it too)
 
 
@@ -118,34 +100,47 @@ class RobustnessRow:
     truth: str = ""
 
 
-def _episode(bench: Bench, baseline: str, seed: int, steps: int, config: WfscConfig,
-             iefc: IefcCalibration | None, identifier: GainIdentifier | None) -> np.ndarray:
-    if baseline == "adaptive":
-        return run_adaptive_episode(bench, seed, steps, config, identifier).contrast
-    if baseline == "adaptive_fresh":
-        return run_adaptive_episode(bench, seed, steps, config).contrast
-    if baseline == "iefc":
-        return run_iefc_episode(bench, ImplicitEFC(iefc, config.iefc.efc()), seed, steps).contrast
-    if baseline == "nominal":
-        return run_episode(bench, "pwp", seed, steps, config).contrast
-    if baseline == "calibrated":
+def _calibrated(bench: Bench, config: WfscConfig, options: RunnerOptions) -> Runner:
+    """PWP + EFC on :meth:`Bench.calibrated_model`: the episode's true DM known exactly."""
+    def run(seed: int, steps: int, final: bool) -> EpisodeRecord:
         bench.reset(seed=seed)
         model = bench.calibrated_model()
         return run_episode(bench, "pwp", seed, steps, config, pwp=PairwiseProbing(model, config.pwp),
-                           efc=EFC(model, config.efc)).contrast
-    dug = run_episode(bench, "pwp", seed, steps, config)
-    model = synthetic_model(bench.config)
-    jacobian = measure_jacobian(bench, PairwiseProbing(model, config.pwp), config.pwp.probe_amplitude,
-                                dug.commands[-1])
-    return run_episode(bench, "pwp", seed, steps, config, pwp=PairwiseProbing(model, config.pwp),
-                       efc=EFC(model, config.efc, jacobian)).contrast
+                           efc=EFC(model, config.efc))
+    return Runner(run)
 
 
-def _iefc_calibration(bench: Bench, config: WfscConfig) -> IefcCalibration:
-    """The bench's one iEFC calibration (on :data:`CALIBRATION_SEED`'s aberration)."""
-    require_one_bench(bench.config, "baseline iefc")
-    probes = PairwiseProbing(synthetic_model(bench.config), config.pwp).probe_commands
-    return calibrate_in_dark_hole(bench, probes, config.iefc, CALIBRATION_SEED)
+def _measured(bench: Bench, config: WfscConfig, options: RunnerOptions) -> Runner:
+    """PWP + EFC on a Jacobian measured around the state a nominal dig of the same aberration
+    reached, then a fresh episode from a flat DM."""
+    def run(seed: int, steps: int, final: bool) -> EpisodeRecord:
+        dug = run_episode(bench, "pwp", seed, steps, config)
+        model = synthetic_model(bench.config)
+        jacobian = measure_jacobian(bench, PairwiseProbing(model, config.pwp), config.pwp.probe_amplitude,
+                                    dug.commands[-1])
+        return run_episode(bench, "pwp", seed, steps, config, pwp=PairwiseProbing(model, config.pwp),
+                           efc=EFC(model, config.efc, jacobian))
+    return Runner(run, calibration_per_episode=calibration_exposures(bench.n_actuators))
+
+
+def _adaptive_fresh(bench: Bench, config: WfscConfig, options: RunnerOptions) -> Runner:
+    """The adaptive model with a new fit each episode."""
+    return Runner(lambda seed, steps, final: run_adaptive_episode(bench, seed, steps, config))
+
+
+# baseline -> its runner on a level's bench; nominal, adaptive and iefc are darkhole-evaluate's
+# efc, adaptive and iefc (:data:`darkhole_ros.experiments.evaluation.CONTROLLERS`). adaptive_fresh:
+# the adaptive model with a new fit each episode (no calibration, no memory of earlier episodes;
+# ``adaptive`` carries one fit over the study's episodes, as a lab's one DM)
+RUNNERS: dict[str, RunnerFactory] = {
+    "nominal": CONTROLLERS["efc"].runner,
+    "calibrated": _calibrated,
+    "measured": _measured,
+    "adaptive": CONTROLLERS["adaptive"].runner,
+    "iefc": CONTROLLERS["iefc"].runner,
+    "adaptive_fresh": _adaptive_fresh,
+}
+BASELINE_CHOICES = tuple(RUNNERS)
 
 
 def robustness_levels(config: BenchConfig, wfsc: WfscConfig, perturbation: str, levels: Sequence[float],
@@ -175,15 +170,11 @@ def robustness_levels(config: BenchConfig, wfsc: WfscConfig, perturbation: str, 
         iterator = tqdm(iterator, total=len(benches), desc=perturbation, unit="level", file=sys.stderr)
     for level, bench in iterator:
         rows = []
-        iefc = _iefc_calibration(bench, wfsc) if "iefc" in baselines else None
-        identifier = (GainIdentifier(dark_hole_jacobian(synthetic_model(bench.config)),
-                                     wfsc.adaptive.regularisation)  # one fit per bench
-                      if "adaptive" in baselines else None)
-        for baseline in baselines:
-            contrast = np.array([_episode(bench, baseline, seed, steps, wfsc, iefc, identifier)
-                                 for seed in seeds])
-            cost = {"measured": calibration_exposures(bench.n_actuators) * len(seeds),
-                    "iefc": iefc.exposures if iefc else 0}.get(baseline, 0)
+        runners = [(baseline, RUNNERS[baseline](bench, wfsc, RunnerOptions(who=f"baseline {baseline}")))
+                   for baseline in baselines]  # all set up (iEFC calibrated) before the first episode
+        for baseline, runner in runners:
+            contrast = np.array([runner.run(seed, steps, False).contrast for seed in seeds])
+            cost = runner.calibration_exposures + runner.calibration_per_episode * len(seeds)
             median = np.median(contrast, axis=0).tolist()
             rows.append(RobustnessRow(perturbation, float(level), baseline, median, cost, 5 * steps + 1,
                                       list(seeds), contrast.tolist(), truth_description(bench.config)))

@@ -34,6 +34,7 @@ from darkhole_ros import roster
 from darkhole_ros.commandline import OneLineParser, check_episodes, check_policy
 from darkhole_ros.config_schema import merge_parameter_files, section_to_dict, shipped_config
 from darkhole_ros.dashboard.server import DEFAULT_PORT, check_port
+from darkhole_ros.environment import DISCOVERY_RANGE, SUBNET, ros_environment
 from darkhole_ros.optics import BenchConfig, load_config
 from darkhole_ros.outputs import check_new_result, check_output_dir, write_json
 from darkhole_ros.wfsc import PairwiseProbing, WfscConfig, load_wfsc_config, synthetic_model
@@ -228,7 +229,7 @@ def _run(args: argparse.Namespace, steps: int, bench_config: BenchConfig, finish
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
-    from .processes import ProcessGroup, ros_environment
+    from .processes import ProcessGroup, run_discovery
     from .ros_client import LoopClient
 
     args.out.mkdir(parents=True, exist_ok=True)
@@ -243,7 +244,7 @@ def _run(args: argparse.Namespace, steps: int, bench_config: BenchConfig, finish
     rclpy.init(domain_id=args.domain_id, signal_handler_options=SignalHandlerOptions.NO)
     contrast: list[list[float]] = []
     calibration: tuple[int, str | None] = (0, None)
-    with ProcessGroup(ros_environment(args.domain_id), args.out / "logs") as group:
+    with ProcessGroup(ros_environment(args.domain_id, run_discovery()), args.out / "logs") as group:
         client = LoopClient(group)
         dashboard = None if args.dashboard is None else _start_dashboard(args, steps)
         try:
@@ -286,11 +287,12 @@ def _start_dashboard(args: argparse.Namespace, steps: int) -> NodeProcess:
     """Start the ``dashboard`` node first (its page shows the nodes coming up), outside the loop's
     process group: a dashboard that exits never stops the run. Its arguments are its roster
     entry's, as every node's (:func:`node_arguments`), and its port."""
-    from .processes import NodeProcess, ros_environment
+    from .processes import NodeProcess, run_discovery
 
     ros_args = node_arguments(args, steps, (roster.entry("dashboard"),))["dashboard"]
     process = NodeProcess("dashboard", [*ros_args, "-p", f"port:={args.dashboard}"],
-                          ros_environment(args.domain_id), args.out / "logs" / "dashboard.log")
+                          ros_environment(args.domain_id, run_discovery()),
+                          args.out / "logs" / "dashboard.log")
     print(f"dashboard: http://127.0.0.1:{args.dashboard}/ (log: {process.log})", flush=True)
     return process
 
@@ -315,9 +317,9 @@ def _across_hosts(argv: list[str], layout_name: str, bench: str) -> int:
     devices = roster.BENCHES[bench]
     host_of = {node: node if layout_name == "devices,control" else "bench" for node in devices}
     with VirtualHosts([*dict.fromkeys(host_of.values()), "control"]) as hosts:
-        layout = {"discovery": "SUBNET",
+        layout = {"discovery": SUBNET,
                   "prefixes": {node: hosts.exec_prefix(host) for node, host in host_of.items()}}
-        env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET", **{HOSTS_ENV: json.dumps(layout)})
+        env = dict(os.environ, **{DISCOVERY_RANGE: SUBNET, HOSTS_ENV: json.dumps(layout)})
         command = [*hosts.exec_prefix("control"), sys.executable, "-m", __spec__.name, *inner]
         child = subprocess.Popen(command, env=env)
         try:
@@ -330,11 +332,10 @@ def _across_hosts(argv: list[str], layout_name: str, bench: str) -> int:
 
 def run_loop_main(argv: list[str] | None = None) -> int:
     """``darkhole-run-loop`` / ``scripts/run_loop.py``: returns the exit status."""
-    from .processes import HOSTS_ENV
+    from .processes import run_discovery
     from .summary import step_table
 
-    if HOSTS_ENV not in os.environ:  # inside a namespace of --hosts, DDS may use its subnet
-        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ[DISCOVERY_RANGE] = run_discovery()  # the orchestrator's too: its nodes' range
     parser = _parser()
     argv = sys.argv[1:] if argv is None else argv
     args = parser.parse_args(argv)

@@ -111,13 +111,13 @@ class ControllerNode(Node):
     def _on_step(self, key: tuple[int, int], parts: dict[str, Any]) -> None:
         record: StepRecord = parts["wfsc/step"]
         try:
-            delta = self.increment(record.step, record.surface, estimate_from_parts(parts), parts,
-                                   Time(sec=key[0], nanosec=key[1]))
+            increment = self.increment(record.step, record.surface, estimate_from_parts(parts), parts,
+                                       Time(sec=key[0], nanosec=key[1]))
         except ValueError as error:
             self.get_logger().error(f"step {record.step}: no increment: {error}")
             return
-        if delta is not None and self.active:
-            message = joint_state(self.get_clock().now().to_msg(), [], record.surface + delta)
+        if increment is not None and self.active:
+            message = joint_state(self.get_clock().now().to_msg(), [], record.surface + increment)
             self._correction.send(message)
 
     def increment(self, step: int, command: np.ndarray, estimate: FieldEstimate, parts: dict[str, Any],

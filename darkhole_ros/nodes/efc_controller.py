@@ -43,9 +43,9 @@ class EfcController(ControllerNode):
 
     def increment(self, step: int, command: np.ndarray, estimate: FieldEstimate, parts: dict[str, Any],
                   stamp: Time) -> np.ndarray:
-        delta = self._efc.correction(estimate, command, step)
-        self._proposal.publish(joint_state(stamp, self._names, delta))
-        return delta
+        increment = self._efc.correction(estimate, command, step)
+        self._proposal.publish(joint_state(stamp, self._names, increment))
+        return increment
 
 
 def main(args: list[str] | None = None) -> int:

@@ -7,7 +7,8 @@ parameters are declared with dynamic typing and no ranges, and every reading goe
 through ``config_from_dict`` / ``wfsc_config_from_dict``, including the overrides of a
 section that the node did not declare (a misspelt key fails as in ``load_config``). A
 change at run time (``ros2 param set``) is checked by :func:`guard_parameters`, which
-builds the candidate configuration the same way and refuses with the core's message.
+builds the candidate configuration the same way and refuses with the core's message. Each
+parameter's description is its comment in the shipped parameter file (:func:`descriptions`).
 
 Two exceptions, where a ROS tool would otherwise mistype the value: the stroke limit
 ``bench.dm.max_stroke`` must be a float with a documented range (:data:`FLOAT_RANGES`,
@@ -18,6 +19,7 @@ refused with a hint; ``bench.truth.dead_actuators`` is declared as an integer ar
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Collection, Mapping
 from pathlib import Path
 from typing import Any
@@ -28,13 +30,13 @@ from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from darkhole_ros.config_schema import section_to_dict
+from darkhole_ros.config_schema import parameter_comments, section_to_dict, shipped_config
 from darkhole_ros.optics import BenchConfig, config_from_dict
 from darkhole_ros.wfsc import WfscConfig, wfsc_config_from_dict
 
-__all__ = ["FLOAT_RANGES", "ARRAY_TYPES", "declare_section", "section_names", "section_config",
-           "bench_config", "wfsc_config", "declare_value", "guard_parameters", "check_overrides",
-           "check_parameter_files"]
+__all__ = ["FLOAT_RANGES", "ARRAY_TYPES", "declare_section", "descriptions", "section_names",
+           "section_config", "bench_config", "wfsc_config", "declare_value", "guard_parameters",
+           "check_overrides", "check_parameter_files"]
 
 # section -> (core dataclass, the core's validating constructor from a nested mapping)
 SECTIONS: dict[str, tuple[type, Callable[[Mapping[str, Any]], Any]]] = {
@@ -42,53 +44,12 @@ SECTIONS: dict[str, tuple[type, Callable[[Mapping[str, Any]], Any]]] = {
     "wfsc": (WfscConfig, wfsc_config_from_dict),
 }
 
-# dotted name -> description (the dataclass docstrings say more, the core checks the values).
-DESCRIPTIONS: dict[str, str] = {
-    "bench.wavelength": "monochromatic wavelength [m]",
-    "bench.precision": "propagation precision: single | double",
-    "bench.pupil.diameter_px": "pupil diameter [px]",
-    "bench.pupil.lyot_stop_ratio": "Lyot-stop / pupil diameter",
-    "bench.dm.actuators_across": "DM actuators per side of the square grid",
-    "bench.dm.coupling": "Gaussian influence function at one pitch",
-    "bench.dm.grid_offset_px": "(x, y) actuator-grid registration offset [px]",
-    "bench.dm.active_threshold": "in-pupil influence volume / largest, for an active actuator",
-    "bench.dm.max_stroke": "OPD limit per actuator [m]; bench_sim clamps to it",
-    "bench.coronagraph.model": "coronagraph: fqpm | ideal | physical",
-    "bench.coronagraph.fqpm_sampling": "FQPM focal-plane samples per lambda/D",
-    "bench.coronagraph.fqpm_field_radius": "FQPM focal-plane half-width [lambda/D]",
-    "bench.detector.size_px": "camera width and height [px]",
-    "bench.detector.sampling": "camera sampling [px per lambda/D]",
-    "bench.dark_hole.shape": "dark-hole shape: square | circle",
-    "bench.dark_hole.outer_radius": "dark-hole outer radius [lambda/D]",
-    "bench.dark_hole.inner_radius": "dark-hole inner radius [lambda/D]",
-    "bench.dark_hole.side": "dark-hole side: both | left | right",
-    "bench.aberration.rms": "static aberration RMS over the pupil [rad]",
-    "bench.aberration.psd_knee": "aberration PSD knee [FFT bins of the actuator grid]",
-    "bench.aberration.basis": "aberration basis: all (paper, 8x8 IFs) | active (62 controlled IFs)",
-    "bench.noise.snr": "mean dark-hole photon SNR; .inf = noiseless",
-    "bench.truth.dm_shift_px": "true DM grid minus the model's, (x, y) [px] (bench only)",
-    "bench.truth.dm_rotation_deg": "true DM grid rotation about the pupil centre [deg] (bench only)",
-    "bench.truth.dm_magnification": "true / model actuator pitch (bench only)",
-    "bench.truth.dm_coupling": "true influence at one pitch; 0 = the model's (bench only)",
-    "bench.truth.gain_rms": "rms of per-actuator relative gain errors, drawn per episode (bench only)",
-    "bench.truth.dead_actuators": "active-actuator indices that do not move (bench only)",
-    "bench.truth.drift_rms": "aberration added after each correction step [rad] (bench only)",
-    "bench.truth.randomise": "shift, rotation, magnification, coupling, gain errors x U(-1, 1) per episode",
-    "bench.truth.coronagraph": "the true coronagraph model; empty = the model's (bench only)",
-    "bench.truth.fqpm_phase_error": "error of the true mask's pi phase step [rad] (bench only)",
-    "bench.truth.read_noise": "read noise [e- rms per pixel per exposure] (bench only)",
-    "bench.truth.dark_current": "dark signal [e- per pixel per exposure], subtracted (bench only)",
-    "bench.truth.jitter_rms": "tip-tilt of each exposure [lambda/D rms per axis] (bench only)",
-    "wfsc.steps": "correction steps per episode",
-    "wfsc.pwp.probe_actuators": "active-actuator index of each of the two probes",
-    "wfsc.pwp.probe_amplitude": "OPD of each signed probe [m]",
-    "wfsc.pwp.probe_model": "probe model: flat | relinearised",
-    "wfsc.pwp.max_condition": "largest trusted per-pixel probe-matrix condition number",
-    "wfsc.efc.regularisation": "EFC regularisation: tikhonov | truncation",
-    "wfsc.efc.schedule": "log10(alpha^2 / s_max^2) per step, the last repeating",
-    "wfsc.efc.gain": "EFC loop gain",
-    "wfsc.efc.relinearise": "rebuild the Jacobian at the current DM state every step",
-}
+
+@functools.cache
+def descriptions(section: str) -> dict[str, str]:
+    """``{dotted name: description}`` of every parameter of ``section``: its comment, with its
+    unit, in the shipped parameter file (:func:`darkhole_ros.config_schema.parameter_comments`)."""
+    return parameter_comments(shipped_config(f"{section}.yaml"))
 
 
 # Floats with a documented range [m]: name -> (lowest, excluded; highest, included). The stroke
@@ -138,7 +99,7 @@ def declare_section(node: Node, section: str, live: Collection[str] = ()) -> Non
     (statically typed).
     """
     for name, default in _defaults(section).items():
-        descriptor = ParameterDescriptor(description=DESCRIPTIONS.get(name, name), dynamic_typing=True,
+        descriptor = ParameterDescriptor(description=descriptions(section)[name], dynamic_typing=True,
                                          read_only=name not in live)
         if name in ARRAY_TYPES:
             _declare_array(node, name, default, descriptor)
@@ -157,8 +118,8 @@ def _declare_ranged(node: Node, name: str, default: float, descriptor: Parameter
     core's check names it at configure (``configuration rejected: ...``) and it can be fixed.
     """
     low, high = FLOAT_RANGES[name]
-    ranged = ParameterDescriptor(description=f"{descriptor.description}; range ({low:g}, {high:g}]",
-                                 dynamic_typing=True, read_only=descriptor.read_only,
+    ranged = ParameterDescriptor(description=descriptor.description, dynamic_typing=True,
+                                 read_only=descriptor.read_only,
                                  floating_point_range=[FloatingPointRange(from_value=low, to_value=high)])
     try:
         node.declare_parameter(name, default, ranged)

@@ -2,7 +2,8 @@
 (default false, so that it can run beside ``efc_controller`` and be switched on).
 
 Its observation needs the science image, the estimate, the change of the estimate and
-the EFC proposal of the same step (``efc_controller`` publishes it even when inactive).
+the EFC increment of the same step (``efc/proposal``: ``efc_controller`` publishes it even
+when inactive).
 It reads ``bench.*`` and ``wfsc.*`` like the other nodes only to warn, at start-up, about
 every setting that differs from the policy's training (a policy does not transfer to
 another coronagraph, probe set or dark hole).

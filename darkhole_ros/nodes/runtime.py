@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import sys
 import time
@@ -20,6 +19,8 @@ from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from std_srvs.srv import Trigger
+
+from darkhole_ros.environment import stay_on_loopback
 
 from .params import check_overrides, check_parameter_files
 
@@ -45,8 +46,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     ``node.close()`` (when defined) runs before the node is destroyed. Returns the
     process exit status.
     """
-    # DDS must not multicast off the machine unless the user asked for it.
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    stay_on_loopback(keep_users=True)  # DDS must not multicast off the machine unless the user asked
     args = sys.argv if args is None else args
     try:
         check_parameter_files(args)

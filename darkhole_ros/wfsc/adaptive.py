@@ -84,7 +84,7 @@ class AdaptiveModel:
     :meth:`measure` is calls 1-4 of the step sequence (:mod:`darkhole_ros.wfsc.loop`) with
     the fit in between: the probe images at ``u_t`` and those kept from ``u_{t-1}`` are both
     estimated with the current model, their difference and the increment commanded in
-    between (:meth:`commanded`) update the fit, and the estimate and EFC proposal at ``u_t``
+    between (:meth:`commanded`) update the fit, and the estimate and EFC increment at ``u_t``
     use the updated model.
 
     Parameters
@@ -141,7 +141,7 @@ class AdaptiveModel:
         self._pending = None
 
     def measure(self, bench: BenchDevice, command: np.ndarray, step: int) -> StepMeasurement:
-        """Science frame, probe frames, the fit's update and the estimate and EFC proposal at
+        """Science frame, probe frames, the fit's update and the estimate and EFC increment at
         ``command`` (class docstring)."""
         science = bench.image(command)
         probes = self.pwp.probe_commands
