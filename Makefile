@@ -29,9 +29,13 @@ demo: $(STAMP)
 	$(BIN)/python scripts/evaluate.py --compare results/demo/results.json --plot results/demo/contrast.png
 	$(BIN)/python scripts/demo.py --out results/demo
 
+# Two pytest-xdist workers, each test where a worker is free: most ROS tests wait on DDS
+# discovery and on the recorder's drain, not on a core (test/conftest.py gives each worker
+# its own DDS domains). PYTEST_WORKERS=0 runs the suite in one process.
+PYTEST_WORKERS ?= 2
 test: $(STAMP)
 	$(BIN)/ruff check darkhole_ros scripts test
-	$(BIN)/python -m pytest -q test -m "not slow"
+	$(BIN)/python -m pytest -q test -m "not slow" -n $(PYTEST_WORKERS)
 
 # The studies marked slow (test/test_hosts.py: hosts as network namespaces, needs root); .ci/run runs both
 test-slow: $(STAMP)

@@ -6,21 +6,21 @@
 /**:
   ros__parameters:
     rl:
-      # residual: increment = EFC proposal + kappa * rms(EFC proposal) * action (the untrained,
+      # residual: increment = EFC increment + kappa * rms(EFC increment) * action (the untrained,
       #           zero-output policy is exactly PWP+EFC)
       # plain:    increment = stroke * action (the paper's formulation)
       formulation: residual
-      # paper:   science image, estimate, estimate change, EFC proposal, 2 scalars (2944 entries)
-      # compact: EFC proposal and the 2 scalars (64 entries; ~10x cheaper SAC updates)
+      # paper:   science image, estimate, estimate change, EFC increment, 2 scalars (2944 entries)
+      # compact: EFC increment and the 2 scalars (64 entries; ~10x cheaper SAC updates)
       observation: compact
-      kappa: 2.0                  # residual action scale, in units of the EFC proposal's rms
+      kappa: 2.0                  # residual action scale, in units of the EFC increment's rms
       stroke: 3.0e-8              # [m] plain action scale per actuator (10 nm clips step-1 EFC: 1.9)
-      min_scale: 1.0e-13          # [m] floor of the residual action scale (EFC proposal ~ 0)
+      min_scale: 1.0e-13          # [m] floor of the residual action scale (EFC increment ~ 0)
       episode_steps: 5            # paper: 5 correction steps
       divergence_factor: 10.0     # early termination: true contrast above factor * initial
       observation_clip: 100.0     # normalised observation entries are clipped to +-this
       snr: .nan                   # photon-noise SNR of the episodes; .nan keeps bench.noise.snr
-      # whose EFC proposal the observation holds and the residual adds to: nominal (PWP+EFC on
+      # whose EFC increment the observation holds and the residual adds to: nominal (PWP+EFC on
       # the model) | adaptive (on the model whose DM gains each episode fits from its own steps)
       proposal: nominal
       # -1: a new aberration each episode (the task); a seed: every episode on that one

@@ -20,7 +20,7 @@ DarkHole-v0:
                                   # acted in, and the critic diverged (docs/rl_critic.md)
   policy_kwargs:
     net_arch: {pi: [], qf: [64, 64]}  # a linear actor; qf: the critic's value head g (3 inputs)
-    actuator_neighbourhood: 1.5   # [pitches] each action reads its 8 neighbours' EFC proposal (rl/critic.py)
+    actuator_neighbourhood: 1.5   # [pitches] each action reads its 8 neighbours' EFC increment (rl/critic.py)
   # --- darkhole_ros extras (not SAC arguments) ---
   behaviour_cloning:              # warm start from simulator labels (rl/bc.py); 0 episodes: none
     episodes: 0

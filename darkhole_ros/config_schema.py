@@ -87,8 +87,12 @@ def _coerce(value: Any, annotation: Any, field: str) -> Any:
 def build_section(cls: type[Section], data: Any, prefix: str) -> Section:
     """Dataclass ``cls`` from a mapping; unknown keys and wrong types raise ``ValueError``.
 
-    Missing keys take the dataclass defaults. Ranges are checked by ``validate``.
+    Missing keys take the dataclass defaults. Ranges are checked by ``validate``. A section
+    with nothing under its header (YAML reads ``pupil:`` alone as ``None``) is an empty one, so
+    :func:`require_complete` names the first key it lacks.
     """
+    if data is None:
+        data = {}
     if not isinstance(data, Mapping):
         raise ValueError(f"{prefix}: must be a mapping, got {data!r}")
     hints = typing.get_type_hints(cls)
@@ -243,12 +247,14 @@ def merge_parameter_files(paths: Sequence[str | Path]) -> dict[str, Any]:
 
 
 def first_missing(data: Mapping[str, Any], reference: Mapping[str, Any], prefix: str) -> str | None:
-    """The first dotted key of ``reference`` that ``data`` lacks (mappings searched in file order)."""
+    """The first dotted key of ``reference`` that ``data`` lacks (mappings searched in file order;
+    a section left empty, as a file cut right after its header reads, lacks all its keys)."""
     for name, value in reference.items():
         if name not in data:
             return f"{prefix}.{name}"
-        if isinstance(value, Mapping) and isinstance(data[name], Mapping):
-            missing = first_missing(data[name], value, f"{prefix}.{name}")
+        inner = {} if data[name] is None else data[name]
+        if isinstance(value, Mapping) and value and isinstance(inner, Mapping):
+            missing = first_missing(inner, value, f"{prefix}.{name}")
             if missing is not None:
                 return missing
     return None

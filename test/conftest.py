@@ -103,9 +103,10 @@ def ros_domain(domain_id: int, logs: Path) -> Iterator:
 
 @pytest.fixture
 def ros(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator:
-    """``(group, client)`` (:func:`ros_domain`) in the domain given by
-    ``@pytest.mark.parametrize('ros', [id], indirect=True)``, stopped at teardown."""
-    with ros_domain(request.param, tmp_path / "logs") as group_and_client:
+    """``(group, client)`` (:func:`ros_domain`) in the domain of the test's offset,
+    ``@pytest.mark.parametrize('ros', [offset], indirect=True)``, stopped at teardown (the
+    offset, not the domain, names the test: every pytest-xdist worker collects the same ids)."""
+    with ros_domain(domain(request.param), tmp_path / "logs") as group_and_client:
         yield group_and_client
 
 

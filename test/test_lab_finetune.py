@@ -66,7 +66,7 @@ def test_a_short_lab_run_is_tabulated_with_its_exposures_map_error_and_the_basel
 
 
 
-def test_a_randomised_policy_on_the_adaptive_proposal_is_compared_on_a_bench_it_never_saw(tmp_path, capsys):
+def test_a_randomised_policy_on_the_adaptive_increment_is_compared_on_a_bench_it_never_saw(tmp_path, capsys):
     tiny_lab_sac(tmp_path, n_timesteps=50, buffer_size=100, learning_starts=20, eval_seeds=1)
     config = ROOT / "config"
     assert train_main(["--run-dir", str(tmp_path / "run"), "--sac-config", str(tmp_path / "sac.yaml"),

@@ -39,12 +39,12 @@ def test_check_env_passes_and_id_is_registered():
 
 
 def test_compact_observation_is_the_tail_of_the_paper_observation():
-    # the EFC proposal in action units and the two scale scalars, identical in both
+    # the EFC increment in action units and the two scale scalars, identical in both
     for formulation in ("residual", "plain"):
         compact = DarkHoleEnv(rl_config=RLConfig(formulation=formulation)).reset(seed=4)[0]
         paper = DarkHoleEnv(rl_config=RLConfig(formulation=formulation, observation="paper")).reset(seed=4)[0]
         np.testing.assert_array_equal(compact, paper[-64:])
-    assert np.sqrt(np.mean(compact[:62] ** 2)) > 0.05  # the proposal is there
+    assert np.sqrt(np.mean(compact[:62] ** 2)) > 0.05  # the EFC increment is there
 
 
 def test_reset_with_seed_is_reproducible_and_seeds_differ(env):
@@ -73,7 +73,7 @@ def test_zero_residual_action_reproduces_pwp_efc_bit_for_bit(snr):
 
 
 
-def test_on_the_adaptive_proposal_the_zero_action_is_the_adaptive_model_with_a_fresh_fit_each_episode():
+def test_on_the_adaptive_increment_the_zero_action_is_the_adaptive_model_with_a_fresh_fit_each_episode():
     bench_config = BenchConfig().replace(**{"truth.gain_rms": 0.1, "truth.seed": 424242, "noise.snr": 30.0})
     env = DarkHoleEnv(bench_config, rl_config=RLConfig(proposal="adaptive"))
     bench = Bench(bench_config)
@@ -108,7 +108,7 @@ def test_plain_action_is_clipped_and_scaled_by_the_stroke():
 
 def test_residual_action_is_efc_plus_kappa_rms_and_inverts(env):
     env.reset(seed=2)
-    efc = env.efc_proposal.copy()
+    efc = env.efc_increment.copy()
     scale = env.rl_config.kappa * np.sqrt(np.mean(efc**2))
     action = np.full(62, 0.5)
     np.testing.assert_allclose(increment_from_action(action, efc, env.rl_config), efc + 0.5 * scale)
@@ -167,5 +167,5 @@ def test_vectorised_env_steps_several_copies():
 def test_behaviour_cloning_label_digs_far_deeper_than_one_efc_step(env):
     env.reset(seed=4)
     label = optimal_increment(env.bench, env.command)
-    efc_contrast = env.bench.noiseless_contrast(env.command + env.efc_proposal)
+    efc_contrast = env.bench.noiseless_contrast(env.command + env.efc_increment)
     assert env.bench.noiseless_contrast(env.command + label) < efc_contrast / 10

@@ -98,13 +98,13 @@ def _plain_model(rung: str, seeds: int):
     return make_sac(env, sac, rl, seed=0), run
 
 
-def test_diagnose_tells_an_untrained_actor_from_one_that_follows_the_efc_proposal(tmp_path):
+def test_diagnose_tells_an_untrained_actor_from_one_that_follows_the_efc_increment(tmp_path):
     model, run = _plain_model("b", seeds=2)
     untrained = diagnose(model, run, tmp_path)["steps"][0]
     assert untrained["gain"] == 0.0 and untrained["actor_relative_error"] == pytest.approx(1.0)
-    assert untrained["actor_error_nm"] == pytest.approx(untrained["proposal_nm"])
+    assert untrained["actor_error_nm"] == pytest.approx(untrained["efc_increment_nm"])
     assert untrained["policy_over_efc"] > 100  # no correction against PWP+EFC's step
-    with torch.no_grad():  # the mean reads the proposal block (the first 62 entries) as the identity
+    with torch.no_grad():  # the mean reads the EFC-increment block (the first 62 entries) as the identity
         model.actor.mu.weight[:, :62] = torch.eye(62)
     following = diagnose(model, run, tmp_path)
     step = following["steps"][0]
@@ -124,7 +124,7 @@ def test_a_larger_stroke_per_action_unit_lifts_the_squashing_ceiling():
     _, run = _plain_model("b", seeds=3)
     rows = squashing_ceiling(run, [3e-8, 2e-7])
     assert rows[0]["efc_final"] == rows[1]["efc_final"]
-    # the first-step proposal entries are O(0.3-1) action units at 30 nm: tanh loses 5-25 % of each;
+    # the first-step EFC-increment entries are O(0.3-1) action units at 30 nm: tanh loses 5-25 % of each;
     # at 200 nm they are 0.05-0.15 units, tanh loses < 1 %
     assert rows[0]["first_step_over_efc"] > 5.0
     assert 1.0 <= rows[1]["first_step_over_efc"] < 2.0

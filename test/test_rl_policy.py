@@ -84,7 +84,7 @@ def test_save_load_round_trip_and_bad_files(tmp_path):
     bare.save(tmp_path / "bare.zip")
     with pytest.raises(ValueError, match="darkhole_ros configuration"):
         PolicyController.load(tmp_path / "bare.zip")
-    with pytest.raises(ValueError, match="efc_proposal"):
+    with pytest.raises(ValueError, match="efc_increment"):
         loaded.increment(np.zeros((48, 48)), run_episode(Bench(BenchConfig()), steps=1).estimates[0],
                          np.zeros(61))
 
@@ -186,7 +186,7 @@ def test_dm_neighbourhood_counts_the_grid_neighbours_of_each_actuator():
     assert cross.sum(1).max() == 5 and square.sum(1).max() == 9 and square.sum(1).min() >= 3
 
 
-def test_a_local_policy_reads_only_the_neighbours_proposal_in_actor_and_critic(tmp_path):
+def test_a_local_policy_reads_only_the_neighbours_efc_increment_in_actor_and_critic(tmp_path):
     env = DarkHoleEnv()
     policy_kwargs = {**load_sac_config().sac["policy_kwargs"], "actuator_neighbourhood": 1.5}
     model = small_sac(env, policy_kwargs=policy_kwargs)
@@ -199,7 +199,7 @@ def test_a_local_policy_reads_only_the_neighbours_proposal_in_actor_and_critic(t
     obs, _ = env.reset(seed=3)
     far = int(np.flatnonzero(~neighbours[0])[0])
     moved = obs.copy()
-    moved[obs.size - env.bench.n_actuators - 2 + far] += 1.0  # the far actuator's EFC proposal
+    moved[obs.size - env.bench.n_actuators - 2 + far] += 1.0  # the far actuator's EFC increment
     with torch.no_grad():
         for network in (loaded.actor.mu, loaded.critic.qf0.contrast.best_action):
             before, after = (network(torch.as_tensor(o)[None])[0] for o in (obs, moved))
@@ -207,7 +207,7 @@ def test_a_local_policy_reads_only_the_neighbours_proposal_in_actor_and_critic(t
             assert not changed[0] and changed[far]  # actuator 0 ignores it, the far one reads its own
             assert np.array_equal(changed.numpy(), neighbours[:, far])
             scalars = obs.copy()
-            scalars[-2:] += 1.0  # no offset and no scalar input: a linear map of the proposal alone
+            scalars[-2:] += 1.0  # no offset and no scalar input: a linear map of the EFC increment alone
             assert torch.equal(network(torch.as_tensor(scalars)[None]), before[None])
             assert torch.equal(network(torch.zeros(1, obs.size)), torch.zeros(1, env.bench.n_actuators))
 

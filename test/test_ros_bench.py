@@ -67,7 +67,7 @@ def reset(client, surfaces, seed=0):
     return surfaces[-1]
 
 
-@pytest.mark.parametrize("ros", [domain(1)], indirect=True)
+@pytest.mark.parametrize("ros", [1], indirect=True)
 def test_bad_commands_are_rejected_and_strokes_clamped(ros):
     group, client = ros
     bench = client.start("bench_sim", params_args())
@@ -118,7 +118,7 @@ def test_bad_commands_are_rejected_and_strokes_clamped(ros):
     assert bench.alive and controller.alive
 
 
-@pytest.mark.parametrize("ros", [domain(20)], indirect=True)
+@pytest.mark.parametrize("ros", [20], indirect=True)
 def test_the_two_devices_expose_each_dm_state_once_and_drop_what_they_cannot_use(ros):
     _, client = ros
     dm = client.start("dm_sim", params_args())
@@ -150,7 +150,7 @@ def test_the_two_devices_expose_each_dm_state_once_and_drop_what_they_cannot_use
     assert len(images) == 2 and dm.alive and camera.alive
 
 
-@pytest.mark.parametrize("ros", [domain(2)], indirect=True)
+@pytest.mark.parametrize("ros", [2], indirect=True)
 def test_lifecycle_without_autostart_waits_for_activation(ros):
     group, client = ros
     bench = group.start("bench_sim", params_args("autostart:=false"))
@@ -176,7 +176,7 @@ def released(client):
         and all(client.count_publishers(topic) == 0 for topic in outputs)
 
 
-@pytest.mark.parametrize("ros", [domain(30)], indirect=True)
+@pytest.mark.parametrize("ros", [30], indirect=True)
 def test_cleanup_and_shutdown_from_active_release_the_dm_and_camera(ros):
     group, client = ros
     bench = group.start("bench_sim", params_args("autostart:=false"))
@@ -197,7 +197,7 @@ def test_cleanup_and_shutdown_from_active_release_the_dm_and_camera(ros):
     assert "finalized: DM and camera released" in bench.output() and bench.alive
 
 
-@pytest.mark.parametrize("ros", [domain(34)], indirect=True)
+@pytest.mark.parametrize("ros", [34], indirect=True)
 def test_a_command_stamp_never_moves_the_bench_stamps(ros):
     _, client = ros
     bench = client.start("bench_sim", params_args())
@@ -221,7 +221,7 @@ def test_a_command_stamp_never_moves_the_bench_stamps(ros):
     assert "is ahead of the bench clock" in bench.output()
 
 
-@pytest.mark.parametrize("ros", [domain(37)], indirect=True)
+@pytest.mark.parametrize("ros", [37], indirect=True)
 def test_the_loop_after_a_far_future_command_matches_the_in_process_loop(ros):
     _, client = ros
     client.start("bench_sim", params_args())
@@ -238,7 +238,7 @@ def test_the_loop_after_a_far_future_command_matches_the_in_process_loop(ros):
                          load_wfsc_config("config/wfsc.yaml"))
 
 
-@pytest.mark.parametrize("ros", [domain(36)], indirect=True)
+@pytest.mark.parametrize("ros", [36], indirect=True)
 def test_activation_publishes_no_dm_state_before_the_first_reset(ros):
     _, client = ros
     surfaces = listen(client, "dm/surface", JointState)
@@ -270,7 +270,7 @@ def test_every_document_gives_the_same_waiting_hand_reset():
         assert "ros2 topic pub --once /bench/reset" not in text, path
 
 
-@pytest.mark.parametrize("ros", [domain(3)], indirect=True)
+@pytest.mark.parametrize("ros", [3], indirect=True)
 def test_the_documented_hand_reset_reaches_bench_sim(ros, tmp_path):
     pytest.importorskip("ros2topic", reason="ros2cli is not installed (no PyPI wheel)")
     import shlex
@@ -287,7 +287,7 @@ def test_the_documented_hand_reset_reaches_bench_sim(ros, tmp_path):
     client.wait_for(lambda: "reset: seed 3" in bench.output(), 30, "bench_sim's reset log line")
 
 
-@pytest.mark.parametrize("ros", [domain(7)], indirect=True)
+@pytest.mark.parametrize("ros", [7], indirect=True)
 def test_a_node_the_project_starts_discovers_on_loopback_whatever_the_shell_says(ros, tmp_path, monkeypatch):
     """run_loop's processes get LOCALHOST (darkhole_ros.environment.ros_environment); a node started
     by hand keeps the range the user set (run_node)."""

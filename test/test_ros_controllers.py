@@ -8,7 +8,7 @@ from collections import Counter
 import numpy as np
 import pytest
 import torch
-from conftest import bags, domain, params_args
+from conftest import bags, params_args
 from rosbags.rosbag2 import Reader
 from sensor_msgs.msg import JointState
 
@@ -53,7 +53,7 @@ def policy_file(tmp_path):
     return tmp_path / "policy.zip"
 
 
-@pytest.mark.parametrize("ros", [domain(21)], indirect=True)
+@pytest.mark.parametrize("ros", [21], indirect=True)
 def test_switching_the_active_controller_between_episodes(ros, policy_file):
     _, client = ros
     client.start("bench_sim", params_args())
@@ -70,7 +70,7 @@ def test_switching_the_active_controller_between_episodes(ros, policy_file):
     assert not np.allclose(rl, efc, rtol=1e-3)  # the policy, not EFC, drove episode 2
 
 
-@pytest.mark.parametrize("ros", [domain(22)], indirect=True)
+@pytest.mark.parametrize("ros", [22], indirect=True)
 def test_killing_the_active_controller_mid_episode(ros, tmp_path):
     group, client = ros
     steps = 5
@@ -98,7 +98,7 @@ def test_killing_the_active_controller_mid_episode(ros, tmp_path):
     assert counts["/wfsc/step"] >= steps + 1 and counts["/dm/correction"] >= 1
 
 
-@pytest.mark.parametrize("ros", [domain(23)], indirect=True)
+@pytest.mark.parametrize("ros", [23], indirect=True)
 def test_a_correction_waits_for_the_dm_driver_not_for_any_listener(ros):
     """A restarted controller's writer may match the recorder seconds before the bench: a
     command published then would reach the recorder only and the loop would stall."""
@@ -132,7 +132,7 @@ def upstream(client):
 
 def estimate_set(client, publishers, shape, step_names, step_values, proposal):
     """Publish one stamp's estimate, valid map, conditioning, science image, step record and
-    EFC proposal (what pwp_estimator and efc_controller publish) and return the stamp."""
+    EFC increment (what pwp_estimator and efc_controller publish) and return the stamp."""
     stamp = client.get_clock().now().to_msg()
     images = {"wfsc/estimate": (np.zeros((*shape, 2)), "64FC2"), "wfsc/valid": (np.full(shape, 255), "mono8"),
               "wfsc/conditioning": (np.ones(shape), "64FC1"), "wfsc/science": (np.full(shape, 1e-6), "32FC1")}
@@ -143,7 +143,7 @@ def estimate_set(client, publishers, shape, step_names, step_values, proposal):
     return stamp
 
 
-@pytest.mark.parametrize("ros", [domain(44)], indirect=True)
+@pytest.mark.parametrize("ros", [44], indirect=True)
 def test_controllers_drop_malformed_inputs_even_latched_after_a_restart(ros):
     group, client = ros
     model = synthetic_model(load_config("config/bench.yaml"))
@@ -177,7 +177,7 @@ def test_controllers_drop_malformed_inputs_even_latched_after_a_restart(ros):
     assert efc.alive and rl.alive and "Traceback" not in efc.output() + rl.output()
 
 
-@pytest.mark.parametrize("ros", [domain(6)], indirect=True)
+@pytest.mark.parametrize("ros", [6], indirect=True)
 def test_rl_policy_says_the_shipped_policy_is_pwp_efc(ros, policy_file):
     _, client = ros
     shipped = client.start("rl_policy", params_args())

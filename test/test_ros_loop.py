@@ -163,7 +163,7 @@ def test_ros_loop_with_the_shipped_policy_matches_the_in_process_policy(rl_run):
 
 def test_ros_loop_with_a_local_policy_on_a_lab_bench_matches_the_in_process_policy(tmp_path):
     # issue 21: a fine-tuned policy (here a local actor with random weights, so that every
-    # actuator's action depends on its neighbours' proposal) on one fixed mismatched bench
+    # actuator's action depends on its neighbours' EFC increment) on one fixed mismatched bench
     params = [ROOT / "config" / name for name in ("bench.yaml", "wfsc.yaml", "lab_gain10.yaml")]
     bench_config, wfsc_config = load_config([params[0], params[2]]), load_wfsc_config(params[1])
     rl_config = load_rl_config()
@@ -368,7 +368,7 @@ def test_run_loop_records_only_the_requested_episodes(efc_run):
             assert {c.topic for c, _, _ in reader.messages()} <= {"/bench/reset", "/bench/episode"}
 
 
-@pytest.mark.parametrize("ros", [domain(48)], indirect=True)
+@pytest.mark.parametrize("ros", [48], indirect=True)
 def test_estimator_drops_bad_input_ignores_a_state_before_any_episode_and_reports_ready(ros):
     _, client = ros
     estimator = client.start("pwp_estimator", params_args())

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import PARAMS, change_state, domain, params_args, set_parameter
+from conftest import PARAMS, change_state, params_args, set_parameter
 from lifecycle_msgs.msg import Transition
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt32
@@ -19,7 +19,7 @@ def refused(result, name):
     return not result.successful and name in result.reason
 
 
-@pytest.mark.parametrize("ros", [domain(32)], indirect=True)
+@pytest.mark.parametrize("ros", [32], indirect=True)
 def test_bench_stroke_limit_is_live_and_invalid_values_are_refused(ros):
     _, client = ros
     bench = client.start("bench_sim", params_args())
@@ -50,7 +50,7 @@ def test_bench_stroke_limit_is_live_and_invalid_values_are_refused(ros):
     assert "configured: 62 actuators, stroke limit 5e-08 m" in bench.output()
 
 
-@pytest.mark.parametrize("ros", [domain(35)], indirect=True)
+@pytest.mark.parametrize("ros", [35], indirect=True)
 def test_failed_configure_logs_the_field_and_can_be_retried(ros):
     group, client = ros
     bench = group.start("bench_sim", params_args("autostart:=false", "bench.wavelength:=-5.0e-7",
@@ -76,7 +76,7 @@ def efc_inputs(client, stamp, field):
             "wfsc/conditioning": array_to_image(np.ones(field.shape), stamp, "64FC1"), "wfsc/step": record}
 
 
-@pytest.mark.parametrize("ros", [domain(33)], indirect=True)
+@pytest.mark.parametrize("ros", [33], indirect=True)
 def test_every_node_applies_or_refuses_its_parameters(ros, tmp_path):
     group, client = ros  # no bench: the nodes are only asked through their parameter services
     arguments = {"pwp_estimator": params_args(), "efc_controller": params_args("active:=false"),
@@ -115,7 +115,7 @@ def test_every_node_applies_or_refuses_its_parameters(ros, tmp_path):
     assert group.processes["efc_controller"].alive
 
 
-@pytest.mark.parametrize("ros", [domain(31)], indirect=True)
+@pytest.mark.parametrize("ros", [31], indirect=True)
 def test_unknown_keys_and_empty_parameter_files_stop_the_nodes(ros, tmp_path):
     group, client = ros
     misspelt = tmp_path / "bench.yaml"
@@ -142,7 +142,7 @@ def describe(client, node, name):
                         DescribeParameters.Request(names=[name]), f"descriptor of {name}").descriptors[0]
 
 
-@pytest.mark.parametrize("ros", [domain(4)], indirect=True)
+@pytest.mark.parametrize("ros", [4], indirect=True)
 def test_stroke_limit_is_a_float_in_its_documented_range(ros):
     group, client = ros
     client.start("bench_sim", params_args())
@@ -161,7 +161,7 @@ def test_stroke_limit_is_a_float_in_its_documented_range(ros):
     assert "bench.dm.max_stroke: must be a float" in process.output()
 
 
-@pytest.mark.parametrize("ros", [domain(5)], indirect=True)
+@pytest.mark.parametrize("ros", [5], indirect=True)
 def test_dead_actuators_is_an_integer_array_that_may_be_empty(ros, tmp_path):
     from conftest import call_service
     from rcl_interfaces.msg import Parameter as ParameterMsg
@@ -210,7 +210,7 @@ def test_each_parameter_s_meaning_is_written_once_in_its_shipped_file():
     assert bench["bench.truth.dead_actuators"].startswith("active-actuator indices")  # left out, commented
 
 
-@pytest.mark.parametrize("ros", [domain(42)], indirect=True)
+@pytest.mark.parametrize("ros", [42], indirect=True)
 def test_every_declared_parameter_is_described_by_its_comment_in_the_shipped_file(ros, tmp_path):
     from conftest import call_service
     from rcl_interfaces.srv import DescribeParameters, ListParameters

@@ -73,7 +73,7 @@ def test_recorder_keeps_every_surface_of_a_command_burst(burst):
     assert counts["/dm/surface"] == counts["/camera/image"] >= BURST + 1, counts  # + the reset state
 
 
-@pytest.mark.parametrize("ros", [domain(41)], indirect=True)
+@pytest.mark.parametrize("ros", [41], indirect=True)
 def test_finished_episodes_survive_a_sigkill_of_the_recorder(ros, tmp_path):
     _, client = ros
     steps = 2
@@ -114,7 +114,7 @@ def test_bags_carry_the_publishers_qos(burst):
     assert offered["bench/episode"][0].durability.name == "TRANSIENT_LOCAL"
 
 
-@pytest.mark.parametrize("ros", [domain(43)], indirect=True)
+@pytest.mark.parametrize("ros", [43], indirect=True)
 def test_recorder_records_malformed_markers_and_refuses_an_existing_bag(ros, tmp_path):
     group, client = ros
     recorder = client.start("episode_recorder", ["-p", f"output:={tmp_path}"])
@@ -136,7 +136,7 @@ def test_recorder_records_malformed_markers_and_refuses_an_existing_bag(ros, tmp
     assert "exists; give a new folder" in again.output() and "Traceback" not in again.output()
 
 
-@pytest.mark.parametrize("ros", [domain(61)], indirect=True)
+@pytest.mark.parametrize("ros", [61], indirect=True)
 def test_the_reset_state_taken_before_its_marker_goes_into_the_new_episode(ros, tmp_path):
     """The recorder takes each writer's samples as they come: the reset state's surface and
     image (the marker's stamp) may be taken before the marker itself (here 0.5 s before)."""

@@ -130,7 +130,7 @@ def test_single_actuator_aberration_is_removed_by_one_step(bench, model, config)
     efc = EFC(model, config.efc)
     flat = np.zeros(bench.n_actuators)
     before = bench.contrast(np.abs(bench.field(flat)) ** 2)
-    increment = efc.correction(PerfectEstimator(bench).estimate(flat), flat)
+    increment = efc.increment(PerfectEstimator(bench).estimate(flat), flat)
     expected = np.zeros(bench.n_actuators)
     expected[actuator] = -opd
     np.testing.assert_allclose(increment, expected, rtol=0, atol=0.01 * opd)
@@ -145,7 +145,7 @@ def test_heavier_regularisation_gives_smaller_commands(bench, model, regularisat
     estimate = PerfectEstimator(bench).estimate(flat)
     schedule = (-4.0, -3.0, -2.0, -1.5, -1.0)
     efc = EFC(model, EfcConfig(regularisation=regularisation, schedule=schedule))
-    norms = [np.linalg.norm(efc.correction(estimate, flat, step)) for step in range(len(schedule))]
+    norms = [np.linalg.norm(efc.increment(estimate, flat, step)) for step in range(len(schedule))]
     # truncation keeps the same modes while no singular value lies between two thresholds
     assert np.all(np.diff(norms) <= 0) and norms[-1] < 0.95 * norms[0], norms
 
@@ -155,7 +155,7 @@ def test_schedule_last_entry_repeats(bench, model):
     flat = np.zeros(bench.n_actuators)
     estimate = PerfectEstimator(bench).estimate(flat)
     efc = EFC(model, EfcConfig(schedule=(-2.0, -5.0)))
-    np.testing.assert_array_equal(efc.correction(estimate, flat, 1), efc.correction(estimate, flat, 9))
+    np.testing.assert_array_equal(efc.increment(estimate, flat, 1), efc.increment(estimate, flat, 9))
 
 
 def test_documented_step_order_reproduces_run_episode_with_noise(bench_config, config):
@@ -169,7 +169,7 @@ def test_documented_step_order_reproduces_run_episode_with_noise(bench_config, c
         science = bench.image(command)
         np.testing.assert_array_equal(science, record.science_images[step])
         probe_images = np.stack([bench.image(command + p) for p in pwp.probe_commands])
-        command = command + efc.correction(pwp.estimate(probe_images, command), command, step)
+        command = command + efc.increment(pwp.estimate(probe_images, command), command, step)
         bench.adapt_exposure(command)
         np.testing.assert_array_equal(command, record.commands[step + 1])
     np.testing.assert_array_equal(bench.image(command), record.science_images[3])
@@ -203,15 +203,15 @@ def test_efc_rejects_bad_estimates(model, config):
     efc = EFC(model, config.efc)
     flat = np.zeros(model.n_actuators)
     with pytest.raises(ValueError, match="estimate"):
-        efc.correction(_estimate((47, 48)), flat)
+        efc.increment(_estimate((47, 48)), flat)
     with pytest.raises(ValueError, match="estimate"):
-        efc.correction(_estimate(value=np.nan), flat)
+        efc.increment(_estimate(value=np.nan), flat)
     with pytest.raises(ValueError, match="estimate"):
-        efc.correction(np.zeros((48, 48)), flat)
+        efc.increment(np.zeros((48, 48)), flat)
     with pytest.raises(ValueError, match="command"):
-        efc.correction(_estimate(), np.zeros(61))
+        efc.increment(_estimate(), np.zeros(61))
     with pytest.raises(ValueError, match="step"):
-        efc.correction(_estimate(), flat, -1)
+        efc.increment(_estimate(), flat, -1)
 
 
 def test_pwp_rejects_bad_images(model, config):

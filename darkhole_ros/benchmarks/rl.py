@@ -37,7 +37,7 @@ def measure(controller: PolicyController, repeats: int) -> str:
 
     def increment() -> None:
         controller.reset()
-        controller.increment(science, estimate, env.efc_proposal)
+        controller.increment(science, estimate, env.efc_increment)
 
     increment_ms = median_ms(increment, repeats)
     step_ms = median_ms(lambda: env.step(np.zeros(env.action_space.shape, np.float32)), repeats // 4)

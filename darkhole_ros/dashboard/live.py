@@ -185,7 +185,7 @@ class LiveView:
             self._touch("dm")
 
     def heard(self, topic: str) -> None:
-        """A message of ``topic`` that the page does not show (a controller's proposal): its publisher
+        """A message of ``topic`` that the page does not show (a controller's increment): its publisher
         is alive."""
         with self._lock:
             self._heard_on(topic)

@@ -49,7 +49,7 @@ __all__ = ["RunReplay", "ReplayEpisode", "ReplayStep", "dashboard_main"]
 # The topics the page shows, the only ones deserialized. The others a bag holds are skipped unread,
 # deliberately: the commands (dm/correction, dm/probe, bench/reset), the probe images (wfsc/probes,
 # 64FC4: four frames per step, the largest messages of a bag), the science frame (the step's
-# camera/image is shown), the validity and conditioning maps and the EFC proposal.
+# camera/image is shown), the validity and conditioning maps and the EFC increment.
 _TOPICS = ("bench/episode", "wfsc/step", "camera/image", "dm/surface", "dm/saturation", "wfsc/estimate")
 _TYPESTORE = get_typestore(Stores.ROS2_KILTED)
 _BEFORE_FIRST_EPISODE = "before_first_episode"

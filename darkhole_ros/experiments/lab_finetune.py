@@ -30,7 +30,7 @@ from darkhole_ros.commandline import CONFIG_FILES_HELP, OneLineParser
 from darkhole_ros.optics import Bench, BenchConfig, config_from_dict, load_config
 from darkhole_ros.outputs import check_output_file, pyplot, save_figure
 from darkhole_ros.rl.config import rl_config_from_dict
-from darkhole_ros.rl.diagnostics import MapError, actor_proposal_weights, map_error, model_correcting_map
+from darkhole_ros.rl.diagnostics import MapError, actor_increment_weights, map_error, model_correcting_map
 from darkhole_ros.rl.env import DarkHoleEnv
 from darkhole_ros.rl.training import latest_checkpoint, policy_contrasts
 from darkhole_ros.wfsc import wfsc_config_from_dict
@@ -75,7 +75,7 @@ def exposures_per_interaction(run: dict) -> float:
 
 def _correcting_map(run: dict):
     """The map the run's actor should learn, or ``None``: no truth that moves the DM, a new
-    truth each episode (no one map), or a proposal that is not the nominal model's."""
+    truth each episode (no one map), or an EFC increment that is not the nominal model's."""
     bench = Bench(config_from_dict(run["bench"]))
     if (bench.truth_draw is None or bench.config.truth.seed < 0
             or rl_config_from_dict(run["rl"]).proposal != "nominal"):
@@ -97,7 +97,7 @@ def fine_tuning_curve(run_dir: Path) -> list[CurvePoint]:
         error = None
         if correcting is not None and (interactions == 0 or checkpoint.is_file()):
             weights = (0 * correcting if interactions == 0
-                       else actor_proposal_weights(SAC.load(checkpoint, device="cpu")))
+                       else actor_increment_weights(SAC.load(checkpoint, device="cpu")))
             error = map_error(weights, correcting)
         medians = [float(row[key]) for key in row if key.startswith("median_c")]
         points.append(CurvePoint(interactions, round(per_interaction * interactions), medians, error))
@@ -185,7 +185,7 @@ def compare_with_baselines(baselines: dict, runs: dict[str, Path],
     ``bench_config``: evaluate the runs on this bench instead of their own (a policy trained
     on randomised truths, on a lab's bench); a run trained on other benches then cost none of
     this one's exposures (a run trained on a bench of this truth keeps its count). A run on
-    the adaptive proposal (``rl.proposal: adaptive``) also gets the row of its untrained
+    the adaptive model's EFC increment (``rl.proposal: adaptive``) also gets the row of its untrained
     policy: the adaptive model with a fresh fit each episode.
     """
     rows = [ComparisonRow(result["baseline"], result["median"], result["q25"], result["q75"],

@@ -43,7 +43,7 @@ class EfcController(ControllerNode):
 
     def increment(self, step: int, command: np.ndarray, estimate: FieldEstimate, parts: dict[str, Any],
                   stamp: Time) -> np.ndarray:
-        increment = self._efc.correction(estimate, command, step)
+        increment = self._efc.increment(estimate, command, step)
         self._proposal.publish(joint_state(stamp, self._names, increment))
         return increment
 

@@ -3,7 +3,7 @@
 >>> from darkhole_ros.rl import PolicyController
 >>> controller = PolicyController.load()          # the shipped SAC policy
 >>> controller.reset()
->>> increment = controller.increment(science_image, estimate, efc_proposal)
+>>> increment = controller.increment(science_image, estimate, efc_increment)
 """
 
 import gymnasium

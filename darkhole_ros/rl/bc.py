@@ -64,9 +64,9 @@ def collect_dataset(env: DarkHoleEnv, episodes: int, seed: int = 0,
             label = optimal_increment(env.bench, env.command)
             for name, value in (("observations", obs), ("increments", label), ("seeds", episode_seed),
                                 ("steps", step),
-                                ("actions", action_from_increment(label, env.efc_proposal, env.rl_config))):
+                                ("actions", action_from_increment(label, env.efc_increment, env.rl_config))):
                 columns[name].append(value)
-            executed = env.efc_proposal + beta * (label - env.efc_proposal)
+            executed = env.efc_increment + beta * (label - env.efc_increment)
             obs, _, terminated, truncated, _ = env.apply_increment(executed)
             done, step = terminated or truncated, step + 1
     return {"observations": np.array(columns["observations"], np.float32),

@@ -45,14 +45,14 @@ class RLConfig:
     Attributes
     ----------
     formulation : str
-        ``residual``: increment = EFC proposal + ``kappa * max(rms(EFC), min_scale) * action``;
+        ``residual``: increment = EFC increment + ``kappa * max(rms(EFC), min_scale) * action``;
         ``plain``: increment = ``stroke * action`` (the paper).
     observation : str
-        ``paper``: science image, estimate, estimate change, EFC proposal and two scale
-        scalars (``5 n_dh + n_act + 2`` entries); ``compact``: the EFC proposal and the
+        ``paper``: science image, estimate, estimate change, EFC increment and two scale
+        scalars (``5 n_dh + n_act + 2`` entries); ``compact``: the EFC increment and the
         scalars only (``n_act + 2``). See :mod:`darkhole_ros.rl.observation`.
     kappa : float
-        Residual action scale in units of the rms of the EFC proposal.
+        Residual action scale in units of the rms of the EFC increment.
     stroke : float
         Plain action scale per actuator [m].
     min_scale : float
@@ -67,7 +67,7 @@ class RLConfig:
     snr : float
         Photon-noise SNR of the episodes; NaN keeps the bench configuration's.
     proposal : str
-        Whose EFC proposal the observation holds and the residual adds to: ``nominal``,
+        Whose EFC increment the observation holds and the residual adds to: ``nominal``,
         PWP+EFC on the model; ``adaptive``, PWP+EFC on the model whose DM gains are fitted
         from the episode's own steps (:class:`darkhole_ros.wfsc.adaptive.AdaptiveModel`, a
         fresh fit each episode: no calibration).

@@ -17,16 +17,16 @@ n_act`` matrix and ``g`` a small MLP. The action enters only through ``log10 C``
 valley around the best action (a few hundredths of an action unit wide at 1e-8 contrast) is
 in the form of the critic instead of having to be resolved by a generic MLP of 64 + 62
 inputs, which here let the actor's first updates undo PWP+EFC (4.4e-8 -> 5e-5 after 1e4
-interactions) and, from scratch, never learnt to follow the EFC proposal.
+interactions) and, from scratch, never learnt to follow the EFC increment.
 
 Initialised with ``mu = 0``: in the residual formulation the untrained critic already
 holds PWP+EFC for best, so the actor moves only once the rewards say otherwise.
 
 ``policy_kwargs: {actuator_neighbourhood: r}`` makes the actor's mean and ``mu`` a local
-linear map of the EFC proposal: actuator ``i``'s action reads the proposal only of the
+linear map of the EFC increment: actuator ``i``'s action reads the EFC increment only of the
 actuators within ``r`` pitches of it, with no offset and no other input
 (:class:`MaskedLinear`). To first order the best increment on a DM that is not its model
-is ``M = G_true^+ G_model`` times the proposal (:mod:`darkhole_ros.rl.diagnostics`): a
+is ``M = G_true^+ G_model`` times the EFC increment (:mod:`darkhole_ros.rl.diagnostics`): a
 diagonal map for per-actuator gain errors, where every other weight carries only the
 gradients' noise. Measured on fine-tuning runs at 10 % rms gain errors (issue 21): a dense
 actor's off-diagonal weights grew to 4x its learnt diagonal (zeroing them took the
@@ -51,7 +51,7 @@ from torch import nn
 
 from .observation import LOG_CONTRAST_CENTRE, LOG_SPAN
 
-__all__ = ["ContrastCritic", "ContrastPolicy", "MaskedLinear", "PredictedContrast", "proposal_mask"]
+__all__ = ["ContrastCritic", "ContrastPolicy", "MaskedLinear", "PredictedContrast", "increment_mask"]
 
 _LN10 = math.log(10.0)
 _LEVEL = -2  # index of (log10 C_m - LOG_CONTRAST_CENTRE) / LOG_SPAN in every observation
@@ -71,8 +71,8 @@ class MaskedLinear(nn.Linear):
         return nn.functional.linear(inputs, self.weight * self.mask)
 
 
-def proposal_mask(neighbours: Any, n_obs: int) -> torch.Tensor:
-    """``(n_act, n_obs)`` mask of a layer reading the observation: the EFC-proposal block
+def increment_mask(neighbours: Any, n_obs: int) -> torch.Tensor:
+    """``(n_act, n_obs)`` mask of a layer reading the observation: the EFC-increment block
     (entries ``n_obs - n_act - 2`` to ``n_obs - 2``, :mod:`darkhole_ros.rl.observation`)
     restricted to ``neighbours`` ``(n_act, n_act)``, every other entry 0."""
     neighbours = torch.as_tensor(neighbours, dtype=torch.float32)
@@ -94,10 +94,10 @@ class PredictedContrast(nn.Module):
     n_obs, n_act : int
     action_scale_follows_contrast : bool
         The contrast one action unit makes scales like the measured contrast (residual
-        actions, in units of the EFC proposal) rather than being fixed (plain actions, in
+        actions, in units of the EFC increment) rather than being fixed (plain actions, in
         metres); only the initial value of ``m(s)`` differs.
     mask : Tensor, optional
-        ``(n_act, n_obs)`` mask of ``mu``'s weights (:func:`proposal_mask`); none: dense.
+        ``(n_act, n_obs)`` mask of ``mu``'s weights (:func:`increment_mask`); none: dense.
     """
 
     def __init__(self, n_obs: int, n_act: int, action_scale_follows_contrast: bool,
@@ -181,7 +181,7 @@ class ContrastPolicy(SACPolicy):
     action_scale_follows_contrast : bool
         See :class:`PredictedContrast`.
     proposal_neighbours : array_like, optional
-        ``(n_act, n_act)`` bool, which actuators' EFC proposal each actuator's action and
+        ``(n_act, n_act)`` bool, which actuators' EFC increment each actuator's action and
         best action read (``DM.neighbourhood``); none: all of them. Needs a linear actor.
     """
 
@@ -203,7 +203,7 @@ class ContrastPolicy(SACPolicy):
         return data
 
     def _mask(self, n_obs: int) -> torch.Tensor | None:
-        return None if self.proposal_neighbours is None else proposal_mask(self.proposal_neighbours, n_obs)
+        return None if self.proposal_neighbours is None else increment_mask(self.proposal_neighbours, n_obs)
 
     def make_actor(self, features_extractor: nn.Module | None = None) -> Actor:
         actor = super().make_actor(features_extractor)
@@ -212,7 +212,7 @@ class ContrastPolicy(SACPolicy):
         if mask is not None:
             if actor.mu.in_features != n_obs:
                 raise ValueError("policy_kwargs.actuator_neighbourhood: needs a linear actor "
-                                 "(net_arch: {pi: []}) whose mean reads the EFC proposal")
+                                 "(net_arch: {pi: []}) whose mean reads the EFC increment")
             actor.mu = MaskedLinear(n_obs, actor.mu.out_features, mask)
         return actor.to(self.device)
 

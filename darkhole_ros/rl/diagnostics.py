@@ -1,14 +1,14 @@
 """What a residual policy should learn on a bench that is not its model, and how far it is.
 
 In the residual formulation the increment is ``u_efc + kappa rms(u_efc) a`` with ``u_efc``
-the EFC proposal of the nominal model. To first order a DM error changes the field's
+the EFC increment of the nominal model. To first order a DM error changes the field's
 response from the model's ``G_m`` to the bench's ``G_t``, so the increment that does on
 the bench what EFC asked of the model is ``M u_efc`` with
 
     M = argmin_M |G_t M - G_m|_F = G_t^+ G_m
 
 (real and imaginary parts stacked; ``diag(1/g)`` for per-actuator gains ``g``). A linear
-actor whose mean reads the proposal block with weights ``W`` (action units per action
+actor whose mean reads the EFC-increment block with weights ``W`` (action units per action
 unit, :mod:`darkhole_ros.rl.observation`) makes, for actions well inside tanh's linear
 range, the increment ``(1 + W) u_efc``: its map error relative to the correction needed is
 ``|W - (M - 1)|_F / |M - 1|_F`` (1 for PWP+EFC, 0 for the ideal map).
@@ -24,7 +24,7 @@ from stable_baselines3 import SAC
 from darkhole_ros.optics import Bench
 from darkhole_ros.wfsc import dark_hole_jacobian, synthetic_model
 
-__all__ = ["MapError", "actor_proposal_weights", "map_error", "model_correcting_map"]
+__all__ = ["MapError", "actor_increment_weights", "map_error", "model_correcting_map"]
 
 
 def _real(jacobian: np.ndarray) -> np.ndarray:
@@ -39,8 +39,8 @@ def model_correcting_map(bench: Bench) -> np.ndarray:
     return np.linalg.lstsq(true, nominal, rcond=None)[0]
 
 
-def actor_proposal_weights(model: SAC) -> np.ndarray:
-    """``(n_act, n_act)`` weights of a linear actor's mean on the observation's EFC-proposal
+def actor_increment_weights(model: SAC) -> np.ndarray:
+    """``(n_act, n_act)`` weights of a linear actor's mean on the observation's EFC-increment
     block (masked weights, :class:`darkhole_ros.rl.critic.MaskedLinear`, count as 0)."""
     mu = model.actor.mu
     weight = mu.weight.detach().cpu().numpy().astype(np.float64)
@@ -48,7 +48,7 @@ def actor_proposal_weights(model: SAC) -> np.ndarray:
         weight = weight * mu.mask.cpu().numpy()
     n_act, n_obs = weight.shape
     if n_obs < n_act + 2:
-        raise ValueError("actor_proposal_weights: needs a linear actor (net_arch: {pi: []}) reading the "
+        raise ValueError("actor_increment_weights: needs a linear actor (net_arch: {pi: []}) reading the "
                          "observation")
     return weight[:, n_obs - n_act - 2:n_obs - 2]
 
@@ -75,7 +75,7 @@ class MapError:
 
 
 def map_error(weights: np.ndarray, correcting_map: np.ndarray) -> MapError:
-    """:class:`MapError` of proposal weights ``W`` against ``M`` (both ``(n_act, n_act)``)."""
+    """:class:`MapError` of EFC-increment weights ``W`` against ``M`` (both ``(n_act, n_act)``)."""
     needed = correcting_map - np.eye(len(correcting_map))
     wanted, learnt = np.diag(needed), np.diag(weights)
     scale = float(np.linalg.norm(wanted))

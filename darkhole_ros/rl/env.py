@@ -7,7 +7,7 @@ calls are those of :func:`darkhole_ros.wfsc.run_episode`, in the same order, so 
 0 in the ``residual`` formulation reproduces PWP+EFC bit for bit (photon noise included):
 
 - measure ``u_t`` (:func:`darkhole_ros.wfsc.loop.measure_step`): science image, the four
-  probe images, PWP estimate, EFC proposal ``efc.correction(estimate_t, u_t, t)``;
+  probe images, PWP estimate, EFC increment ``efc.increment(estimate_t, u_t, t)``;
 - step (:func:`darkhole_ros.wfsc.loop.apply_increment`): ``u_{t+1} = u_t +
   increment(action_t)``, ``bench.step(u_{t+1})`` (drift, exposure); measure ``u_{t+1}``.
 
@@ -66,7 +66,7 @@ class DarkHoleEnv(gym.Env):
     bench_config : BenchConfig, optional
         Bench (and synthetic model) configuration; the paper's defaults when omitted.
     wfsc_config : WfscConfig, optional
-        PWP and EFC configuration of the observation's estimate and proposal.
+        PWP and EFC configuration of the observation's estimate and EFC increment.
     rl_config : RLConfig, optional
         Formulation, action scale, episode length, termination rule, noise.
 
@@ -76,7 +76,7 @@ class DarkHoleEnv(gym.Env):
         The aberrated bench being corrected.
     command : ndarray
         ``(n_act,)`` current DM state [m].
-    efc_proposal : ndarray
+    efc_increment : ndarray
         ``(n_act,)`` EFC increment at the current state [m].
     contrast : float
         True dark-hole contrast at the current state.
@@ -103,7 +103,7 @@ class DarkHoleEnv(gym.Env):
         size = observation_size(n_dh, n_act, self.rl_config)
         self.observation_space = gym.spaces.Box(-bound, bound, (size,), np.float32)
         self.command = np.zeros(n_act)
-        self.efc_proposal = np.zeros(n_act)
+        self.efc_increment = np.zeros(n_act)
         self.contrast = self.initial_contrast = self.science_contrast = math.nan
         self._estimate: FieldEstimate | None = None
         self._step = 0
@@ -133,7 +133,7 @@ class DarkHoleEnv(gym.Env):
         if action.shape != self.action_space.shape or not np.all(np.isfinite(action)):
             raise ValueError(f"action: expected a finite {self.action_space.shape} vector, "
                              f"got shape {action.shape}")
-        increment = increment_from_action(action, self.efc_proposal, self.rl_config)
+        increment = increment_from_action(action, self.efc_increment, self.rl_config)
         return self.apply_increment(increment)
 
     def apply_increment(self, increment: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -149,13 +149,13 @@ class DarkHoleEnv(gym.Env):
         return obs, reward(previous, self.contrast), bool(terminated), bool(truncated), self._info()
 
     def _measure(self) -> np.ndarray:
-        """Science image, probes, estimate and EFC proposal of the current DM state."""
+        """Science image, probes, estimate and EFC increment of the current DM state."""
         measured = (measure_step(self.bench, self.pwp, self.efc, self.command, self._step)
                     if self.adaptive is None else self.adaptive.measure(self.bench, self.command, self._step))
         previous, self._estimate = self._estimate, measured.estimate
-        self.efc_proposal = measured.efc_increment
+        self.efc_increment = measured.efc_increment
         self.science_contrast = self.bench.contrast(measured.science)
-        return observation(measured.science, self._estimate, previous, self.efc_proposal,
+        return observation(measured.science, self._estimate, previous, self.efc_increment,
                            self.bench.dark_hole, self.rl_config)
 
     def _info(self) -> dict[str, Any]:

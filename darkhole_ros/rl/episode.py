@@ -2,7 +2,7 @@
 
 The bench calls are those of :func:`darkhole_ros.wfsc.run_episode` in the same order (see
 ``darkhole_ros/wfsc/loop.py``); only the increment differs: the policy's, computed from the
-science image, the PWP estimate and the EFC proposal of the step.
+science image, the PWP estimate and the EFC increment of the step.
 """
 
 from __future__ import annotations

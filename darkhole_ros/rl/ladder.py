@@ -4,7 +4,7 @@ The paper's formulation (``rl.formulation: plain``, increment = ``rl.stroke`` x 
 compact observation) learnt from the reward alone, on three rungs of rising difficulty:
 
 - ``a``: one fixed aberration (``rl.aberration_seed``), one step: nothing to generalise;
-- ``b``: a new aberration every episode, one step: the map from the observed EFC proposal
+- ``b``: a new aberration every episode, one step: the map from the observed EFC increment
   to the action;
 - ``c``: five steps, the task.
 
@@ -15,7 +15,7 @@ stopped). Its ``sac.yaml`` and ``rl.yaml`` are the base files with the rung's ch
 
 Then, on the held-out episodes of the deterministic policy, every state it acts in is
 examined (:func:`diagnose`). With the compact observation the policy sees the field only
-through the EFC proposal ``p`` (in action units), so the best it can do is the identity
+through the EFC increment ``p`` (in action units), so the best it can do is the identity
 ``a = p``: the actor's map is fitted as ``a ~ g p`` (gain ``g``, and its error
 ``stroke * rms(a - p)`` in nm). On the states the policy reaches, its one-step contrast is
 compared with PWP+EFC's from the same state, and so is that of the critic's own best action
@@ -197,14 +197,14 @@ def _one_step(env: DarkHoleEnv, increment: np.ndarray) -> float:
 def _state_row(model: SAC, env: DarkHoleEnv, obs: np.ndarray, fixed_aberration: bool) -> dict[str, Any]:
     """What :func:`diagnose` records at one state, before the policy acts."""
     stroke = env.rl_config.stroke
-    proposal = env.efc_proposal / stroke
+    increment = env.efc_increment / stroke
     action = actor_action(model, obs)
     best = critic_best_action(model, obs, action)
-    row = {"step": env._step, "proposal": proposal, "action": action, "critic_action": best,
-           "efc": _one_step(env, env.efc_proposal), "critic": _one_step(env, stroke * best),
+    row = {"step": env._step, "efc_increment": increment, "action": action, "critic_action": best,
+           "efc": _one_step(env, env.efc_increment), "critic": _one_step(env, stroke * best),
            "std": _exploration_std(model, obs)}
     if fixed_aberration:  # the ideal action: EFC on the true field
-        ideal = env.efc.correction(PerfectEstimator(env.bench).estimate(env.command), env.command, env._step)
+        ideal = env.efc.increment(PerfectEstimator(env.bench).estimate(env.command), env.command, env._step)
         row.update(ideal_action=ideal / stroke, ideal=_one_step(env, ideal))
     return row
 
@@ -226,7 +226,7 @@ def _states(model: SAC, env: DarkHoleEnv,
                     obs, _, terminated, truncated, info = env.step(row["action"])
                     rows.append({**row, "policy": info["contrast"]})
                 else:
-                    obs, _, terminated, truncated, info = env.apply_increment(env.efc_proposal)
+                    obs, _, terminated, truncated, info = env.apply_increment(env.efc_increment)
                 contrast.append(info["contrast"])
                 done = terminated or truncated
             contrasts.append(contrast + contrast[-1:] * (env.rl_config.episode_steps + 1 - len(contrast)))
@@ -239,19 +239,19 @@ def _row_rms(vectors: np.ndarray) -> np.ndarray:
 
 def _step_summary(rows: list[dict[str, Any]], stroke: float) -> dict[str, float]:
     """Medians over the states of one step index (the module docstring's quantities)."""
-    proposals = np.array([r["proposal"] for r in rows])
+    increments = np.array([r["efc_increment"] for r in rows])
     actions = np.array([r["action"] for r in rows])
     critic = np.array([r["critic_action"] for r in rows])
     nm = 1e9 * stroke
     summary = {
         "policy_over_efc": float(np.median([r["policy"] / r["efc"] for r in rows])),
         "critic_over_efc": float(np.median([r["critic"] / r["efc"] for r in rows])),
-        "gain": float(np.sum(actions * proposals) / np.sum(proposals * proposals)),
-        "actor_error_nm": nm * float(np.median(_row_rms(actions - proposals))),
-        "actor_relative_error": float(np.median(_row_rms(actions - proposals) / _row_rms(proposals))),
-        "critic_error_nm": nm * float(np.median(_row_rms(critic - proposals))),
+        "gain": float(np.sum(actions * increments) / np.sum(increments * increments)),
+        "actor_error_nm": nm * float(np.median(_row_rms(actions - increments))),
+        "actor_relative_error": float(np.median(_row_rms(actions - increments) / _row_rms(increments))),
+        "critic_error_nm": nm * float(np.median(_row_rms(critic - increments))),
         "exploration_nm": nm * float(np.median([r["std"] for r in rows])),
-        "proposal_nm": nm * float(np.median(_row_rms(proposals))),
+        "efc_increment_nm": nm * float(np.median(_row_rms(increments))),
     }
     if "ideal" in rows[0]:
         ideal = np.array([r["ideal_action"] for r in rows])
@@ -303,9 +303,9 @@ CEILING_STROKES = (3e-8, 6e-8, 1e-7, 2e-7, 5e-7)
 def squashing_ceiling(run: dict[str, Any],
                       strokes: Sequence[float] = CEILING_STROKES) -> list[dict[str, Any]]:
     """What a perfect linear actor can reach through SAC's tanh: the action ``tanh(p)`` for the
-    observed EFC proposal ``p`` (the identity before the squashing) at each ``rl.stroke``.
+    observed EFC increment ``p`` (the identity before the squashing) at each ``rl.stroke``.
 
-    A proposal entry of ``p`` action units comes out as ``tanh(p)``, short by about ``p^3 / 3``:
+    An EFC-increment entry of ``p`` action units comes out as ``tanh(p)``, short by about ``p^3 / 3``:
     the larger the entries in action units (the smaller the stroke per unit), the further
     from EFC's step. No training; the run's bench, wfsc, RL configuration and held-out seeds.
 
@@ -326,8 +326,8 @@ def squashing_ceiling(run: dict[str, Any],
                 env.reset(seed=seed)
                 contrast, done = [env.initial_contrast], False
                 while not done:
-                    increment = (env.efc_proposal if controller == "efc"
-                                 else stroke * np.tanh(env.efc_proposal / stroke))
+                    increment = (env.efc_increment if controller == "efc"
+                                 else stroke * np.tanh(env.efc_increment / stroke))
                     _, _, terminated, truncated, info = env.apply_increment(increment)
                     contrast.append(info["contrast"])
                     done = terminated or truncated
@@ -356,7 +356,7 @@ _HEADER = ("rung", "critic", "interactions", "wall [s]", "interactions/s",
            "actor vs perfect-estimation EFC [nm rms]", "critic's best action: error [nm rms]",
            "critic's best action: contrast / PWP+EFC", "TD loss (last tenth)", "exploration [nm]")
 _STEP_HEADER = ("rung", "critic", "step", "policy / PWP+EFC (same states)", "gain g", "actor error [nm rms]",
-                "EFC proposal [nm rms]", "critic's best action: error [nm], contrast / PWP+EFC",
+                "EFC increment [nm rms]", "critic's best action: error [nm], contrast / PWP+EFC",
                 "exploration [nm]")
 
 
@@ -382,7 +382,7 @@ def ladder_table(results: dict[tuple[str, str], dict[str, Any]], command: str,
         for step, summary in result["steps"].items():
             step_rows.append([rung, critic, str(step + 1), f"{summary['policy_over_efc']:.3g}",
                               f"{summary['gain']:.3f}", f"{summary['actor_error_nm']:.2g}",
-                              f"{summary['proposal_nm']:.2g}",
+                              f"{summary['efc_increment_nm']:.2g}",
                               f"{summary['critic_error_nm']:.2g}, {summary['critic_over_efc']:.3g}",
                               f"{summary['exploration_nm']:.2g}"])
     rungs = "; ".join(f"({r.name}) {r.description}" for r in RUNGS.values())
@@ -393,7 +393,7 @@ def ladder_table(results: dict[tuple[str, str], dict[str, Any]], command: str,
              *_markdown(_HEADER, rows), "", "Per step (the state the policy acts in):", "",
              *_markdown(_STEP_HEADER, step_rows), "",
              "The squashing's ceiling: the best a linear actor can do through SAC's tanh, the "
-             "identity on the EFC proposal squashed (`squashing_ceiling`, no training), against the "
+             "identity on the EFC increment squashed (`squashing_ceiling`, no training), against the "
              "stroke per action unit:", "", *_markdown(_CEILING_HEADER, ceiling_rows), ""]
     return "\n".join(lines)
 

@@ -82,7 +82,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--formulation", choices=FORMULATIONS, help="override rl.formulation")
     parser.add_argument("--observation", choices=OBSERVATIONS, help="override rl.observation")
     parser.add_argument("--snr", type=float, help="override rl.snr (photon noise of the episodes)")
-    parser.add_argument("--proposal", choices=PROPOSALS, help="override rl.proposal (whose EFC proposal)")
+    parser.add_argument("--proposal", choices=PROPOSALS, help="override rl.proposal (whose EFC increment)")
     parser.add_argument("--timesteps", type=int,
                         help="override n_timesteps (SAC interactions; may extend a resumed run)")
     parser.add_argument("--bc-episodes", type=int, help="override behaviour_cloning.episodes (0: none)")

@@ -122,7 +122,7 @@ class PolicyController:
     def __init__(self, model: SAC, rl_config: RLConfig, dark_hole: np.ndarray) -> None:
         if rl_config.proposal != "nominal":
             raise ValueError(f"policy: trained on rl.proposal {rl_config.proposal}, but PolicyController "
-                             "(rl_policy, the in-process loop) gives it the nominal EFC proposal; evaluate "
+                             "(rl_policy, the in-process loop) gives it the nominal EFC increment; evaluate "
                              "it in DarkHoleEnv (darkhole-lab-finetune)")
         self.model, self.rl_config, self.dark_hole = model, rl_config, np.asarray(dark_hole, bool)
         self._previous: FieldEstimate | None = None
@@ -212,7 +212,7 @@ class PolicyController:
         return actor_action(self.model, obs)
 
     def increment(self, science_image: np.ndarray, estimate: FieldEstimate,
-                  efc_proposal: np.ndarray) -> np.ndarray:
+                  efc_increment: np.ndarray) -> np.ndarray:
         """DM increment [m] for the current step; remembers ``estimate`` for the next one.
 
         Parameters
@@ -221,7 +221,7 @@ class PolicyController:
             ``(m, m)`` science image [contrast] at the current DM state.
         estimate : FieldEstimate
             PWP estimate at the current DM state.
-        efc_proposal : ndarray
+        efc_increment : ndarray
             ``(n_act,)`` EFC increment computed from ``estimate`` with this step's index.
 
         Returns
@@ -232,10 +232,10 @@ class PolicyController:
         if not isinstance(estimate, FieldEstimate):
             raise ValueError(f"estimate: expected a FieldEstimate, got {type(estimate).__name__}")
         n_act = self.model.action_space.shape[0]
-        efc_proposal = np.asarray(efc_proposal, dtype=np.float64)
-        if efc_proposal.shape != (n_act,):
-            raise ValueError(f"efc_proposal: expected shape ({n_act},), got {efc_proposal.shape}")
-        obs = observation(science_image, estimate, self._previous, efc_proposal, self.dark_hole,
+        efc_increment = np.asarray(efc_increment, dtype=np.float64)
+        if efc_increment.shape != (n_act,):
+            raise ValueError(f"efc_increment: expected shape ({n_act},), got {efc_increment.shape}")
+        obs = observation(science_image, estimate, self._previous, efc_increment, self.dark_hole,
                           self.rl_config)
         self._previous = estimate
-        return increment_from_action(self.action(obs), efc_proposal, self.rl_config)
+        return increment_from_action(self.action(obs), efc_increment, self.rl_config)

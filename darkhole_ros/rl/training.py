@@ -168,7 +168,7 @@ class HeldOutSeeds(gym.Wrapper):
 def policy_contrasts(model: SAC | None, env: DarkHoleEnv, seeds: list[int]) -> np.ndarray:
     """``(len(seeds), steps + 1)`` true dark-hole contrast of the deterministic policy's
     episodes in ``env``, one per seed (an episode ended early repeats its last value);
-    ``model`` ``None``: the zero action (the proposal itself in the residual formulation)."""
+    ``model`` ``None``: the zero action (the EFC increment itself in the residual formulation)."""
     steps, rows = env.rl_config.episode_steps, []
     for seed in seeds:
         observation, info = env.reset(seed=seed)

@@ -154,7 +154,7 @@ class AdaptiveModel:
             self._previous = None
         self._pending = (probe_images, command)
         estimate = self.pwp.estimate(probe_images, command)
-        return StepMeasurement(science, estimate, self.efc.correction(estimate, command, step))
+        return StepMeasurement(science, estimate, self.efc.increment(estimate, command, step))
 
 
 def run_adaptive_episode(bench: BenchDevice, seed: int, steps: int, config: WfscConfig,

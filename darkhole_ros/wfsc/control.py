@@ -91,7 +91,7 @@ class EFC:
             self._matrices[beta] = control_matrix(self._flat_svd, self.config.regularisation, beta)
         return self._matrices[beta]
 
-    def correction(self, estimate: FieldEstimate, command: np.ndarray, step: int = 0) -> np.ndarray:
+    def increment(self, estimate: FieldEstimate, command: np.ndarray, step: int = 0) -> np.ndarray:
         """DM increment that conjugates the estimated dark-hole field.
 
         Parameters

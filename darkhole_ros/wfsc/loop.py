@@ -11,8 +11,8 @@ included, because the noise generator advances once per ``bench.image`` call):
    driver does); skipped by the perfect estimator, which reads
    ``bench.field(u_t)`` instead and draws no noise
 3. ``estimate_t = estimator.estimate(...)``
-4. ``delta_t = efc.correction(estimate_t, u_t, t)`` (or, with a ``policy``,
-   ``policy(science_t, estimate_t, efc.correction(...))``); ``u_{t+1} = within_stroke(u_t + delta_t)``
+4. ``delta_t = efc.increment(estimate_t, u_t, t)`` (or, with a ``policy``,
+   ``policy(science_t, estimate_t, efc.increment(...))``); ``u_{t+1} = within_stroke(u_t + delta_t)``
 5. ``bench.step(u_{t+1})``: the aberration drifts (``truth.drift_rms``), the exposure
    follows the contrast
 
@@ -154,7 +154,7 @@ def measure_step(bench: BenchDevice, pwp: PairwiseProbing, efc: EFC, command: np
     """Calls 1-4 of the step sequence (module docstring) at DM state ``command``."""
     science = bench.image(command)
     estimate = estimate_at(bench, estimator, pwp, command)
-    return StepMeasurement(science, estimate, efc.correction(estimate, command, step))
+    return StepMeasurement(science, estimate, efc.increment(estimate, command, step))
 
 
 def apply_increment(bench: BenchDevice, command: np.ndarray, increment: np.ndarray) -> np.ndarray:
