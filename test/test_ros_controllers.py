@@ -88,6 +88,7 @@ def test_killing_the_active_controller_mid_episode(ros, tmp_path):
     client.wait_for(lambda: record_values(records[-1])["step"] == steps, 60, "final step")
     history = [(record_values(r)["step"], record_values(r)["contrast"]) for r in records]
     assert record_values(records[-1])["contrast"] < 1e-9 and bench.alive, history  # (step, contrast)
+    client.close_bags()  # as run_loop does: the recorder first takes what is still in flight
     recorder.stop()
     counts = Counter()
     for path in bags(tmp_path / "rec"):
