@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
-"""Time the simulated bench's three coronagraph models, 1 and 2 BLAS threads
-(darkhole_ros.benchmarks.optics)."""
+"""Time the simulated bench's coronagraph models and precisions on 1 and 2 BLAS threads,
+each call beside its own matrix products timed alone (darkhole_ros.benchmarks.optics)."""
 
 import sys
 

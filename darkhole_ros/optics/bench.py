@@ -14,12 +14,13 @@ from .coronagraph import make_coronagraph
 from .dm import DeformableMirror
 from .geometry import centred_axis, circular_aperture, dark_hole_mask, mft_matrix
 from .noise import PhotonNoise
+from .stacks import Workspace, left, matmul, right, rows, transmission_pairs, transmit
 from .truth import DETECTOR_STREAM, DRIFT_STREAM, JITTER_STREAM, draw_truth, true_influence_functions
 
 __all__ = ["Bench"]
 
 _DTYPES = {"single": (np.float32, np.complex64), "double": (np.float64, np.complex128)}
-_CHUNK = 64  # batch slice that keeps the (chunk, n, n) work arrays in cache
+_CHUNK = 64  # batch slice: the work arrays hold (n, chunk, n) fields
 
 
 class Bench:
@@ -71,7 +72,9 @@ class Bench:
         # DM OPD -> phase as the separable product rows @ grid @ cols, in working precision.
         self._phase_rows = (self._radians_per_metre * self.dm.gy).astype(self._real)
         self._phase_cols = self.dm.gx.T.astype(self._real)
-        self._pupil_real = self.pupil.astype(self._real)
+        self._active_rows, self._active_cols = np.nonzero(self.dm.active)
+        self._pupil_pairs = transmission_pairs(self.pupil, self._real)
+        self._work = Workspace()
         self.dark_hole = dark_hole_mask(config.dark_hole, detector.size_px, detector.sampling)
         if not self.dark_hole.any():
             raise ValueError(f"bench.dark_hole: contains no detector pixel (pixel centres lie at "
@@ -96,7 +99,7 @@ class Bench:
 
     def _set_entrance_phase(self, phase: np.ndarray) -> None:
         self._entrance_phase = phase
-        self._entrance_phase_real = phase.astype(self._real)
+        self._entrance_real = phase.astype(self._real)
 
     @property
     def photons_per_contrast(self) -> float:
@@ -188,43 +191,75 @@ class Bench:
             ``(n_act,)`` or ``(batch, n_act)`` OPD [m].
         entrance_phase : ndarray, optional
             ``(n, n)`` or ``(batch, n, n)`` [rad]; the bench's own when omitted.
+
+        Returns
+        -------
+        ndarray
+            ``(n, n)`` or ``(batch, n, n)`` complex.
         """
         array = np.asarray(commands)
         commands = self._check_commands(array, batched=array.ndim == 2)
         if entrance_phase is not None:
             entrance_phase = self._check_phase(entrance_phase, batched=array.ndim == 2)
-        return self._pupil_field(commands, entrance_phase)
+        field = self._pupil_field(commands, entrance_phase)
+        return field.copy() if array.ndim == 1 else _unstack(field)
 
+    # The private propagation works on one field (n, n) or a row-stacked batch (n, B, n)
+    # (darkhole_ros.optics.stacks) and returns arrays of the bench's workspace, valid until
+    # the next call: the public calls copy what they hand out.
     def _pupil_field(self, commands: np.ndarray, entrance_phase: np.ndarray | None = None) -> np.ndarray:
-        if self._true_phase is None:
-            grid = self.dm.grid(commands.astype(self._real))
-            phase = self._phase_rows @ grid @ self._phase_cols
-        else:  # the true DM: influence functions off the model's grid
-            phase = commands.astype(self._real) @ self._true_phase
-            phase = phase.reshape(commands.shape[:-1] + self.pupil.shape)
-        phase += self._entrance_phase_real if entrance_phase is None else entrance_phase.astype(self._real)
-        field = np.empty(phase.shape, self._complex)
+        """Pupil fields ``(n, n)`` or ``(n, B, n)`` of checked commands ``(n_act,)`` or ``(B, n_act)``."""
+        n = self.pupil.shape[0]
+        shape = (n,) + commands.shape[:-1] + (n,)
+        phase = self._dm_phase(commands.astype(self._real), self._work.out("phase", shape, self._real))
+        if entrance_phase is not None:
+            phase += rows(_stack(entrance_phase.astype(self._real)), phase)
+        else:
+            phase += rows(self._entrance_real, phase)
+        field = self._work.array("pupil field", shape, self._complex)
         np.cos(phase, out=field.real)
         np.sin(phase, out=field.imag)
-        field *= self._pupil_real
+        transmit(field, self._pupil_pairs)
         return field
+
+    def _dm_phase(self, commands: np.ndarray, out: np.ndarray | None) -> np.ndarray:
+        """DM phase [rad] of commands ``(n_act,)`` or ``(B, n_act)`` [m] as ``(n, n)`` or
+        ``(n, B, n)``, in ``out`` when given or (the true DM) in a view of a work array."""
+        n, batch = self.pupil.shape[0], commands.shape[:-1]
+        if self._true_phase is not None:  # the true DM: influence functions off the model's grid
+            flat = self._work.out("true phase", batch + self._true_phase.shape[1:], self._real)
+            return _stack(matmul(commands, self._true_phase, flat).reshape(batch + self.pupil.shape))
+        # The separable product rows @ grid @ cols, in working precision.
+        size = self.config.dm.actuators_across
+        grid = np.zeros((size,) + batch + (size,), self._real)
+        grid[self._active_rows, ..., self._active_cols] = commands.T
+        by_row = left(self._phase_rows, grid, self._work.out("dm rows", (n,) + batch + (size,), self._real))
+        return right(by_row, self._phase_cols, out)
 
     def propagate(self, pupil_field: np.ndarray) -> np.ndarray:
         """Detector field ``(..., m, m)`` of pupil fields ``(..., n, n)`` (a linear map)."""
         if pupil_field.shape[-2:] != self.pupil.shape:
             raise ValueError(f"pupil_field: expected (..., {self.pupil.shape[0]}, "
                              f"{self.pupil.shape[1]}), got {pupil_field.shape}")
-        return self._propagate(pupil_field)
+        fields = pupil_field.reshape((-1,) + self.pupil.shape)
+        out = np.empty((len(fields),) + self.dark_hole.shape, np.result_type(self._complex, fields))
+        for start in range(0, len(fields), _CHUNK):
+            chunk = slice(start, start + _CHUNK)
+            out[chunk] = _unstack_view(self._propagate(np.ascontiguousarray(_stack(fields[chunk]))))
+        return out.reshape(pupil_field.shape[:-2] + self.dark_hole.shape)
 
-    def _propagate(self, pupil_field: np.ndarray) -> np.ndarray:
-        lyot = self._coronagraph.lyot_field(pupil_field)
-        if lyot.ndim == 2:
-            return self._mft_rows @ lyot @ self._mft_cols
-        # A stack: the first product as one large GEMM over the whole batch is faster
-        # (and threads better) than one small GEMM per field.
-        n = lyot.shape[-1]
-        half = (lyot.reshape(-1, n) @ self._mft_cols).reshape(lyot.shape[:-1] + (-1,))
-        return self._mft_rows @ half
+    def _propagate(self, stack: np.ndarray) -> np.ndarray:
+        """Detector fields ``(m, m)`` or ``(m, B, m)`` of pupil fields ``(n, n)`` or ``(n, B, n)``."""
+        lyot = self._work.out("lyot field", stack.shape, self._complex, stack)
+        return self._detector(self._coronagraph.lyot_field(stack, lyot))
+
+    def _detector(self, lyot: np.ndarray) -> np.ndarray:
+        """Detector fields ``(m, m)`` or ``(m, B, m)`` of Lyot-plane fields ``(n, n)`` or ``(n, B, n)``."""
+        m = self._mft_rows.shape[0]
+        by_row = left(self._mft_rows, lyot, self._work.out("detector rows", (m,) + lyot.shape[1:],
+                                                           self._mft_rows, lyot))
+        out = self._work.out("detector field", (m,) + lyot.shape[1:-1] + (m,), by_row)
+        return right(by_row, self._mft_cols, out)
 
     def direct_field(self, command: np.ndarray) -> np.ndarray:
         """Non-coronagraphic detector field (mask removed, same pupil and Lyot stop).
@@ -232,12 +267,12 @@ class Bench:
         Its on-axis value is 1 for a flat wavefront: the contrast normalisation.
         """
         command = self._check_commands(command, batched=False)
-        return self._mft_rows @ (self.lyot_stop * self._pupil_field(command)) @ self._mft_cols
+        return self._detector(self.lyot_stop * self._pupil_field(command)).copy()
 
     def field(self, command: np.ndarray) -> np.ndarray:
         """Noiseless detector field [sqrt(contrast)] for one command ``(n_act,)`` [m]."""
         command = self._check_commands(command, batched=False)
-        return self._propagate(self._pupil_field(command))
+        return self._propagate(self._pupil_field(command)).copy()
 
     def fields(self, commands: np.ndarray, entrance_phases: np.ndarray | None = None) -> np.ndarray:
         """Batched :meth:`field`.
@@ -254,19 +289,18 @@ class Bench:
         ndarray
             ``(batch, m, m)`` complex fields.
         """
-        commands = self._check_commands(commands, batched=True)
-        phases = self._entrance_phase if entrance_phases is None else self._check_phase(
-            entrance_phases, batched=True)
-        if phases.ndim == 3 and phases.shape[0] != commands.shape[0]:
-            raise ValueError(f"entrance_phases: batch of {phases.shape[0]} does not match "
-                             f"{commands.shape[0]} commands")
-        size = self.config.detector.size_px
-        out = np.empty((commands.shape[0], size, size), self._complex)
-        for start in range(0, commands.shape[0], _CHUNK):
-            chunk = slice(start, start + _CHUNK)
-            chunk_phase = phases[chunk] if phases.ndim == 3 else phases
-            out[chunk] = self._propagate(self._pupil_field(commands[chunk], chunk_phase))
+        commands, phases = self._check_batch(commands, entrance_phases)
+        out = np.empty((len(commands),) + self.dark_hole.shape, self._complex)
+        for chunk, field in self._chunks(commands, phases):
+            out[chunk] = _unstack_view(field)
         return out
+
+    def _chunks(self, commands: np.ndarray, phases: np.ndarray | None):
+        """``(slice, detector fields (m, chunk, m))`` over a checked batch, ``_CHUNK`` at a time."""
+        for start in range(0, len(commands), _CHUNK):
+            chunk = slice(start, start + _CHUNK)
+            chunk_phase = phases[chunk] if phases is not None and phases.ndim == 3 else phases
+            yield chunk, self._propagate(self._pupil_field(commands[chunk], chunk_phase))
 
     def field_jacobian(self, command: np.ndarray, entrance_phase: np.ndarray | None = None) -> np.ndarray:
         """Exact derivative of the detector field with respect to each actuator.
@@ -288,7 +322,8 @@ class Bench:
         else:
             shape = (self.n_actuators,) + self.pupil.shape
             pokes = (1j * self._true_phase.reshape(shape)).astype(self._complex)
-        return self._propagate(pokes * pupil_field)
+        stack = np.multiply(_stack(pokes), rows(pupil_field, pokes), order="C")
+        return _unstack(self._propagate(stack))
 
     # ---------------------------------------------------------------- imaging
     def image(self, command: np.ndarray) -> np.ndarray:
@@ -297,19 +332,28 @@ class Bench:
         Frames are float32, the camera's format (``32FC1`` on ROS), so an image carried
         over a topic is bit-identical to the one the in-process loop uses.
         """
-        if self.config.truth.jitter_rms > 0.0:
-            field = self._propagate(self._pupil_field(self.check_command(command),
-                                                      self._entrance_phase + self._jitter()))
-        else:
-            field = self.field(command)
-        return self._detect(np.abs(field).astype(np.float64) ** 2)
+        command = self._check_commands(command, batched=False)
+        phase = self._entrance_phase + self._jitter() if self.config.truth.jitter_rms > 0.0 else None
+        intensity = np.empty(self.dark_hole.shape, self._intensity_dtype())
+        _intensity(self._propagate(self._pupil_field(command, phase)), intensity)
+        return self._detect(intensity)
 
     def images(self, commands: np.ndarray, entrance_phases: np.ndarray | None = None) -> np.ndarray:
         """Batched :meth:`image` (noise drawn independently for each frame)."""
         if self.config.truth.jitter_rms > 0.0:
             base = self._entrance_phase if entrance_phases is None else np.asarray(entrance_phases)
             entrance_phases = base + np.stack([self._jitter() for _ in range(len(commands))])
-        return self._detect(np.abs(self.fields(commands, entrance_phases)).astype(np.float64) ** 2)
+        commands, phases = self._check_batch(commands, entrance_phases)
+        intensity = np.empty((len(commands),) + self.dark_hole.shape, self._intensity_dtype())
+        for chunk, field in self._chunks(commands, phases):
+            _intensity(field, _stack(intensity[chunk]))
+        return self._detect(intensity)
+
+    def _intensity_dtype(self) -> type:
+        """The frames' type before detection: the working precision, float64 when noise is drawn."""
+        truth = self.config.truth
+        noisy = self._noise.enabled or truth.read_noise or truth.dark_current
+        return np.float64 if noisy else self._real
 
     def _detect(self, intensity: np.ndarray) -> np.ndarray:
         """Photon noise, then the true detector's read noise and dark-current noise [contrast]."""
@@ -321,7 +365,7 @@ class Bench:
             if truth.dark_current:  # dark-subtracted: its Poisson noise remains
                 electrons = electrons + rng.poisson(truth.dark_current, image.shape) - truth.dark_current
             image = image + electrons / self._noise.photons_per_contrast
-        return image.astype(np.float32)
+        return image.astype(np.float32, copy=False)
 
     def _jitter(self) -> np.ndarray:
         """Tip-tilt phase of one exposure: ``truth.jitter_rms`` lambda/D rms per axis [rad]."""
@@ -356,9 +400,21 @@ class Bench:
         if array.ndim != (2 if batched else 1) or array.shape[-1] != self.n_actuators:
             raise ValueError(f"command: expected shape {expected.format(self.n_actuators)} "
                              f"(OPD per active actuator in metres), got {array.shape}")
-        if not np.all(np.isfinite(array)):
+        if not np.isfinite(array).all():
             raise ValueError("command: contains NaN or infinite values")
         return array
+
+    def _check_batch(self, commands: np.ndarray, entrance_phases: np.ndarray | None
+                     ) -> tuple[np.ndarray, np.ndarray | None]:
+        """Checked ``(batch, n_act)`` commands and ``(n, n)`` or ``(batch, n, n)`` phases (or None)."""
+        commands = self._check_commands(commands, batched=True)
+        if entrance_phases is None:
+            return commands, None
+        phases = self._check_phase(entrance_phases, batched=True)
+        if phases.ndim == 3 and phases.shape[0] != commands.shape[0]:
+            raise ValueError(f"entrance_phases: batch of {phases.shape[0]} does not match "
+                             f"{commands.shape[0]} commands")
+        return commands, phases
 
     def _check_phase(self, phase: np.ndarray, batched: bool) -> np.ndarray:
         array = np.asarray(phase, dtype=np.float64)
@@ -368,3 +424,29 @@ class Bench:
         if not np.all(np.isfinite(array)):
             raise ValueError("entrance_phase: contains NaN or infinite values")
         return array
+
+
+def _stack(images: np.ndarray) -> np.ndarray:
+    """Row-stacked view ``(n, B, n)`` of images ``(B, n, n)``; one image ``(n, n)`` as it is."""
+    return images if images.ndim == 2 else images.transpose(1, 0, 2)
+
+
+def _unstack_view(stack: np.ndarray) -> np.ndarray:
+    """``(B, n, n)`` view of a row-stacked ``(n, B, n)`` array."""
+    return stack.transpose(1, 0, 2)
+
+
+def _unstack(stack: np.ndarray) -> np.ndarray:
+    """C-contiguous ``(B, n, n)`` copy of a row-stacked ``(n, B, n)`` array."""
+    return np.array(_unstack_view(stack), order="C")
+
+
+def _intensity(field: np.ndarray, out: np.ndarray) -> None:
+    """``|E|^2`` of detector fields into ``out``, laid out as ``field`` and of a type at
+    least as wide as its parts.
+
+    ``|E|`` in the field's precision, squared in ``out``'s: a float32 square rounds
+    ``|E|**2`` once, as a square in double rounded to a float32 frame would.
+    """
+    np.abs(field, out=out)
+    np.square(out, out=out)

@@ -2,7 +2,9 @@
 
 All three are linear in the pupil field, which is what makes the Jacobian exact and cheap:
 the derivative of the detector field is the coronagraph applied to the derivative of
-the pupil field.
+the pupil field. Each ``lyot_field`` takes one field ``(n, n)`` or a row-stacked batch
+``(n, B, n)`` (:mod:`.stacks`), leaves it unchanged and writes into ``out`` when given (an
+array of the result's size and type that does not overlap the input).
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import numpy as np
 
 from .config import CoronagraphConfig
 from .geometry import centred_axis
+from .stacks import Workspace, left, right, rows, transmission_pairs, transmit
 
 __all__ = ["IdealCoronagraph", "PhysicalFQPM", "SubtractedFQPM", "make_coronagraph"]
 
@@ -24,23 +27,30 @@ class IdealCoronagraph:
     """
 
     def __init__(self, pupil: np.ndarray, lyot_stop: np.ndarray, dtype: np.dtype) -> None:
-        self._pupil = pupil.astype(dtype)
+        self._pupil_columns = pupil.astype(dtype)[:, :, None]
         self._pupil_energy = float(np.sum(pupil**2))
         self._stopped_pupil = (lyot_stop * pupil).astype(dtype)
         # Fields are already zero outside the pupil: a stop at least as large is a no-op.
         self._lyot_stop = None if np.all(lyot_stop >= (pupil > 0)) else lyot_stop.astype(dtype)
 
     def mode_amplitude(self, field: np.ndarray) -> np.ndarray:
-        """``<E, P> / <P, P>`` of fields ``(..., n, n)``, accumulated in double precision:
-        a naive single-precision sum over ~5000 pixels leaves a ~1e-6 relative error,
-        i.e. a 1e-11 contrast floor."""
-        weighted = (field * self._pupil).reshape(field.shape[:-2] + (-1,))
-        return (np.sum(weighted, axis=-1, dtype=np.complex128) / self._pupil_energy).astype(field.dtype)
+        """``<E, P> / <P, P>`` of one field ``(n, n)`` or of row-stacked ``(n, B, n)``, as
+        ``(1, 1)`` or ``(B, 1)``: shapes that broadcast against the fields.
 
-    def lyot_field(self, field: np.ndarray) -> np.ndarray:
-        """Lyot-plane field of pupil fields ``(..., n, n)``."""
-        stopped = field if self._lyot_stop is None else field * self._lyot_stop
-        return stopped - self.mode_amplitude(field)[..., None, None] * self._stopped_pupil
+        Each pupil row's ``n`` terms are summed in working precision, the ``n`` row sums in
+        double: 4e-8 relative at most (measured, complex64), the rounding of the result; a
+        one-pass single-precision sum over the ~5000 pupil pixels leaves 2.6e-7.
+        """
+        n = field.shape[0]
+        by_row = np.matmul(field.reshape(n, -1, n), self._pupil_columns)  # a sum: not a timed product
+        amplitude = np.add.reduce(by_row, axis=0, dtype=np.complex128) / self._pupil_energy
+        return amplitude.astype(field.dtype)
+
+    def lyot_field(self, field: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Lyot-plane field of pupil fields ``(n, n)`` or ``(n, B, n)``."""
+        removed = np.multiply(self.mode_amplitude(field), rows(self._stopped_pupil, field), out=out)
+        stopped = field if self._lyot_stop is None else field * rows(self._lyot_stop, field)
+        return np.subtract(stopped, removed, out=removed)
 
 
 class PhysicalFQPM:
@@ -64,27 +74,22 @@ class PhysicalFQPM:
         step = 1.0 / (config.fqpm_sampling * pupil_diameter_px)
         self.transfer = (step * forward.conj().T @ (np.sign(u)[:, None] * forward)).astype(dtype)
         self._transfer_t = np.ascontiguousarray(self.transfer.T)
-        self.lyot_stop = lyot_stop.astype(dtype)
+        self._stop_pairs = transmission_pairs(lyot_stop, np.finfo(dtype).dtype)
         # A phase step of pi + e: the mask is 1 and -exp(i e), i.e. a + b sign(u) sign(v) with
         # a = (1 - exp(i e)) / 2 passing the field unmasked (the full-band identity).
-        leak = -np.exp(1j * phase_error)
+        leak = -complex(np.exp(1j * phase_error))
         self._unmasked, self._masked = (1 + leak) / 2, (1 - leak) / 2
+        self._work = Workspace()
 
-    def lyot_field(self, field: np.ndarray) -> np.ndarray:
-        """Lyot-plane field of pupil fields ``(..., n, n)``."""
+    def lyot_field(self, field: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Lyot-plane field of pupil fields ``(n, n)`` or ``(n, B, n)``."""
+        half = left(self.transfer, field, self._work.out("half", field.shape, self.transfer, field))
+        lyot = right(half, self._transfer_t, out)  # K E K^T
         if self._unmasked != 0:
-            return self.lyot_stop * (self._unmasked * field + self._masked * self._round_trip(field))
-        return self.lyot_stop * self._round_trip(field)
-
-    def _round_trip(self, field: np.ndarray) -> np.ndarray:
-        if field.ndim == 2:
-            return self.transfer @ field @ self._transfer_t
-        # A stack: each product as one large GEMM (K F_b = (F_b^T K^T)^T), which threads
-        # better than a loop of small ones (1.1-1.15x faster end to end on 2 threads).
-        n = field.shape[-1]
-        right = (field.reshape(-1, n) @ self._transfer_t).reshape(field.shape)
-        left = (np.swapaxes(right, -1, -2).reshape(-1, n) @ self._transfer_t).reshape(field.shape)
-        return np.swapaxes(left, -1, -2)
+            lyot *= self._masked
+            lyot += self._unmasked * field
+        transmit(lyot, self._stop_pairs)
+        return lyot
 
 
 class SubtractedFQPM:
@@ -104,10 +109,12 @@ class SubtractedFQPM:
                  pupil_diameter_px: float, dtype: np.dtype, phase_error: float = 0.0) -> None:
         self.subtraction = IdealCoronagraph(pupil, np.ones_like(pupil), dtype)
         self.fqpm = PhysicalFQPM(config, pupil.shape[0], pupil_diameter_px, lyot_stop, dtype, phase_error)
+        self._work = Workspace()
 
-    def lyot_field(self, field: np.ndarray) -> np.ndarray:
-        """Lyot-plane field of pupil fields ``(..., n, n)``."""
-        return self.fqpm.lyot_field(self.subtraction.lyot_field(field))
+    def lyot_field(self, field: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Lyot-plane field of pupil fields ``(n, n)`` or ``(n, B, n)``."""
+        residual = self._work.out("residual", field.shape, field, self.fqpm.transfer)
+        return self.fqpm.lyot_field(self.subtraction.lyot_field(field, residual), out)
 
 
 Coronagraph = IdealCoronagraph | PhysicalFQPM | SubtractedFQPM
