@@ -58,6 +58,15 @@ def test_rung_configurations_change_only_the_rung_and_the_critic():
     assert rung_sac.training.eval_seeds == 1 and rung_sac.training.save_replay_buffer
     for key in ("learning_rate", "gamma", "batch_size", "ent_coef"):
         assert rung_sac.sac[key] == sac.sac[key], key
+    _, varied = rung_configs(RUNGS["b"], "contrast", rl, sac, hyperparams={
+        "gradient_steps": 4, "training.exploration_log_std": -4.0})
+    assert varied.sac["gradient_steps"] == 4 and varied.training.exploration_log_std == -4.0
+    wide_rl, wide = rung_configs(RUNGS["b"], "contrast", rl, sac, stroke=2e-7)
+    assert wide_rl.stroke == 2e-7  # the exploration keeps its width in metres
+    assert wide.training.exploration_log_std == pytest.approx(sac.training.exploration_log_std
+                                                              - np.log(2e-7 / rl.stroke))
+    with pytest.raises(ValueError, match="bogus"):
+        rung_configs(RUNGS["b"], "contrast", rl, sac, hyperparams={"training.bogus": 1})
     rung_rl, rung_sac = rung_configs(RUNGS["c"], "contrast", rl, sac, timesteps=123)
     assert (rung_rl.episode_steps, rung_rl.aberration_seed, rung_sac.sac["n_timesteps"]) == (5, -1, 123)
     assert rung_sac.sac["buffer_size"] == RUNGS["c"].timesteps  # a run extended keeps its buffer
@@ -154,6 +163,7 @@ def test_the_ladder_command_trains_measures_and_resumes(tmp_path, capsys):
     (["--timesteps", "d=10"], "--timesteps: expected RUNG=N"),
     (["--timesteps", "a=0"], "--timesteps: expected RUNG=N"),
     (["--table", "out.txt"], "--table: out.txt must end with one of .md"),
+    (["--hyperparams", "gamma"], "--hyperparams: expected KEY=VALUE"),
 ])
 def test_bad_ladder_arguments_are_one_line(argv, message, capsys):
     with pytest.raises(SystemExit) as raised:

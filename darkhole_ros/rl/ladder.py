@@ -115,14 +115,17 @@ _GRADIENT_ASCENT_RATE = 0.01  # action units per Adam step
 
 
 def rung_configs(rung: Rung, critic: str, rl: RLConfig, sac: SacConfig, timesteps: int | None = None,
-                 stroke: float | None = None) -> tuple[RLConfig, SacConfig]:
+                 stroke: float | None = None,
+                 hyperparams: dict[str, Any] | None = None) -> tuple[RLConfig, SacConfig]:
     """The base configurations with the rung's and the critic's changes.
 
     The replay buffer holds the rung's default run (``buffer_size`` = :attr:`Rung.timesteps`),
     so a checkpoint's buffer is no larger than that run, and ``timesteps`` (a shorter or
     longer run, or a resumed run extended) leaves it unchanged. ``stroke`` [m per action unit] replaces
     ``rl.stroke``, and the initial exploration width (``training.exploration_log_std``, in
-    action units) follows it so that it stays the same in metres.
+    action units) follows it so that it stays the same in metres. ``hyperparams`` (dotted
+    keys of the SAC file, ``gradient_steps`` or ``training.exploration_log_std``) are applied
+    last, as rl-baselines3-zoo's ``--hyperparams``.
     """
     policy, hidden = CRITICS[critic]
     timesteps = rung.timesteps if timesteps is None else timesteps
@@ -138,6 +141,12 @@ def rung_configs(rung: Rung, critic: str, rl: RLConfig, sac: SacConfig, timestep
                                           "qf": list(hidden)}}
     data["training"].update(eval_freq=rung.eval_freq, checkpoint_freq=rung.eval_freq,
                             eval_seeds=rung.eval_seeds, save_replay_buffer=True)
+    for key, value in (hyperparams or {}).items():
+        *sections, name = key.split(".")
+        target = data
+        for section in sections:
+            target = target.setdefault(section, {})
+        target[name] = value
     return rl, sac_config_from_dict(data)
 
 
@@ -441,6 +450,20 @@ def _timesteps(values: Sequence[str]) -> dict[str, int]:
     return result
 
 
+def _hyperparams(values: Sequence[str]) -> dict[str, Any]:
+    """``KEY=VALUE`` pairs of ``--hyperparams``, each value read as YAML (ValueError naming a bad one)."""
+    result = {}
+    for value in values:
+        key, separator, text = value.partition("=")
+        if not separator or not key:
+            raise ValueError(f"--hyperparams: expected KEY=VALUE, got {value!r}")
+        try:
+            result[key] = yaml.safe_load(text)
+        except yaml.YAMLError:
+            raise ValueError(f"--hyperparams: {key}: {text!r} is not a YAML value") from None
+    return result
+
+
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     """``darkhole-ladder``'s command line, checked (one line, status 2)."""
     parser = OneLineParser(prog="darkhole-ladder", description=__doc__.splitlines()[0])
@@ -458,11 +481,15 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--plot", type=Path, help="write the curves here (after each run)")
     parser.add_argument("--stroke", type=float, help="rl.stroke [m per action unit] (default: the base "
                         "file's); the initial exploration keeps its width in metres")
+    parser.add_argument("--hyperparams", nargs="+", default=[], metavar="KEY=VALUE",
+                        help="override SAC settings of every rung (YAML values; dotted keys reach "
+                             "training.* and policy_kwargs.*), as rl-baselines3-zoo's --hyperparams")
     parser.add_argument("--seed", type=int, default=0, help="seed of the training episodes")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     args = parser.parse_args(argv)
     try:
         args.timesteps = _timesteps(args.timesteps)
+        args.hyperparams = _hyperparams(args.hyperparams)
         check_output_dir(args.out, "--out")
         check_output_file(args.table, "--table", (".md",))
         check_output_file(args.plot, "--plot", FIGURE_SUFFIXES)
@@ -486,7 +513,7 @@ def ladder(args: argparse.Namespace, argv: Sequence[str]) -> dict[tuple[str, str
         for critic in args.critics:
             run_dir = args.out / f"{rung}_{critic}"
             rl, sac = rung_configs(RUNGS[rung], critic, base_rl, base_sac, args.timesteps.get(rung),
-                                   args.stroke)
+                                   args.stroke, args.hyperparams)
             model = train_rung(run_dir, rl, sac, args.seed, args.threads)
             run = yaml.safe_load((run_dir / "run.yaml").read_text())
             results[(rung, critic)], run_dirs[(rung, critic)] = diagnose(model, run, run_dir), run_dir
