@@ -110,7 +110,7 @@ def _plain_model(rung: str, seeds: int):
 def test_diagnose_tells_an_untrained_actor_from_one_that_follows_the_efc_increment(tmp_path):
     model, run = _plain_model("b", seeds=2)
     untrained = diagnose(model, run, tmp_path)["steps"][0]
-    assert untrained["gain"] == 0.0 and untrained["actor_relative_error"] == pytest.approx(1.0)
+    assert untrained["gain"] == 0.0 and untrained["actor_field_error"] == pytest.approx(1.0)
     assert untrained["actor_error_nm"] == pytest.approx(untrained["efc_increment_nm"])
     assert untrained["policy_over_efc"] > 100  # no correction against PWP+EFC's step
     with torch.no_grad():  # the mean reads the EFC-increment block (the first 62 entries) as the identity
@@ -118,7 +118,7 @@ def test_diagnose_tells_an_untrained_actor_from_one_that_follows_the_efc_increme
     following = diagnose(model, run, tmp_path)
     step = following["steps"][0]
     assert 0.5 < step["gain"] <= 1.0  # tanh(p) / p <= 1: the squashing shortens every entry
-    assert step["actor_relative_error"] < 0.3
+    assert step["actor_field_error"] < 0.3
     # a map error r of the correction leaves about r^2 of the aberration's contrast: r < 0.3, < 0.1
     assert step["policy_over_efc"] < 0.1 * untrained["policy_over_efc"]
     assert following["policy"][0] == following["efc"][0]  # the same held-out aberrations

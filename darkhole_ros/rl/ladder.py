@@ -16,11 +16,14 @@ stopped). Its ``sac.yaml`` and ``rl.yaml`` are the base files with the rung's ch
 Then, on the held-out episodes of the deterministic policy, every state it acts in is
 examined (:func:`diagnose`). With the compact observation the policy sees the field only
 through the EFC increment ``p`` (in action units), so the best it can do is the identity
-``a = p``: the actor's map is fitted as ``a ~ g p`` (gain ``g``, and its error
-``stroke * rms(a - p)`` in nm). On the states the policy reaches, its one-step contrast is
-compared with PWP+EFC's from the same state, and so is that of the critic's own best action
-(``argmax_a min(Q1, Q2)`` by projected gradient ascent from the actor's action): a critic
-whose best action is good but an actor that does not follow it, or the reverse, shows here.
+``a = p``: the actor's map is fitted as ``a ~ g p`` in the dark hole (through the model
+Jacobian ``G``: gain ``g = <G a, G p> / |G p|^2`` and relative error ``|G (a - p)| / |G p|``,
+which weight each direction by what the camera sees of it), with its error
+``stroke * rms(a - p)`` over the actuators in nm beside it. On the states the policy
+reaches, its one-step contrast is compared with PWP+EFC's from the same state, and so is that
+of the critic's own best action (``argmax_a min(Q1, Q2)`` by projected gradient ascent from
+the actor's action): a critic whose best action is good but an actor that does not follow
+it, or the reverse, shows here.
 On rung ``a`` the ideal action is known: EFC on the true field (perfect estimation). The TD
 loss is SB3's ``train/critic_loss`` over the last tenth of the run; the exploration width is
 the actor's pre-tanh standard deviation at those states, in nm.
@@ -52,7 +55,7 @@ from darkhole_ros.commandline import OneLineParser
 from darkhole_ros.config_schema import section_to_dict
 from darkhole_ros.optics import config_from_dict
 from darkhole_ros.outputs import FIGURE_SUFFIXES, check_output_dir, check_output_file, pyplot, save_figure
-from darkhole_ros.wfsc import wfsc_config_from_dict
+from darkhole_ros.wfsc import dark_hole_jacobian, wfsc_config_from_dict
 from darkhole_ros.wfsc.estimation import PerfectEstimator
 from darkhole_ros.wfsc.loop import within_stroke
 
@@ -246,18 +249,32 @@ def _row_rms(vectors: np.ndarray) -> np.ndarray:
     return np.sqrt(np.mean(np.square(vectors), axis=1))
 
 
-def _step_summary(rows: list[dict[str, Any]], stroke: float) -> dict[str, float]:
+def _field_errors(jacobian: np.ndarray, actions: np.ndarray, increments: np.ndarray) -> tuple[float, float]:
+    """The map seen in the dark hole: the gain ``<G a, G p> / <G p, G p>`` (all states pooled)
+    and the median relative field error ``|G (a - p)| / |G p|``, with ``G`` the model's
+    dark-hole Jacobian (real and imaginary parts stacked). Unlike an rms over actuators, this
+    weights each direction by how much the dark hole sees it: EFC's increment also moves
+    actuators the dark hole barely sees, and an error there costs no contrast."""
+    seen_actions, seen_increments = actions @ jacobian.T, increments @ jacobian.T
+    gain = float(np.sum(seen_actions * seen_increments) / np.sum(seen_increments * seen_increments))
+    error = np.linalg.norm(seen_actions - seen_increments, axis=1) / np.linalg.norm(seen_increments, axis=1)
+    return gain, float(np.median(error))
+
+
+def _step_summary(rows: list[dict[str, Any]], stroke: float, jacobian: np.ndarray) -> dict[str, float]:
     """Medians over the states of one step index (the module docstring's quantities)."""
     increments = np.array([r["efc_increment"] for r in rows])
     actions = np.array([r["action"] for r in rows])
     critic = np.array([r["critic_action"] for r in rows])
     nm = 1e9 * stroke
+    gain, field_error = _field_errors(jacobian, actions, increments)
     summary = {
         "policy_over_efc": float(np.median([r["policy"] / r["efc"] for r in rows])),
         "critic_over_efc": float(np.median([r["critic"] / r["efc"] for r in rows])),
-        "gain": float(np.sum(actions * increments) / np.sum(increments * increments)),
+        "gain": gain,
+        "actor_field_error": field_error,
+        "critic_field_error": _field_errors(jacobian, critic, increments)[1],
         "actor_error_nm": nm * float(np.median(_row_rms(actions - increments))),
-        "actor_relative_error": float(np.median(_row_rms(actions - increments) / _row_rms(increments))),
         "critic_error_nm": nm * float(np.median(_row_rms(critic - increments))),
         "exploration_nm": nm * float(np.median([r["std"] for r in rows])),
         "efc_increment_nm": nm * float(np.median(_row_rms(increments))),
@@ -265,6 +282,7 @@ def _step_summary(rows: list[dict[str, Any]], stroke: float) -> dict[str, float]
     if "ideal" in rows[0]:
         ideal = np.array([r["ideal_action"] for r in rows])
         summary["actor_ideal_error_nm"] = nm * float(np.median(_row_rms(actions - ideal)))
+        summary["actor_ideal_field_error"] = _field_errors(jacobian, actions, ideal)[1]
         summary["ideal_over_efc"] = float(np.median([r["ideal"] / r["efc"] for r in rows]))
     return summary
 
@@ -297,12 +315,14 @@ def diagnose(model: SAC, run: dict[str, Any], run_dir: Path) -> dict[str, Any]:
     env = DarkHoleEnv(config_from_dict(run["bench"]), wfsc_config_from_dict(run["wfsc"]), rl)
     seeds = list(range(sac_config_from_dict(run["sac"]).training.eval_seeds))
     rows, policy, efc = _states(model, env, seeds)
+    jacobian = dark_hole_jacobian(env.efc.model)
+    jacobian = np.concatenate([jacobian.real, jacobian.imag])
     record = run["record"]
     return {"interactions": record["sac_interactions"], "wall_s": record["sac_wall_s"],
             "rate": record["sac_interactions"] / max(record["sac_wall_s"], 1e-9),
             "policy": np.median(policy, axis=0).tolist(), "efc": np.median(efc, axis=0).tolist(),
             "td_loss": _td_loss(run_dir),
-            "steps": {step: _step_summary([r for r in rows if r["step"] == step], rl.stroke)
+            "steps": {step: _step_summary([r for r in rows if r["step"] == step], rl.stroke, jacobian)
                       for step in sorted({r["step"] for r in rows})}}
 
 
@@ -350,23 +370,26 @@ def squashing_ceiling(run: dict[str, Any],
 def _cells(result: dict[str, Any], rung: Rung, critic: str) -> list[str]:
     first = result["steps"][0]
     final, efc = result["policy"][-1], result["efc"][-1]
-    ideal = f"{first['actor_ideal_error_nm']:.2g}" if "actor_ideal_error_nm" in first else "-"
+    ideal = (f"{first['actor_ideal_error_nm']:.2g} ({first['actor_ideal_field_error']:.2g})"
+             if "actor_ideal_error_nm" in first else "-")
     return [rung.name, critic, f"{result['interactions']:.0f}", f"{result['wall_s']:.0f}",
             f"{result['rate']:.0f}", f"{final:.2g} / {efc:.2g}", f"{final / efc:.3g}",
             f"{first['policy_over_efc']:.3g}", f"{first['gain']:.3f}",
-            f"{first['actor_error_nm']:.2g} ({first['actor_relative_error']:.2g})", ideal,
-            f"{first['critic_error_nm']:.2g}", f"{first['critic_over_efc']:.3g}", f"{result['td_loss']:.3g}",
-            f"{first['exploration_nm']:.2g}"]
+            f"{first['actor_field_error']:.2g} ({first['actor_error_nm']:.2g} nm)", ideal,
+            f"{first['critic_field_error']:.2g} ({first['critic_error_nm']:.2g} nm)",
+            f"{first['critic_over_efc']:.3g}", f"{result['td_loss']:.3g}", f"{first['exploration_nm']:.2g}"]
 
 
 _HEADER = ("rung", "critic", "interactions", "wall [s]", "interactions/s",
            "final median: policy / PWP+EFC", "ratio", "first step on the policy's states: policy / PWP+EFC",
-           "actor gain g (1: the identity)", "actor error [nm rms] (relative)",
-           "actor vs perfect-estimation EFC [nm rms]", "critic's best action: error [nm rms]",
+           "actor gain g in the dark hole (1: the identity)",
+           "actor error in the dark hole, relative (rms over actuators)",
+           "actor vs perfect-estimation EFC [nm rms] (in the dark hole)",
+           "critic's best action: error in the dark hole (nm rms)",
            "critic's best action: contrast / PWP+EFC", "TD loss (last tenth)", "exploration [nm]")
-_STEP_HEADER = ("rung", "critic", "step", "policy / PWP+EFC (same states)", "gain g", "actor error [nm rms]",
-                "EFC increment [nm rms]", "critic's best action: error [nm], contrast / PWP+EFC",
-                "exploration [nm]")
+_STEP_HEADER = ("rung", "critic", "step", "policy / PWP+EFC (same states)", "gain g",
+                "actor error in the dark hole", "EFC increment [nm rms]",
+                "critic's best action: error in the dark hole, contrast / PWP+EFC", "exploration [nm]")
 
 
 def _markdown(header: Sequence[str], rows: list[list[str]]) -> list[str]:
@@ -390,9 +413,9 @@ def ladder_table(results: dict[tuple[str, str], dict[str, Any]], command: str,
         rows.append(_cells(result, RUNGS[rung], critic))
         for step, summary in result["steps"].items():
             step_rows.append([rung, critic, str(step + 1), f"{summary['policy_over_efc']:.3g}",
-                              f"{summary['gain']:.3f}", f"{summary['actor_error_nm']:.2g}",
+                              f"{summary['gain']:.3f}", f"{summary['actor_field_error']:.2g}",
                               f"{summary['efc_increment_nm']:.2g}",
-                              f"{summary['critic_error_nm']:.2g}, {summary['critic_over_efc']:.3g}",
+                              f"{summary['critic_field_error']:.2g}, {summary['critic_over_efc']:.3g}",
                               f"{summary['exploration_nm']:.2g}"])
     rungs = "; ".join(f"({r.name}) {r.description}" for r in RUNGS.values())
     lines = ["# The learning ladder (issue 19, target 1)", "",
