@@ -42,7 +42,7 @@ import dataclasses
 import math
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -206,43 +206,66 @@ def _one_step(env: DarkHoleEnv, increment: np.ndarray) -> float:
     return env.bench.noiseless_contrast(within_stroke(env.bench, env.command + increment))
 
 
-def _state_row(model: SAC, env: DarkHoleEnv, obs: np.ndarray, fixed_aberration: bool) -> dict[str, Any]:
-    """What :func:`diagnose` records at one state, before the policy acts."""
+def _state_row(model: SAC, env: DarkHoleEnv, obs: np.ndarray, step: int,
+               fixed_aberration: bool) -> dict[str, Any]:
+    """What :func:`diagnose` records at one state (step index ``step``), before the policy acts."""
     stroke = env.rl_config.stroke
     increment = env.efc_increment / stroke
     action = actor_action(model, obs)
     best = critic_best_action(model, obs, action)
-    row = {"step": env._step, "efc_increment": increment, "action": action, "critic_action": best,
+    row = {"step": step, "efc_increment": increment, "action": action, "critic_action": best,
            "efc": _one_step(env, env.efc_increment), "critic": _one_step(env, stroke * best),
            "std": _exploration_std(model, obs)}
     if fixed_aberration:  # the ideal action: EFC on the true field
-        ideal = env.efc.increment(PerfectEstimator(env.bench).estimate(env.command), env.command, env._step)
+        ideal = env.efc.increment(PerfectEstimator(env.bench).estimate(env.command), env.command, step)
         row.update(ideal_action=ideal / stroke, ideal=_one_step(env, ideal))
     return row
+
+
+Increment = Callable[[DarkHoleEnv, np.ndarray, int], np.ndarray]  # (env, observation, step) -> [m]
+
+
+def _efc(env: DarkHoleEnv, obs: np.ndarray, step: int) -> np.ndarray:
+    return env.efc_increment
+
+
+def _squashed_identity(env: DarkHoleEnv, obs: np.ndarray, step: int) -> np.ndarray:
+    stroke = env.rl_config.stroke
+    return stroke * np.tanh(env.efc_increment / stroke)
+
+
+def _episode(env: DarkHoleEnv, seed: int, increment_at: Increment) -> list[float]:
+    """True contrast per step of one episode whose increment at each state is
+    ``increment_at(env, observation, step)`` (an early end repeats its last value)."""
+    obs, info = env.reset(seed=seed)
+    contrast, done = [info["initial_contrast"]], False
+    while not done:
+        obs, _, terminated, truncated, info = env.apply_increment(increment_at(env, obs, len(contrast) - 1))
+        contrast.append(info["contrast"])
+        done = terminated or truncated
+    return contrast + contrast[-1:] * (env.rl_config.episode_steps + 1 - len(contrast))
 
 
 def _states(model: SAC, env: DarkHoleEnv,
             seeds: Sequence[int]) -> tuple[list[dict[str, Any]], np.ndarray, np.ndarray]:
     """Every state of the deterministic policy's held-out episodes (:func:`_state_row` plus the
     contrast the policy's action reached), and the true contrast per step of the policy's and
-    of PWP+EFC's episodes, ``(len(seeds), steps + 1)`` each (an early end repeats its last)."""
-    fixed = env.rl_config.aberration_seed >= 0
-    rows, episodes = [], {"policy": [], "efc": []}
+    of PWP+EFC's episodes, ``(len(seeds), steps + 1)`` each."""
+    fixed, stroke = env.rl_config.aberration_seed >= 0, env.rl_config.stroke
+    rows: list[dict[str, Any]] = []
+
+    def policy(env: DarkHoleEnv, obs: np.ndarray, step: int) -> np.ndarray:
+        rows.append(_state_row(model, env, obs, step, fixed))
+        return stroke * rows[-1]["action"]  # tanh's output: inside [-1, 1], as env.step would clip it
+
+    policy_episodes, efc_episodes = [], []
     for seed in seeds:
-        for controller, contrasts in episodes.items():
-            obs, info = env.reset(seed=seed)
-            contrast, done = [info["initial_contrast"]], False
-            while not done:
-                if controller == "policy":
-                    row = _state_row(model, env, obs, fixed)
-                    obs, _, terminated, truncated, info = env.step(row["action"])
-                    rows.append({**row, "policy": info["contrast"]})
-                else:
-                    obs, _, terminated, truncated, info = env.apply_increment(env.efc_increment)
-                contrast.append(info["contrast"])
-                done = terminated or truncated
-            contrasts.append(contrast + contrast[-1:] * (env.rl_config.episode_steps + 1 - len(contrast)))
-    return rows, np.array(episodes["policy"]), np.array(episodes["efc"])
+        first = len(rows)
+        policy_episodes.append(_episode(env, seed, policy))
+        for row, contrast in zip(rows[first:], policy_episodes[-1][1:], strict=False):
+            row["policy"] = contrast
+        efc_episodes.append(_episode(env, seed, _efc))
+    return rows, np.array(policy_episodes), np.array(efc_episodes)
 
 
 def _row_rms(vectors: np.ndarray) -> np.ndarray:
@@ -349,19 +372,8 @@ def squashing_ceiling(run: dict[str, Any],
     rows = []
     for stroke in strokes:
         env = DarkHoleEnv(bench, wfsc, rl_config_from_dict(run["rl"]).replace(stroke=stroke))
-        episodes = {"identity": [], "efc": []}
-        for seed in seeds:
-            for controller, contrasts in episodes.items():
-                env.reset(seed=seed)
-                contrast, done = [env.initial_contrast], False
-                while not done:
-                    increment = (env.efc_increment if controller == "efc"
-                                 else stroke * np.tanh(env.efc_increment / stroke))
-                    _, _, terminated, truncated, info = env.apply_increment(increment)
-                    contrast.append(info["contrast"])
-                    done = terminated or truncated
-                contrasts.append(contrast + contrast[-1:] * (env.rl_config.episode_steps + 1 - len(contrast)))
-        identity, efc = np.array(episodes["identity"]), np.array(episodes["efc"])
+        identity = np.array([_episode(env, seed, _squashed_identity) for seed in seeds])
+        efc = np.array([_episode(env, seed, _efc) for seed in seeds])
         rows.append({"stroke": stroke, "first_step_over_efc": float(np.median(identity[:, 1] / efc[:, 1])),
                      "final": float(np.median(identity[:, -1])), "efc_final": float(np.median(efc[:, -1]))})
     return rows
