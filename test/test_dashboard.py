@@ -24,7 +24,9 @@ from darkhole_ros.dashboard.replay import RunReplay, dashboard_main
 from darkhole_ros.dashboard.server import DashboardServer, check_port
 from darkhole_ros.optics import BenchConfig
 
-STEPS = 5
+# 20 steps: the live episode lasts long enough (0.2-1 s) for the page to draw more than its last
+# frame even when the machine is loaded (at 5 steps a loaded run drew only the final one)
+STEPS = 20
 LAYOUT = PageLayout.from_bench(BenchConfig(), STEPS)
 CONTROLLERS = {"efc": "efc_controller", "rl": "rl_policy"}
 
@@ -77,9 +79,9 @@ def test_stall_and_down_warnings():
         view.on_step(step, 10.0 ** -(4 + step), stamp=1000 + step)
     clock.now += 4.0
     assert view.warnings() == []
-    clock.now += 2.0  # 6 s without a message, the episode at step 2 of 5
+    clock.now += 2.0  # 6 s without a message, the episode at step 2 of STEPS
     [stalled] = view.warnings()
-    assert stalled.startswith("loop stalled: seed 3 at step 2 of 5, nothing received for 6 s"), stalled
+    assert stalled.startswith(f"loop stalled: seed 3 at step 2 of {STEPS}, nothing received for 6 s"), stalled
     assert "wfsc/step from pwp_estimator" in stalled
     view.set_nodes({"efc_controller": NodeStatus(True, False)})  # it stopped answering
     assert view.warnings()[1] == "efc_controller is down (no ~/ready answer)"

@@ -460,8 +460,9 @@ def plot_ladder(run_dirs: dict[tuple[str, str], Path], results: dict[tuple[str, 
             axis.axhline(results[(rung, critic)]["efc"][-1], color="k", linestyle="--", linewidth=1)
         axis.set_title(f"({rung}) {RUNGS[rung].description}", fontsize=9)
         axis.set_xlabel("SAC interactions")
-        axis.set_ylabel("held-out median final contrast")
         axis.legend(fontsize=8, title="dashed: PWP+EFC", title_fontsize=8)
+    axes[0][0].set_ylabel("held-out median final contrast")
+    figure.tight_layout()
     save_figure(figure, path, dpi=120)
 
 
