@@ -29,10 +29,11 @@ demo: $(STAMP)
 	$(BIN)/python scripts/evaluate.py --compare results/demo/results.json --plot results/demo/contrast.png
 	$(BIN)/python scripts/demo.py --out results/demo
 
-# Two pytest-xdist workers, each test where a worker is free: most ROS tests wait on DDS
-# discovery and on the recorder's drain, not on a core (test/conftest.py gives each worker
-# its own DDS domains). PYTEST_WORKERS=0 runs the suite in one process.
-PYTEST_WORKERS ?= 2
+# One process by default. PYTEST_WORKERS=2 runs two pytest-xdist workers (test/conftest.py gives
+# each its own DDS domains): 4.9 min instead of 7.5 on this 2-core VM, but under that load the
+# recorder once filed none of an episode's estimator topics (README, "Test suite"), so it is not
+# the default until that is understood.
+PYTEST_WORKERS ?= 0
 test: $(STAMP)
 	$(BIN)/ruff check darkhole_ros scripts test
 	$(BIN)/python -m pytest -q test -m "not slow" -n $(PYTEST_WORKERS)
