@@ -31,7 +31,7 @@ demo: $(STAMP)
 
 # One process by default. PYTEST_WORKERS=2 runs two pytest-xdist workers (test/conftest.py gives
 # each its own DDS domains): 4.9 min instead of 7.5 on this 2-core VM, but under that load the
-# recorder once filed none of an episode's estimator topics (README, "Test suite"), so it is not
+# recorder once kept none of an episode's estimator topics (README, Layout, test/), so it is not
 # the default until that is understood.
 PYTEST_WORKERS ?= 0
 test: $(STAMP)
