@@ -10,7 +10,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 __all__ = ["FIGURE_SUFFIXES", "check_new_result", "check_output_dir", "check_output_file", "pyplot",
-           "save_figure", "write_json"]
+           "save_figure", "write_json", "write_text"]
 
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
 
@@ -80,7 +80,12 @@ def check_new_result(path: Path | None, name: str) -> None:
 
 
 def write_json(path: Path, data: dict) -> None:
-    """Write ``data`` to ``path`` through a temporary file: a reader never sees half a file.
+    """Write ``data`` as JSON to ``path`` whole (:func:`write_text`)."""
+    write_text(path, json.dumps(data, indent=1))
+
+
+def write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file: a reader never sees half a file.
 
     The file gets the permissions of a plain ``open`` (0644 under the usual umask 022).
     """
@@ -88,7 +93,7 @@ def write_json(path: Path, data: dict) -> None:
     handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(handle, "w") as stream:
-            json.dump(data, stream, indent=1)
+            stream.write(text)
         os.chmod(temporary, 0o666 & ~_umask())  # what open() gives (mkstemp makes it 0600)
         os.replace(temporary, path)
     except BaseException:

@@ -24,18 +24,19 @@ from stable_baselines3 import SAC
 from darkhole_ros.optics import Bench
 from darkhole_ros.wfsc import dark_hole_jacobian, synthetic_model
 
-__all__ = ["MapError", "actor_increment_weights", "map_error", "model_correcting_map"]
+__all__ = ["MapError", "actor_increment_weights", "map_error", "model_correcting_map", "real_jacobian"]
 
 
-def _real(jacobian: np.ndarray) -> np.ndarray:
+def real_jacobian(jacobian: np.ndarray) -> np.ndarray:
+    """``(2 n_pix, n_act)`` a complex dark-hole Jacobian with real and imaginary parts stacked."""
     return np.concatenate([jacobian.real, jacobian.imag])
 
 
 def model_correcting_map(bench: Bench) -> np.ndarray:
     """``(n_act, n_act)`` ``M = G_t^+ G_m`` of the module docstring for the bench's current
     true DM (:meth:`Bench.calibrated_model`) and its nominal model."""
-    true = _real(dark_hole_jacobian(bench.calibrated_model()))
-    nominal = _real(dark_hole_jacobian(synthetic_model(bench.config)))
+    true = real_jacobian(dark_hole_jacobian(bench.calibrated_model()))
+    nominal = real_jacobian(dark_hole_jacobian(synthetic_model(bench.config)))
     return np.linalg.lstsq(true, nominal, rcond=None)[0]
 
 

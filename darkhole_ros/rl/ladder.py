@@ -40,7 +40,6 @@ import argparse
 import csv
 import dataclasses
 import math
-import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -54,7 +53,14 @@ from stable_baselines3 import SAC
 from darkhole_ros.commandline import OneLineParser
 from darkhole_ros.config_schema import section_to_dict
 from darkhole_ros.optics import config_from_dict
-from darkhole_ros.outputs import FIGURE_SUFFIXES, check_output_dir, check_output_file, pyplot, save_figure
+from darkhole_ros.outputs import (
+    FIGURE_SUFFIXES,
+    check_output_dir,
+    check_output_file,
+    pyplot,
+    save_figure,
+    write_text,
+)
 from darkhole_ros.wfsc import dark_hole_jacobian, wfsc_config_from_dict
 from darkhole_ros.wfsc.estimation import PerfectEstimator
 from darkhole_ros.wfsc.loop import within_stroke
@@ -69,6 +75,7 @@ from .config import (
     rl_config_from_dict,
     sac_config_from_dict,
 )
+from .diagnostics import real_jacobian
 from .env import DarkHoleEnv
 from .policy import actor_action
 from .training import latest_checkpoint
@@ -338,8 +345,7 @@ def diagnose(model: SAC, run: dict[str, Any], run_dir: Path) -> dict[str, Any]:
     env = DarkHoleEnv(config_from_dict(run["bench"]), wfsc_config_from_dict(run["wfsc"]), rl)
     seeds = list(range(sac_config_from_dict(run["sac"]).training.eval_seeds))
     rows, policy, efc = _states(model, env, seeds)
-    jacobian = dark_hole_jacobian(env.efc.model)
-    jacobian = np.concatenate([jacobian.real, jacobian.imag])
+    jacobian = real_jacobian(dark_hole_jacobian(env.efc.model))
     record = run["record"]
     return {"interactions": record["sac_interactions"], "wall_s": record["sac_wall_s"],
             "rate": record["sac_interactions"] / max(record["sac_wall_s"], 1e-9),
@@ -466,14 +472,6 @@ def plot_ladder(run_dirs: dict[tuple[str, str], Path], results: dict[tuple[str, 
     save_figure(figure, path, dpi=120)
 
 
-def _write_text(path: Path, text: str) -> None:
-    """Replace ``path`` whole (through a temporary file)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.tmp")
-    temporary.write_text(text)
-    os.replace(temporary, path)
-
-
 def _timesteps(values: Sequence[str]) -> dict[str, int]:
     """``rung=N`` pairs of ``--timesteps`` (ValueError naming a bad one)."""
     result = {}
@@ -560,7 +558,7 @@ def ladder(args: argparse.Namespace, argv: Sequence[str]) -> dict[tuple[str, str
                   f"{result['efc'][-1]:.3g} after {result['interactions']} interactions "
                   f"({result['rate']:.0f}/s)", flush=True)
             if args.table is not None:
-                _write_text(args.table, ladder_table(results, command, ceilings))
+                write_text(args.table, ladder_table(results, command, ceilings))
             if args.plot is not None:
                 plot_ladder(run_dirs, results, args.plot)
     return results
