@@ -2,6 +2,8 @@
 episode that survives a SIGKILL of the recorder, the publishers' QoS in the metadata, and
 malformed episode markers recorded without a crash."""
 
+import os
+import signal
 import time
 from collections import Counter
 
@@ -20,7 +22,9 @@ from darkhole_ros.nodes.contract import (
     reader_qos,
     record_values,
     stamp_nanoseconds,
+    step_message,
 )
+from darkhole_ros.nodes.runtime import StateSender
 
 BURST = 2000
 
@@ -162,3 +166,50 @@ def test_the_reset_state_taken_before_its_marker_goes_into_the_new_episode(ros, 
     assert [path.name for path in bags(tmp_path)] == ["episode_000_seed_9"]
     counts = topic_counts(bags(tmp_path)[0])
     assert counts == {"/bench/reset": 2, "/bench/episode": 1, "/dm/surface": 2, "/camera/image": 1}, counts
+
+
+LATCHED_BURST = 500
+
+
+@pytest.mark.parametrize("ros", [45], indirect=True)
+def test_recorder_keeps_every_latched_state_of_a_burst(ros, tmp_path):
+    # Written with a bare publish, 4 of 6 such bursts lost 7 to 215 of the 500 states: the
+    # KEEP_LAST 1 writer replaces a state before the recorder has it
+    _, client = ros
+    recorder = client.start("episode_recorder", ["-p", f"output:={tmp_path}"])
+    writer = client.create_publisher(JointState, "wfsc/step", TOPICS["wfsc/step"][1])
+    client.wait_matched()
+    states = StateSender(client)
+    for step in range(LATCHED_BURST):
+        states.publish(writer, step_message(client.get_clock().now().to_msg(), step, 1e-8, np.zeros(62)))
+    assert recorder.stop() == 0
+    counts = sum((topic_counts(path) for path in bags(tmp_path)), Counter())
+    assert counts["/wfsc/step"] == LATCHED_BURST, counts
+
+
+@pytest.mark.parametrize("ros", [46], indirect=True)
+def test_a_stopped_reader_stalls_latched_writes_once_per_change_of_readers(ros, tmp_path):
+    _, client = ros
+    recorder = client.start("episode_recorder", ["-p", f"output:={tmp_path}"])
+    writer = client.create_publisher(JointState, "wfsc/step", TOPICS["wfsc/step"][1])
+    client.wait_matched()
+    waits = []
+    wait = writer.wait_for_all_acked
+    writer.wait_for_all_acked = lambda timeout: waits.append(wait(timeout)) or waits[-1]
+    states = StateSender(client, ack_wait=0.5)
+
+    def publish(count):
+        for step in range(count):
+            states.publish(writer, step_message(client.get_clock().now().to_msg(), step, 1e-8, np.zeros(62)))
+
+    os.kill(recorder.popen.pid, signal.SIGSTOP)  # matched, but acknowledges nothing
+    try:
+        publish(4)
+        assert waits == [True, False]  # nothing to wait for, then one timeout, then no wait
+        readers = writer.get_subscription_count()  # the recorder and the client's own
+        client.create_subscription(JointState, "wfsc/step", lambda message: None, reader_qos("wfsc/step"))
+        client.wait_for(lambda: writer.get_subscription_count() == readers + 1, 30, "one more reader matched")
+        publish(2)
+        assert waits == [True, False, False]  # a new reader: waited again, the stopped one still silent
+    finally:
+        os.kill(recorder.popen.pid, signal.SIGCONT)

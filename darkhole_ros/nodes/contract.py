@@ -45,7 +45,9 @@ COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=10,
 # replaces a state not yet delivered, so a recorder lost 340 of 2001 surfaces of a command
 # burst even with a KEEP_ALL reader (its image, KEEP_ALL, was never lost).
 STREAM_QOS = COMMAND_QOS
-# Latched state: a late joiner (a restarted controller) gets the latest value.
+# Latched state: a late joiner (a restarted controller) gets the latest value. A deeper
+# history would replay old steps to it; instead each write waits until the previous sample
+# is acknowledged (``runtime.StateSender``): a KEEP_LAST 1 writer cannot repair an older one.
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)

@@ -19,8 +19,9 @@ from std_msgs.msg import UInt32
 from darkhole_ros.driver import CHANNELS, DMChannels, later_stamp
 from darkhole_ros.optics import Bench, BenchConfig
 
-from .contract import TOPICS, joint_state, reader_qos, stamp_from_nanoseconds, stamp_nanoseconds
+from .contract import LATCHED_QOS, TOPICS, joint_state, reader_qos, stamp_from_nanoseconds, stamp_nanoseconds
 from .params import bench_config, declare_section, declare_value, guard_parameters, section_names
+from .runtime import StateSender
 
 __all__ = ["DeviceNode", "DmDevice"]
 
@@ -45,6 +46,7 @@ class DeviceNode(LifecycleNode):
         self.configured = False
         self._finalized = False
         self._pubs: dict = {}
+        self._states = StateSender(self)
         self._subs: list = []
         self._rejection = ""
         guard_parameters(self, on_change=self._on_parameters, refuse=self._refused_change)
@@ -69,8 +71,11 @@ class DeviceNode(LifecycleNode):
         self._pubs[topic] = self.create_lifecycle_publisher(message_type, topic, qos)
 
     def publish(self, topic: str, message: object) -> None:
-        """Publish on ``topic``."""
-        self._pubs[topic].publish(message)
+        """Publish on ``topic`` (a latched one through :class:`StateSender`: no reader misses a state)."""
+        if TOPICS[topic][1] is LATCHED_QOS:
+            self._states.publish(self._pubs[topic], message)
+        else:
+            self._pubs[topic].publish(message)
 
     def subscribe(self, topic: str, callback: Callable[[object], None]) -> None:
         """Subscribe to contract topic ``topic``; ``callback`` runs only while active (else the

@@ -14,7 +14,7 @@ from darkhole_ros.wfsc import EFC, FieldEstimate, synthetic_model
 from .contract import TOPICS, actuator_names, joint_state
 from .controller import ControllerNode
 from .params import bench_config, declare_section, guard_parameters, section_names, wfsc_config
-from .runtime import run_node
+from .runtime import StateSender, run_node
 
 __all__ = ["EfcController", "main"]
 
@@ -34,6 +34,7 @@ class EfcController(ControllerNode):
         self._efc = EFC(self._model, wfsc_config(self).efc)
         self._names = actuator_names(self._model.n_actuators)
         self._proposal = self.create_publisher(JointState, "efc/proposal", TOPICS["efc/proposal"][1])
+        self._states = StateSender(self)
         guard_parameters(self, on_change=self._on_parameters)
 
     def _on_parameters(self, names: set[str]) -> None:
@@ -44,7 +45,7 @@ class EfcController(ControllerNode):
     def increment(self, step: int, command: np.ndarray, estimate: FieldEstimate, parts: dict[str, Any],
                   stamp: Time) -> np.ndarray:
         increment = self._efc.increment(estimate, command, step)
-        self._proposal.publish(joint_state(stamp, self._names, increment))
+        self._states.publish(self._proposal, joint_state(stamp, self._names, increment))
         return increment
 
 

@@ -28,7 +28,7 @@ from .contract import (
     step_message,
 )
 from .params import bench_config, declare_section, guard_parameters, wfsc_config
-from .runtime import CommandSender, run_node
+from .runtime import CommandSender, StateSender, run_node
 
 __all__ = ["PwpEstimator", "main"]
 
@@ -53,6 +53,7 @@ class PwpEstimator(Node):
         self._pubs = {topic: self.create_publisher(TOPICS[topic][0], topic, TOPICS[topic][1])
                       for topic in OUTPUTS}
         self._probe = CommandSender(self, self._pubs["dm/probe"])
+        self._states = StateSender(self)
         self._join = StampJoin(("image", "surface"), self._on_state)
         self._episodes: set[tuple[int, int]] = set()
         self._step = -1
@@ -106,10 +107,13 @@ class PwpEstimator(Node):
         if self._step < self._config.steps:
             self._next_probe()
 
+    def _publish(self, topic: str, message: object) -> None:
+        self._states.publish(self._pubs[topic], message)
+
     def _publish_science(self, message: Image, image: np.ndarray, command: np.ndarray) -> None:
         contrast = self._model.contrast(image)
-        self._pubs["wfsc/science"].publish(message)
-        self._pubs["wfsc/step"].publish(step_message(message.header.stamp, self._step, contrast, command))
+        self._publish("wfsc/science", message)
+        self._publish("wfsc/step", step_message(message.header.stamp, self._step, contrast, command))
 
     def _next_probe(self) -> None:
         stamp, science, command = self._science
@@ -120,7 +124,7 @@ class PwpEstimator(Node):
             self._probe.send(joint_state(request, [], probe))
             return
         self._waiting = None
-        self._pubs["wfsc/probes"].publish(frames_to_image(np.stack(self._probes), stamp))
+        self._publish("wfsc/probes", frames_to_image(np.stack(self._probes), stamp))
         try:
             estimate = self._pwp.estimate(np.stack(self._probes), command)
         except ValueError as error:
@@ -130,9 +134,9 @@ class PwpEstimator(Node):
 
     def _publish_estimate(self, stamp, estimate: FieldEstimate) -> None:
         field = np.stack([estimate.field.real, estimate.field.imag], axis=-1)
-        self._pubs["wfsc/estimate"].publish(array_to_image(field, stamp, "64FC2"))
-        self._pubs["wfsc/valid"].publish(array_to_image(estimate.valid * 255, stamp, "mono8"))
-        self._pubs["wfsc/conditioning"].publish(array_to_image(estimate.conditioning, stamp, "64FC1"))
+        self._publish("wfsc/estimate", array_to_image(field, stamp, "64FC2"))
+        self._publish("wfsc/valid", array_to_image(estimate.valid * 255, stamp, "mono8"))
+        self._publish("wfsc/conditioning", array_to_image(estimate.conditioning, stamp, "64FC1"))
 
 
 def main(args: list[str] | None = None) -> int:

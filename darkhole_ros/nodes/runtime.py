@@ -10,6 +10,7 @@ from collections import deque
 from collections.abc import Callable
 
 import rclpy
+from rclpy.duration import Duration
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
@@ -24,7 +25,7 @@ from darkhole_ros.environment import stay_on_loopback
 
 from .params import check_overrides, check_parameter_files
 
-__all__ = ["CommandSender", "add_ready_service", "run_node"]
+__all__ = ["CommandSender", "StateSender", "add_ready_service", "run_node"]
 
 _RCLError = rclpy_implementation.RCLError  # what rclpy.init raises on a params file rcl cannot parse
 # [s] a node with ``drain_on_shutdown`` stops once it records nothing for this long. Longer
@@ -34,6 +35,9 @@ _RCLError = rclpy_implementation.RCLError  # what rclpy.init raises on a params 
 # heartbeat, so a shorter quiet stopped a recorder with repairs still to come (a clean-clone
 # run lost every dm/correction of an episode, another 111 of 2001 surfaces of a burst).
 _DRAIN_QUIET = 3.5
+# [s] a latched write waits at most this long for the previous sample's acknowledgements:
+# longer than the heartbeat period (3 s, above) after which a missed sample is repaired
+ACK_WAIT = 4.0
 _DRAIN_LIMIT = 8.0  # [s] ... or after this (run_loop and the tests SIGKILL after 10 s)
 
 
@@ -206,6 +210,52 @@ class CommandSender:
             self._node.get_logger().warning(
                 f"{self._publisher.topic_name}: {len(self._held)} command(s) held for "
                 f"{self._warn_after:.0f} s: no DM driver (the publisher of {self._driver_topic}) matched yet")
+
+
+class StateSender:
+    """Publish a node's latched states (``LATCHED_QOS``: KEEP_LAST 1, transient local) so that
+    no matched reader misses one.
+
+    A KEEP_LAST 1 writer holds only its newest sample for repairs: a reader that missed the
+    previous one (its shared-memory port full on a loaded machine) never gets it once the
+    next is written. A recorder lost every ``wfsc/*`` state of an episode that way (the same
+    loss that made ``dm/surface`` KEEP_ALL, ``contract.py``), while a deeper history would
+    replay old steps to a restarted controller. So each write first waits until every
+    matched reader has acknowledged the writer's previous sample, at most ``ack_wait`` s:
+    back-pressure from a slow reader instead of a loss. On loopback the acknowledgement
+    comes about 5 ms after a write (the reader's response delay), before a loop step's next
+    state. A reader that lets ``ack_wait`` pass (stopped, or killed and not yet dropped by
+    discovery) gets one WARN line, and the node's writes stop waiting until one of its
+    latched writers' matched-reader counts changes: a dead reader stalls the loop once, not
+    at every write.
+
+    Parameters
+    ----------
+    node : Node
+    ack_wait : float
+        [s] longest wait for the previous sample's acknowledgements.
+    """
+
+    def __init__(self, node: Node, ack_wait: float = ACK_WAIT) -> None:
+        self._node, self._ack_wait = node, Duration(seconds=ack_wait)
+        self._publishers: dict[str, Publisher] = {}
+        self._stalled: dict[str, int] | None = None  # matched counts when a wait timed out
+
+    def publish(self, publisher: Publisher, message: object) -> None:
+        """Publish ``message`` once ``publisher``'s previous sample is acknowledged (or the wait
+        timed out)."""
+        self._publishers[publisher.topic_name] = publisher
+        if self._stalled is not None and any(self._publishers[topic].get_subscription_count() != count
+                                             for topic, count in self._stalled.items()):
+            self._stalled = None
+        if self._stalled is None and not publisher.wait_for_all_acked(self._ack_wait):
+            self._stalled = {topic: writer.get_subscription_count()
+                             for topic, writer in self._publishers.items()}
+            self._node.get_logger().warning(
+                f"{publisher.topic_name}: a reader did not acknowledge the previous state in "
+                f"{self._ack_wait.nanoseconds / 1e9:.1f} s (stopped or gone?); writing on, unacknowledged "
+                "states may be lost to it, until a reader joins or leaves")
+        publisher.publish(message)
 
 
 def _may_match(writer: QoSProfile, reader: QoSProfile) -> bool:
