@@ -119,6 +119,11 @@ class ControllerNode(Node):
         if increment is not None and self.active:
             message = joint_state(self.get_clock().now().to_msg(), [], record.surface + increment)
             self._correction.send(message)
+        self.after_command(Time(sec=key[0], nanosec=key[1]), increment)
+
+    def after_command(self, stamp: Time, increment: np.ndarray | None) -> None:
+        """Runs once the step's correction is sent (or not: inactive, no increment), off the
+        loop's critical path: where a controller publishes what only others read (subclasses)."""
 
     def increment(self, step: int, command: np.ndarray, estimate: FieldEstimate, parts: dict[str, Any],
                   stamp: Any) -> np.ndarray | None:

@@ -44,9 +44,13 @@ class EfcController(ControllerNode):
 
     def increment(self, step: int, command: np.ndarray, estimate: FieldEstimate, parts: dict[str, Any],
                   stamp: Time) -> np.ndarray:
-        increment = self._efc.increment(estimate, command, step)
-        self._states.publish(self._proposal, joint_state(stamp, self._names, increment))
-        return increment
+        return self._efc.increment(estimate, command, step)
+
+    def after_command(self, stamp: Time, increment: np.ndarray | None) -> None:
+        """``efc/proposal`` (active or not), after the correction: rl_policy reads it when EFC is
+        inactive, and then no correction goes first."""
+        if increment is not None:
+            self._states.publish(self._proposal, joint_state(stamp, self._names, increment))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -102,10 +102,10 @@ class PwpEstimator(Node):
             self.get_logger().warning("probe sequence interrupted by a new DM state; restarting it")
         self._step = 0 if key in self._episodes else self._step + 1
         self._science = (message.header.stamp, message, command)
-        self._publish_science(message, image, command)
         self._probes, self._waiting = [], None
-        if self._step < self._config.steps:
+        if self._step < self._config.steps:  # the bench exposes the probe while the records go out
             self._next_probe()
+        self._publish_science(message, image, command)
 
     def _publish(self, topic: str, message: object) -> None:
         self._states.publish(self._pubs[topic], message)
@@ -124,13 +124,14 @@ class PwpEstimator(Node):
             self._probe.send(joint_state(request, [], probe))
             return
         self._waiting = None
-        self._publish("wfsc/probes", frames_to_image(np.stack(self._probes), stamp))
+        probes = np.stack(self._probes)
         try:
-            estimate = self._pwp.estimate(np.stack(self._probes), command)
+            estimate = self._pwp.estimate(probes, command)
         except ValueError as error:
             self.get_logger().error(f"estimate failed at step {self._step}: {error}")
-            return
-        self._publish_estimate(stamp, estimate)
+        else:
+            self._publish_estimate(stamp, estimate)  # first: the controllers wait for it
+        self._publish("wfsc/probes", frames_to_image(probes, stamp))
 
     def _publish_estimate(self, stamp, estimate: FieldEstimate) -> None:
         field = np.stack([estimate.field.real, estimate.field.imag], axis=-1)
