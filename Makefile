@@ -66,7 +66,7 @@ rl-results: $(STAMP)
 		$(EVALUATE) --controller efc --snr $$snr --label "PWP+EFC, SNR $$snr" --out $(RL)/efc_snr$$snr.json; \
 		$(EVALUATE) --controller rl --snr $$snr --label "RL (shipped), SNR $$snr" --out $(RL)/rl_snr$$snr.json; \
 	done
-	$(EVALUATE) --controller perfect --label "perfect-estimation EFC" --out $(RL)/perfect_snrinf.json
+	$(EVALUATE) --controller efc_perfect --label "perfect-estimation EFC" --out $(RL)/perfect_snrinf.json
 	$(BIN)/python scripts/evaluate.py --compare $(RL)/efc_snrinf.json $(RL)/rl_snrinf.json $(RL)/efc_snr30.json \
 		$(RL)/rl_snr30.json $(RL)/efc_snr10.json $(RL)/rl_snr10.json $(RL)/perfect_snrinf.json \
 		--table $(RL)/table.md --plot docs/rl_comparison.png
@@ -93,18 +93,18 @@ wfsc-results: $(STAMP)
 	$(EVALUATE) --controller efc --label "PWP+EFC" --out $(WFSC)/efc_snrinf.json --state-plot docs/wfsc_state.png
 	$(EVALUATE) --controller efc --label "PWP+EFC (relinearised probe model)" --probe-model relinearised \
 		--out $(WFSC)/efc_relinearised_snrinf.json
-	$(EVALUATE) --controller perfect --label "perfect-estimation EFC" --out $(WFSC)/perfect_snrinf.json
+	$(EVALUATE) --controller efc_perfect --label "perfect-estimation EFC" --out $(WFSC)/perfect_snrinf.json
 	$(EVALUATE) --controller efc --label "PWP+EFC, SNR 100" --snr 100 --out $(WFSC)/efc_snr100.json
 	$(EVALUATE) --controller efc --label "PWP+EFC, SNR 30" --snr 30 --out $(WFSC)/efc_snr30.json
 	$(EVALUATE) --controller efc --label "PWP+EFC, SNR 10" --snr 10 --out $(WFSC)/efc_snr10.json
 	$(EVALUATE) --controller efc --label "PWP+EFC, basis: active" --basis active --out $(WFSC)/efc_active.json
 	$(EVALUATE) --controller efc --label "PWP+EFC (relinearised), basis: active" --basis active \
 		--probe-model relinearised --out $(WFSC)/efc_relinearised_active.json
-	$(EVALUATE) --controller perfect --label "perfect-estimation EFC, basis: active" --basis active \
+	$(EVALUATE) --controller efc_perfect --label "perfect-estimation EFC, basis: active" --basis active \
 		--out $(WFSC)/perfect_active.json
 	for model in ideal physical; do \
 		$(EVALUATE) --controller efc --label "PWP+EFC" --coronagraph $$model --out $(WFSC)/efc_$$model.json; \
-		$(EVALUATE) --controller perfect --label "perfect-estimation EFC" --coronagraph $$model \
+		$(EVALUATE) --controller efc_perfect --label "perfect-estimation EFC" --coronagraph $$model \
 			--out $(WFSC)/perfect_$$model.json; \
 	done
 	$(BIN)/python scripts/evaluate.py --compare $(WFSC)/efc_snrinf.json $(WFSC)/efc_relinearised_snrinf.json \

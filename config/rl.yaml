@@ -2,7 +2,7 @@
 # and the action/observation conventions of training (darkhole_ros.rl.load_rl_config,
 # scripts/train.py --rl-config). A trained policy keeps a copy of this section in its zip,
 # and the ROS rl_policy node reads that copy, not this file: a policy acts only with the
-# conventions it was trained with. SI units.
+# conventions it was trained with. SI units. The episode length is wfsc.steps (config/wfsc.yaml).
 /**:
   ros__parameters:
     rl:
@@ -16,7 +16,6 @@
       kappa: 2.0                  # residual action scale, in units of the EFC increment's rms
       stroke: 3.0e-8              # [m] plain action scale per actuator (10 nm clips step-1 EFC: 1.9)
       min_scale: 1.0e-13          # [m] floor of the residual action scale (EFC increment ~ 0)
-      episode_steps: 5            # paper: 5 correction steps
       divergence_factor: 10.0     # early termination: true contrast above factor * initial
       observation_clip: 100.0     # normalised observation entries are clipped to +-this
       snr: .nan                   # photon-noise SNR of the episodes; .nan keeps bench.noise.snr

@@ -7,7 +7,7 @@
 /**:
   ros__parameters:
     wfsc:
-      steps: 5                    # correction steps per episode (paper: 5)
+      steps: 5                    # correction steps per episode (paper: 5), the RL episodes' too
       pwp:
         # Indices into the active-actuator vector (row-major over the 8x8 grid, 62 active).
         # 27 and 35 are the vertically adjacent pair right of the pupil centre: single

@@ -18,18 +18,21 @@ from darkhole_ros.wfsc import PairwiseProbing, WfscConfig, run_episode, syntheti
 
 def test_evaluate_matches_step_zero_across_controllers_and_the_loop(tmp_path):
     outputs = []
-    for controller in ("efc", "perfect"):
+    for controller in ("efc", "efc_perfect"):
         out = tmp_path / f"{controller}.json"
         assert evaluate_main(["--controller", controller, "--episodes", "3", "--seed-start", "4",
                               "--steps", "1", "--out", str(out), "--no-progress"]) == 0
         outputs.append(json.loads(out.read_text()))
     efc, perfect = outputs
+    assert (efc["controller"], perfect["controller"]) == ("efc", "efc_perfect")
     assert efc["seeds"] == perfect["seeds"] == [4, 5, 6]
     assert efc["steps"] == [0, 1]
     assert [c[0] for c in efc["contrast"]] == [c[0] for c in perfect["contrast"]]
     assert [c[1] for c in efc["contrast"]] != [c[1] for c in perfect["contrast"]]
     reference = run_episode(Bench(BenchConfig()), "pwp", 5, 1, WfscConfig()).contrast
     np.testing.assert_array_equal(efc["contrast"][1], reference)
+    true_field = run_episode(Bench(BenchConfig()), "perfect", 5, 1, WfscConfig()).contrast
+    np.testing.assert_array_equal(perfect["contrast"][1], true_field)  # EFC on the perfect estimator
     assert efc["bench_config"]["coronagraph"]["model"] == "fqpm"
 
 

@@ -8,12 +8,13 @@ import pytest
 import yaml
 from conftest import ROOT
 
-from darkhole_ros.experiments.lab_finetune import lab_finetune_main
+from darkhole_ros.config_schema import section_to_dict
+from darkhole_ros.experiments.lab_finetune import exposures_per_interaction, lab_finetune_main
 from darkhole_ros.experiments.robustness import robustness_main
 from darkhole_ros.optics import Bench, load_config
 from darkhole_ros.rl import PolicyController
 from darkhole_ros.rl.config import load_sac_config
-from darkhole_ros.rl.pipeline import train_main
+from darkhole_ros.rl.pipeline import read_run, train_main
 from darkhole_ros.wfsc import WfscConfig
 from darkhole_ros.wfsc.adaptive import run_adaptive_episode
 
@@ -97,6 +98,13 @@ def test_a_randomised_policy_on_the_adaptive_increment_is_compared_on_a_bench_it
                            str(tmp_path / "baselines.json"), "--bench-config", *lab,
                            str(config / "snr30.yaml")])
     assert "measured at SNR inf, the run" in capsys.readouterr().err
+
+def test_exposures_per_interaction_follow_the_runs_episode_length_as_recorded_before_issue_22(tmp_path):
+    run = {"wfsc": section_to_dict(WfscConfig()), "rl": {"episode_steps": 1}}  # a one-step run of then
+    (tmp_path / "run.yaml").write_text(yaml.safe_dump(run))
+    assert exposures_per_interaction(read_run(tmp_path)) == 5 * 2 / 1  # 2 measurements per 1-step episode
+    assert exposures_per_interaction({"wfsc": section_to_dict(WfscConfig())}) == 5 * 6 / 5
+
 
 def test_a_wrong_run_folder_is_one_line(tmp_path, capsys):
     for argv in (["--run", f"x={tmp_path}"], ["--run", "no-label"]):

@@ -154,6 +154,34 @@ def test_a_resume_refuses_other_settings_unless_forced_and_records_the_change(tm
                                                    "changes": ["bench.truth.gain_rms: 0.0 -> 0.1"]}]
 
 
+def test_a_run_recorded_before_issue_22_resumes_with_its_own_episode_length(tmp_path, capsys):
+    """``rl.episode_steps`` was the RL episode's length beside the loop's ``wfsc.steps``: a run
+    recorded then, resumed with the files it was started with, keeps its length."""
+    one_step = tmp_path / "steps1.yaml"
+    one_step.write_text("/**:\n  ros__parameters:\n    wfsc:\n      steps: 1\n")
+    run = tmp_path / "run"
+    common = ["--run-dir", str(run), "--sac-config", str(tiny_sac(tmp_path)), "--no-progress"]
+    assert train_main(common + ["--wfsc-config", str(WFSC), str(one_step)]) == 0
+    record = yaml.safe_load((run / "run.yaml").read_text())
+    assert record["wfsc"]["steps"] == 1 and "episode_steps" not in record["rl"]
+    record["rl"]["episode_steps"], record["wfsc"]["steps"] = 1, 5  # as such a run recorded it
+    (run / "run.yaml").write_text(yaml.safe_dump(record))
+    old_rl = tmp_path / "old_rl.yaml"  # and the rl file it was started with
+    old_rl.write_text((ROOT / "config" / "rl.yaml").read_text().replace(
+        "      kappa:", "      episode_steps: 1\n      kappa:"))
+    assert train_main(common + ["--rl-config", str(old_rl), "--timesteps", "60"]) == 0  # not refused
+    record = yaml.safe_load((run / "run.yaml").read_text())
+    assert record["wfsc"]["steps"] == 1 and "episode_steps" not in record["rl"]
+    assert "config_changes" not in record["record"] and record["record"]["sac_interactions"] == 60
+    with np.load(run / "evaluations.npz") as evaluations:  # the resumed session's evaluation too
+        assert list(evaluations["timesteps"]) == [0, 30, 60] and (evaluations["ep_lengths"] == 1).all()
+    capsys.readouterr()
+    # stating the loop's 5 steps is a change of the run's episode length: refused, not silent
+    assert train_main(common + ["--wfsc-config", str(WFSC)]) == 2
+    error = capsys.readouterr().err.strip().splitlines()
+    assert len(error) == 1 and "--wfsc-config: wfsc.steps is 5 here but 1" in error[0], error
+
+
 def test_ctrl_c_of_train_is_one_line_status_130_and_the_run_resumes(tmp_path):
     sac = tiny_sac(tmp_path, n_timesteps=100000)
     run = tmp_path / "run"
@@ -207,7 +235,7 @@ def test_an_interrupted_checkpoint_write_leaves_no_checkpoint(tmp_path, monkeypa
 
 
 def test_an_interrupted_evaluation_write_leaves_the_runs_evaluations_whole(tmp_path, monkeypatch):
-    env = DarkHoleEnv(load_config(BENCH), load_wfsc_config(WFSC), load_rl_config().replace(episode_steps=1))
+    env = DarkHoleEnv(load_config(BENCH), load_wfsc_config(WFSC).replace(steps=1), load_rl_config())
     model = make_sac(env, load_sac_config(tiny_sac(tmp_path)), env.rl_config, seed=0)
     model.set_logger(configure(str(tmp_path / "log"), ["csv"]))
     evaluation = ContrastEvalCallback(env, [0], 1, tmp_path)

@@ -2,6 +2,7 @@
 termination, and equivalence of the zero residual action with PWP+EFC."""
 
 import math
+from pathlib import Path
 
 import gymnasium
 import numpy as np
@@ -20,6 +21,7 @@ from darkhole_ros.rl import (
     reward,
 )
 from darkhole_ros.rl.bc import optimal_increment
+from darkhole_ros.rl.config import migrate_record, rl_config_from_dict
 from darkhole_ros.wfsc import WfscConfig, run_episode
 from darkhole_ros.wfsc.adaptive import run_adaptive_episode
 
@@ -128,11 +130,16 @@ def test_early_termination_fires_when_the_contrast_diverges():
     assert terminated and not truncated
 
 
-def test_normal_episode_is_truncated_after_the_configured_steps(env):
+@pytest.mark.parametrize("steps", [5, 2])
+def test_normal_episode_is_truncated_after_the_loops_steps(env, steps):
+    if steps != env.wfsc_config.steps:  # the episode length is wfsc.steps, the closed loop's
+        env = DarkHoleEnv(wfsc_config=WfscConfig(steps=steps))
     env.reset(seed=0)
-    flags = [env.step(np.zeros(62))[2:4] for _ in range(5)]
-    assert flags[:-1] == [(False, False)] * 4
+    flags = [env.step(np.zeros(62))[2:4] for _ in range(steps)]
+    assert flags[:-1] == [(False, False)] * (steps - 1)
     assert flags[-1] == (False, True)
+    with pytest.raises(ValueError, match="wfsc.steps"):
+        DarkHoleEnv(wfsc_config=WfscConfig(steps=0))
 
 
 def test_bad_input_raises_clear_value_errors(env):
@@ -153,7 +160,31 @@ def test_bad_input_raises_clear_value_errors(env):
 
 def test_shipped_configuration_file_loads():
     config = load_rl_config("config/rl.yaml")
-    assert config.formulation == "residual" and config.episode_steps == 5
+    assert config.formulation == "residual" and repr(config) == repr(RLConfig())  # repr: snr is NaN
+
+
+def test_a_record_from_before_issue_22_moves_its_episode_length_to_wfsc_steps(tmp_path):
+    stored = {"wfsc": {"steps": 5, "pwp": {"probe_amplitude": 2e-8}},
+              "rl": {"episode_steps": 1, "kappa": 2.0}, "seed": 3}
+    migrated = migrate_record(stored)
+    assert migrated == {"wfsc": {"steps": 1, "pwp": {"probe_amplitude": 2e-8}}, "rl": {"kappa": 2.0},
+                        "seed": 3}
+    assert stored["rl"]["episode_steps"] == 1 and stored["wfsc"]["steps"] == 5  # the stored record untouched
+    # an rl section alone (no wfsc section to move it to): the key is dropped
+    assert migrate_record({"rl": {"episode_steps": 1, "kappa": 2.0}}) == {"rl": {"kappa": 2.0}}
+    assert migrate_record({"wfsc": {"steps": 5}, "rl": {}}) == {"wfsc": {"steps": 5}, "rl": {}}
+    assert migrate_record({"bench": {}}) == {"bench": {}}
+    with pytest.raises(ValueError, match="rl.episode_steps: unknown configuration field"):
+        rl_config_from_dict({"episode_steps": 5})  # the schema itself no longer has it
+    # a parameter file written before (the shipped rl.yaml with the old key) is what a user
+    # states: refused in one line naming the key's new home, not moved or dropped in silence
+    old = tmp_path / "rl.yaml"
+    shipped = Path("config/rl.yaml").read_text()
+    old.write_text(shipped.replace("      kappa:", "      episode_steps: 1\n      kappa:"))
+    assert "episode_steps: 1" in old.read_text()
+    retired = r"^rl.episode_steps: retired, the episode length is wfsc.steps now .*"
+    with pytest.raises(ValueError, match=retired + str(old)):
+        load_rl_config(old)
 
 
 def test_vectorised_env_steps_several_copies():

@@ -35,7 +35,7 @@ def no_curve(monkeypatch):
 
 
 def test_a_fixed_aberration_seed_gives_every_episode_the_same_aberration():
-    config = load_rl_config().replace(aberration_seed=7, episode_steps=1)
+    config = load_rl_config().replace(aberration_seed=7)
     env = DarkHoleEnv(rl_config=config)
     first = env.reset(seed=1)[1]["initial_contrast"]
     assert env.reset(seed=2)[1]["initial_contrast"] == env.reset()[1]["initial_contrast"] == first
@@ -48,27 +48,29 @@ def test_a_fixed_aberration_seed_gives_every_episode_the_same_aberration():
 
 
 def test_rung_configurations_change_only_the_rung_and_the_critic():
-    rl, sac = load_rl_config(), load_sac_config("config/sac_plain.yaml")
-    rung_rl, rung_sac = rung_configs(RUNGS["a"], "mlp", rl, sac)
-    assert (rung_rl.formulation, rung_rl.observation, rung_rl.episode_steps, rung_rl.aberration_seed) == \
-        ("plain", "compact", 1, 7)
+    wfsc, rl, sac = load_wfsc_config(), load_rl_config(), load_sac_config("config/sac_plain.yaml")
+    rung_wfsc, rung_rl, rung_sac = rung_configs(RUNGS["a"], "mlp", wfsc, rl, sac)
+    assert (rung_wfsc.steps, rung_rl.formulation, rung_rl.observation, rung_rl.aberration_seed) == \
+        (1, "plain", "compact", 7)
+    assert rung_wfsc.replace(steps=wfsc.steps) == wfsc  # the episode length alone
     assert rung_sac.sac["policy"] == "MlpPolicy"
     assert rung_sac.sac["policy_kwargs"]["net_arch"] == {"pi": [], "qf": [256, 256]}  # the actor stays linear
     assert rung_sac.sac["buffer_size"] == rung_sac.sac["n_timesteps"] == RUNGS["a"].timesteps
     assert rung_sac.training.eval_seeds == 1 and rung_sac.training.save_replay_buffer
     for key in ("learning_rate", "gamma", "batch_size", "ent_coef"):
         assert rung_sac.sac[key] == sac.sac[key], key
-    _, varied = rung_configs(RUNGS["b"], "contrast", rl, sac, hyperparams={
+    _, _, varied = rung_configs(RUNGS["b"], "contrast", wfsc, rl, sac, hyperparams={
         "gradient_steps": 4, "training.exploration_log_std": -4.0})
     assert varied.sac["gradient_steps"] == 4 and varied.training.exploration_log_std == -4.0
-    wide_rl, wide = rung_configs(RUNGS["b"], "contrast", rl, sac, stroke=2e-7)
+    _, wide_rl, wide = rung_configs(RUNGS["b"], "contrast", wfsc, rl, sac, stroke=2e-7)
     assert wide_rl.stroke == 2e-7  # the exploration keeps its width in metres
     assert wide.training.exploration_log_std == pytest.approx(sac.training.exploration_log_std
                                                               - np.log(2e-7 / rl.stroke))
     with pytest.raises(ValueError, match="bogus"):
-        rung_configs(RUNGS["b"], "contrast", rl, sac, hyperparams={"training.bogus": 1})
-    rung_rl, rung_sac = rung_configs(RUNGS["c"], "contrast", rl, sac, timesteps=123)
-    assert (rung_rl.episode_steps, rung_rl.aberration_seed, rung_sac.sac["n_timesteps"]) == (5, -1, 123)
+        rung_configs(RUNGS["b"], "contrast", wfsc, rl, sac, hyperparams={"training.bogus": 1})
+    rung_wfsc, rung_rl, rung_sac = rung_configs(RUNGS["c"], "contrast", wfsc.replace(steps=3), rl, sac,
+                                                timesteps=123)
+    assert (rung_wfsc.steps, rung_rl.aberration_seed, rung_sac.sac["n_timesteps"]) == (5, -1, 123)
     assert rung_sac.sac["buffer_size"] == RUNGS["c"].timesteps  # a run extended keeps its buffer
     assert rung_sac.sac["policy"] == "ContrastPolicy"
 
@@ -96,10 +98,10 @@ def test_td_loss_is_the_median_of_the_last_tenth_of_the_run(tmp_path):
 
 def _plain_model(rung: str, seeds: int):
     plain = load_sac_config("config/sac_plain.yaml")
-    rl, sac = rung_configs(RUNGS[rung], "contrast", load_rl_config(), plain)
+    wfsc, rl, sac = rung_configs(RUNGS[rung], "contrast", load_wfsc_config(), load_rl_config(), plain)
     data = sac.to_dict()
     data["training"]["eval_seeds"] = seeds
-    bench, wfsc = load_config(), load_wfsc_config()
+    bench = load_config()
     env = DarkHoleEnv(bench, wfsc, rl)
     sac = sac_config_from_dict(data)
     run = {"bench": section_to_dict(bench), "wfsc": section_to_dict(wfsc), "rl": section_to_dict(rl),
@@ -154,9 +156,19 @@ def test_the_ladder_command_trains_measures_and_resumes(tmp_path, capsys):
     assert plot.stat().st_size > 0
     checkpoints = sorted((out / "a_contrast" / "checkpoints").iterdir())
     first_table = table.read_text()
+    record_path = out / "a_contrast" / "run.yaml"
+    record = yaml.safe_load(record_path.read_text())
+    assert record["wfsc"]["steps"] == 1 and "episode_steps" not in record["rl"]  # the rung's one-step episode
+    with np.load(out / "a_contrast" / "evaluations.npz") as evaluations:
+        assert (evaluations["ep_lengths"] == 1).all()
+    # as a run recorded before issue 22 holds it: the episode length in rl, the loop's 5 in wfsc
+    record["rl"]["episode_steps"], record["wfsc"]["steps"] = 1, 5
+    record_path.write_text(yaml.safe_dump(record))
     assert ladder_main(argv) == 0  # done: reloaded, measured again, nothing trained
     assert sorted((out / "a_contrast" / "checkpoints").iterdir()) == checkpoints
     assert table.read_text().split("| a | contrast |")[1:] == first_table.split("| a | contrast |")[1:]
+    record = yaml.safe_load(record_path.read_text())  # rewritten in the current schema, still one step
+    assert record["wfsc"]["steps"] == 1 and "episode_steps" not in record["rl"]
 
 
 @pytest.mark.parametrize("argv, message", [

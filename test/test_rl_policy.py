@@ -2,6 +2,7 @@
 PWP+EFC, the controller uses the env's maps, save/load, the physics-shaped critic, a short
 run of each formulation end to end, argument and configuration errors, and the shipped policy."""
 
+import importlib.resources
 import math
 from pathlib import Path
 
@@ -18,7 +19,7 @@ from darkhole_ros.rl.config import load_sac_config, sac_config_from_dict
 from darkhole_ros.rl.critic import ContrastCritic, PredictedContrast
 from darkhole_ros.rl.episode import run_policy_episode
 from darkhole_ros.rl.pipeline import train_main
-from darkhole_ros.rl.policy import actor_action, attach_metadata
+from darkhole_ros.rl.policy import actor_action, attach_metadata, default_policy_path
 from darkhole_ros.rl.training import make_sac
 from darkhole_ros.wfsc import WfscConfig, run_episode
 
@@ -56,7 +57,7 @@ def test_controller_uses_the_env_observation_and_action_maps():
         model.actor.mu.weight.normal_(0.0, 0.02)
     obs, info = env.reset(seed=11)  # the env's episode under the deterministic actor
     in_env = [info["contrast"]]
-    for _ in range(env.rl_config.episode_steps):
+    for _ in range(env.wfsc_config.steps):
         obs, _, terminated, _, info = env.step(actor_action(model, obs))
         in_env.append(info["contrast"])
         assert not terminated
@@ -87,6 +88,27 @@ def test_save_load_round_trip_and_bad_files(tmp_path):
     with pytest.raises(ValueError, match="efc_increment"):
         loaded.increment(np.zeros((48, 48)), run_episode(Bench(BenchConfig()), steps=1).estimates[0],
                          np.zeros(61))
+
+
+def test_a_policy_saved_before_issue_22_loads_and_acts_its_episode_length_in_wfsc_steps(tmp_path):
+    env = DarkHoleEnv()
+    model = small_sac(env)
+    with torch.no_grad():
+        model.actor.mu.bias.fill_(0.1)
+    attach_metadata(model, BenchConfig(), WfscConfig(), RLConfig())
+    model.darkhole_ros_metadata["rl"]["episode_steps"] = 1  # a one-step ladder rung's, as saved then
+    model.save(tmp_path / "old.zip")
+    loaded = PolicyController.load(tmp_path / "old.zip")
+    obs, _ = env.reset(seed=0)
+    np.testing.assert_allclose(loaded.action(obs), controller_of(model).action(obs), rtol=1e-6)
+    assert repr(loaded.rl_config) == repr(RLConfig()) and "episode_steps" not in loaded.metadata["rl"]
+    assert loaded.wfsc_config == WfscConfig(steps=1)
+    assert loaded.configuration_differences(BenchConfig(), WfscConfig()) == ["wfsc.steps: 1 (policy) != 5"]
+    # the shipped policy is such a record too (5 and 5): it loads and acts in the other tests here
+    with importlib.resources.as_file(default_policy_path()) as shipped:
+        assert SAC.load(shipped, device="cpu").darkhole_ros_metadata["rl"]["episode_steps"] == 5
+    shipped = PolicyController.load()
+    assert "episode_steps" not in shipped.metadata["rl"] and shipped.wfsc_config.steps == 5
 
 
 def test_predicted_contrast_is_a_floor_plus_a_quadratic_form_of_the_action():

@@ -118,6 +118,15 @@ def test_the_median_pruner_waits_for_a_third_of_the_trial_then_prunes_below_the_
     assert not better.should_prune()
 
 
+def test_a_study_recorded_before_issue_22_is_joined_with_its_episode_length_in_wfsc_steps():
+    storage, settings = optuna.storages.InMemoryStorage(), {"wfsc": {"steps": 5}, "rl": {"kappa": 2.0}}
+    make_study(storage, "old", {"wfsc": {"steps": 5}, "rl": {"episode_steps": 5, "kappa": 2.0}}, 1, 90)
+    make_study(storage, "old", settings, 1, 90)  # the same settings: joined
+    make_study(storage, "rung", {"wfsc": {"steps": 5}, "rl": {"episode_steps": 1, "kappa": 2.0}}, 1, 90)
+    with pytest.raises(ValueError, match=r"settings.wfsc.steps \(1 in the study, 5 here\)"):
+        make_study(storage, "rung", settings, 1, 90)
+
+
 def test_two_workers_on_one_sqlite_storage_share_the_study(tmp_path, base):
     out = tmp_path / "tune"
     argv = tiny(base, out, "--trials", "2", "--timesteps", "20", "--eval-freq", "20", "--startup-trials", "1")

@@ -16,6 +16,7 @@ from darkhole_ros.wfsc import (
     PairwiseProbing,
     PerfectEstimator,
     dark_hole_jacobian,
+    estimator_and_efc,
     load_wfsc_config,
     run_episode,
     synthetic_model,
@@ -65,6 +66,18 @@ def test_bad_configuration_names_the_field(config, field, value):
 def test_unknown_configuration_field_is_rejected():
     with pytest.raises(ValueError, match="wfsc.efc.beta"):
         wfsc_config_from_dict({"efc": {"beta": 1.0}})
+
+
+def test_estimator_and_efc_are_the_loops_pwp_and_efc_shared_by_loops_that_differ_elsewhere(bench_config,
+                                                                                             config):
+    pwp, efc = estimator_and_efc(bench_config, config)
+    assert isinstance(pwp, PairwiseProbing) and isinstance(efc, EFC)
+    assert (pwp.config, efc.config) == (config.pwp, config.efc)
+    assert pwp.model is efc.model is synthetic_model(bench_config)
+    shorter = estimator_and_efc(bench_config, config.replace(steps=1, **{"iefc.gain": 0.5}))
+    assert shorter[0] is pwp and shorter[1] is efc  # one build (one Jacobian) for both loops
+    other = estimator_and_efc(bench_config, config.replace(**{"efc.gain": 0.5}))
+    assert other[0] is not pwp and other[1].config.gain == 0.5
 
 
 def test_jacobian_is_the_derivative_of_the_model_field(model):

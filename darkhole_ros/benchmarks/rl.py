@@ -41,7 +41,7 @@ def measure(controller: PolicyController, repeats: int) -> str:
 
     increment_ms = median_ms(increment, repeats)
     step_ms = median_ms(lambda: env.step(np.zeros(env.action_space.shape, np.float32)), repeats // 4)
-    steps = env.rl_config.episode_steps
+    steps = env.wfsc_config.steps
 
     def env_episode() -> None:  # the zero action: PWP+EFC's increments, through the env
         env.reset(seed=0)

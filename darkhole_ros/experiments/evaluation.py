@@ -157,11 +157,12 @@ def _adaptive(bench: Bench, config: WfscConfig, options: RunnerOptions) -> Runne
 
 # --controller choice -> what it is and how it runs in process. The ROS side is the roster
 # (``darkhole_ros.roster.CONTROLLERS``: the choices a node serves); every one of them is here too,
-# so a run over ROS has its in-process reference. ``perfect`` is an estimator choice (the true
-# field instead of PWP, then EFC): in process only, since no lab has the true field.
+# so a run over ROS has its in-process reference. ``efc_perfect`` is EFC with the other
+# estimator (``perfect``: the true field instead of PWP's estimate): in process only, since no
+# lab has the true field.
 CONTROLLERS: dict[str, ControllerChoice] = {
     "efc": ControllerChoice("PWP+EFC", _estimated_efc("pwp")),
-    "perfect": ControllerChoice("EFC on the true field (perfect estimation)", _estimated_efc("perfect")),
+    "efc_perfect": ControllerChoice("EFC on the true field (perfect estimation)", _estimated_efc("perfect")),
     "rl": ControllerChoice("SAC policy", _policy),
     "iefc": ControllerChoice("iEFC, calibrated once on the bench", _iefc, estimates=False),
     "adaptive": ControllerChoice("PWP+EFC on the adaptive model (one gain fit over the episodes)", _adaptive),

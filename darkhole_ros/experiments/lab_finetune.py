@@ -23,7 +23,6 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-import yaml
 from stable_baselines3 import SAC
 
 from darkhole_ros.commandline import CONFIG_FILES_HELP, OneLineParser
@@ -32,6 +31,7 @@ from darkhole_ros.outputs import check_output_file, pyplot, save_figure
 from darkhole_ros.rl.config import rl_config_from_dict
 from darkhole_ros.rl.diagnostics import MapError, actor_increment_weights, map_error, model_correcting_map
 from darkhole_ros.rl.env import DarkHoleEnv
+from darkhole_ros.rl.pipeline import read_run
 from darkhole_ros.rl.training import latest_checkpoint, policy_contrasts
 from darkhole_ros.wfsc import wfsc_config_from_dict
 
@@ -68,9 +68,9 @@ class CurvePoint:
 def exposures_per_interaction(run: dict) -> float:
     """Bench exposures per SAC interaction of a run (``run.yaml``): ``(1 + 2 n_pairs)`` per
     measurement, ``steps + 1`` measurements per ``steps``-step episode."""
-    measurements = 1 + 2 * len(wfsc_config_from_dict(run["wfsc"]).pwp.probe_actuators)
-    steps = rl_config_from_dict(run["rl"]).episode_steps
-    return measurements * (steps + 1) / steps
+    wfsc = wfsc_config_from_dict(run["wfsc"])
+    measurements = 1 + 2 * len(wfsc.pwp.probe_actuators)
+    return measurements * (wfsc.steps + 1) / wfsc.steps
 
 
 def _correcting_map(run: dict):
@@ -85,7 +85,7 @@ def _correcting_map(run: dict):
 
 def fine_tuning_curve(run_dir: Path) -> list[CurvePoint]:
     """The evaluations of a run folder (``eval.csv``, ``run.yaml``, ``checkpoints/``)."""
-    run = yaml.safe_load((run_dir / "run.yaml").read_text())
+    run = read_run(run_dir)
     per_interaction = exposures_per_interaction(run)
     correcting = _correcting_map(run)
     with (run_dir / "eval.csv").open() as handle:
@@ -169,7 +169,7 @@ class ComparisonRow:
 
 
 def _run_truth(run_dir: Path) -> str:
-    return truth_description(config_from_dict(yaml.safe_load((run_dir / "run.yaml").read_text())["bench"]))
+    return truth_description(config_from_dict(read_run(run_dir)["bench"]))
 
 
 def _quartiles(contrast: np.ndarray) -> tuple[list[float], list[float], list[float]]:
@@ -193,13 +193,13 @@ def compare_with_baselines(baselines: dict, runs: dict[str, Path],
             for result in baselines["results"]]
     steps = len(baselines["steps"]) - 1
     for label, run_dir in runs.items():
-        run = yaml.safe_load((run_dir / "run.yaml").read_text())
+        run = read_run(run_dir)
         newest = latest_checkpoint(run_dir)
         if newest is None:
             raise ValueError(f"--run: {run_dir} has no checkpoint to compare")
         interactions = int(newest[0].stem.split("_")[1])
-        rl = rl_config_from_dict(run["rl"]).replace(episode_steps=steps)
-        wfsc, own_bench = wfsc_config_from_dict(run["wfsc"]), config_from_dict(run["bench"])
+        rl, own_bench = rl_config_from_dict(run["rl"]), config_from_dict(run["bench"])
+        wfsc = wfsc_config_from_dict(run["wfsc"]).replace(steps=steps)  # the baselines' episode length
         env = DarkHoleEnv(own_bench if bench_config is None else bench_config, wfsc, rl)
         snr, baseline_snr = env.bench.config.noise.snr, float(baselines["bench_config"]["noise"]["snr"])
         if snr != baseline_snr:

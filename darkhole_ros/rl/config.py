@@ -25,8 +25,8 @@ from darkhole_ros.config_schema import (
 )
 
 __all__ = ["BC_LOSSES", "ENV_ID", "FORMULATIONS", "OBSERVATIONS", "BehaviourCloningConfig", "RLConfig",
-           "SacConfig", "TrainingConfig", "load_rl_config", "load_sac_config", "rl_config_from_dict",
-           "sac_config_from_dict"]
+           "SacConfig", "TrainingConfig", "load_rl_config", "load_sac_config", "migrate_record",
+           "rl_config_from_dict", "sac_config_from_dict"]
 
 FORMULATIONS = ("residual", "plain")
 OBSERVATIONS = ("paper", "compact")
@@ -57,8 +57,6 @@ class RLConfig:
         Plain action scale per actuator [m].
     min_scale : float
         Floor of the residual action scale [m].
-    episode_steps : int
-        Correction steps per episode (paper: 5); the episode is truncated after them.
     divergence_factor : float
         The episode terminates early when the true dark-hole contrast exceeds this
         factor times its initial value.
@@ -82,7 +80,6 @@ class RLConfig:
     kappa: float = 2.0
     stroke: float = 3.0e-8
     min_scale: float = 1.0e-13
-    episode_steps: int = 5
     divergence_factor: float = 10.0
     observation_clip: float = 100.0
     snr: float = math.nan
@@ -97,7 +94,6 @@ class RLConfig:
             ("kappa", _positive(self.kappa), "must be positive and finite"),
             ("stroke", _positive(self.stroke), "must be a positive finite OPD in metres"),
             ("min_scale", _positive(self.min_scale), "must be a positive finite OPD in metres"),
-            ("episode_steps", self.episode_steps >= 1, "must be >= 1"),
             ("divergence_factor", self.divergence_factor > 1.0, "must be > 1"),
             ("observation_clip", _positive(self.observation_clip), "must be positive and finite"),
             ("snr", math.isnan(self.snr) or self.snr > 0.0, "must be > 0, .inf or .nan"),
@@ -110,6 +106,50 @@ class RLConfig:
     def replace(self, **changes: Any) -> RLConfig:
         """Validated copy with some fields changed."""
         return replace_fields(self, changes, "rl")
+
+
+def migrate_record(record: Mapping[str, Any]) -> dict[str, Any]:
+    """A stored record in the current schema: ``rl.episode_steps`` becomes ``wfsc.steps``.
+
+    Until issue 22 the episode length was written twice: ``wfsc.steps`` (the closed loop's
+    corrections) and ``rl.episode_steps`` (the environment's truncation, the one the RL
+    episodes obeyed). It is now ``wfsc.steps`` alone. Records written before keep the old
+    key: a run's ``run.yaml``, a policy zip's metadata, a study's recorded settings, a
+    parameter file's ``rl`` section. Every reader of such a record passes it through here
+    before the schema (:func:`rl_config_from_dict` refuses the old key as unknown).
+
+    Parameters
+    ----------
+    record : Mapping
+        Sections by name (``bench``, ``wfsc``, ``rl``, ...; any may be absent), as stored.
+
+    Returns
+    -------
+    dict
+        A copy (the sections it changes copied too; ``record`` is left as it was). When the
+        ``rl`` section holds ``episode_steps``, the key is removed from it, and when the record
+        has a ``wfsc`` section its ``steps`` takes that value (the length the record's RL
+        episodes had, whatever ``wfsc.steps`` said); without a ``wfsc`` section (an ``rl``
+        section read alone, for acting) the value has no meaning left and is dropped. Any
+        other record is returned unchanged.
+
+    Examples
+    --------
+    >>> migrate_record({"wfsc": {"steps": 5}, "rl": {"episode_steps": 1, "stroke": 3e-8}})
+    {'wfsc': {'steps': 1}, 'rl': {'stroke': 3e-08}}
+    >>> migrate_record({"rl": {"episode_steps": 5}})
+    {'rl': {}}
+    """
+    migrated = dict(record)
+    rl = migrated.get("rl")
+    if not isinstance(rl, Mapping) or "episode_steps" not in rl:
+        return migrated
+    rl = dict(rl)
+    steps = rl.pop("episode_steps")
+    migrated["rl"] = rl
+    if isinstance(migrated.get("wfsc"), Mapping):
+        migrated["wfsc"] = {**migrated["wfsc"], "steps": steps}
+    return migrated
 
 
 def rl_config_from_dict(data: Mapping[str, Any]) -> RLConfig:
@@ -136,8 +176,20 @@ def load_rl_config(path: str | Path | None = None) -> RLConfig:
     Returns
     -------
     RLConfig
+
+    Raises
+    ------
+    ValueError
+        Also for a file written before issue 22 that still sets ``rl.episode_steps``: the
+        episode length is ``wfsc.steps`` now, and a file is what a user states, so its old
+        value is neither moved nor dropped in silence (stored records are migrated instead,
+        :func:`migrate_record`).
     """
-    return rl_config_from_dict(read_parameter_file(path, "rl"))
+    section = read_parameter_file(path, "rl")
+    if "episode_steps" in section:
+        raise ValueError(f"rl.episode_steps: retired, the episode length is wfsc.steps now "
+                         f"(config/wfsc.yaml, --wfsc-config): remove it from {path or 'config/rl.yaml'}")
+    return rl_config_from_dict(section)
 
 
 BC_LOSSES = ("contrast", "mse")
@@ -150,7 +202,7 @@ class BehaviourCloningConfig:
     Attributes
     ----------
     episodes : int
-        Labelled episodes (``episode_steps`` labels each); 0: no warm start.
+        Labelled episodes (``wfsc.steps`` labels each); 0: no warm start.
     epochs, batch_size : int
         Passes over the labels and samples per Adam step.
     learning_rate : float

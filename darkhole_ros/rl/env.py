@@ -15,9 +15,10 @@ Reward (paper, Eq. of ``R_t``): ``R_t = -log10(C_t) * log10(C_{t-1} / C_t)`` wit
 noiseless true dark-hole mean contrast at ``u_t``, which only a simulator knows; using it
 keeps the reward free of photon noise so the noisy settings train on the same objective.
 
-Termination: the episode is truncated after ``episode_steps`` steps, and terminated early
-when ``C_t > divergence_factor * C_0`` (the correction made the dark hole brighter than the
-aberration alone by that factor, which a useful controller never does).
+Termination: the episode is truncated after ``wfsc.steps`` steps (the closed loop's number of
+corrections: one fact for both), and terminated early when ``C_t > divergence_factor * C_0``
+(the correction made the dark hole brighter than the aberration alone by that factor, which a
+useful controller never does).
 
 With ``rl.proposal: adaptive`` the measurement of each state is
 :meth:`darkhole_ros.wfsc.adaptive.AdaptiveModel.measure` (the same exposures, with the gain
@@ -36,7 +37,7 @@ from stable_baselines3.common.env_util import make_vec_env as sb3_make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from darkhole_ros.optics import Bench, BenchConfig
-from darkhole_ros.wfsc import FieldEstimate, WfscConfig, controllers_for
+from darkhole_ros.wfsc import FieldEstimate, WfscConfig, estimator_and_efc
 from darkhole_ros.wfsc.adaptive import AdaptiveModel
 from darkhole_ros.wfsc.loop import apply_increment, measure_step
 
@@ -59,16 +60,17 @@ def episode_bench_config(bench_config: BenchConfig, rl_config: RLConfig) -> Benc
 
 
 class DarkHoleEnv(gym.Env):
-    """Five-step dark-hole correction with PWP observations (see the module docstring).
+    """``wfsc.steps``-step dark-hole correction with PWP observations (see the module docstring).
 
     Parameters
     ----------
     bench_config : BenchConfig, optional
         Bench (and synthetic model) configuration; the paper's defaults when omitted.
     wfsc_config : WfscConfig, optional
-        PWP and EFC configuration of the observation's estimate and EFC increment.
+        PWP and EFC configuration of the observation's estimate and EFC increment, and the
+        episode length (``steps``).
     rl_config : RLConfig, optional
-        Formulation, action scale, episode length, termination rule, noise.
+        Formulation, action scale, early-termination rule, noise.
 
     Attributes
     ----------
@@ -90,11 +92,12 @@ class DarkHoleEnv(gym.Env):
         self.rl_config = rl_config if rl_config is not None else RLConfig()
         self.rl_config.validate()
         self.wfsc_config = wfsc_config if wfsc_config is not None else WfscConfig()
+        self.wfsc_config.validate()  # wfsc.steps >= 1: the episode's length
         bench_config = bench_config if bench_config is not None else BenchConfig()
         self.bench = Bench(episode_bench_config(bench_config, self.rl_config))
         # The synthetic model is noiseless and never reset, whatever the bench's noise.
-        self.pwp, self.efc = controllers_for(bench_config.replace(**{"noise.snr": math.inf}),
-                                             self.wfsc_config)
+        self.pwp, self.efc = estimator_and_efc(bench_config.replace(**{"noise.snr": math.inf}),
+                                               self.wfsc_config)
         self.adaptive = (AdaptiveModel(self.bench.config, self.wfsc_config)
                          if self.rl_config.proposal == "adaptive" else None)
         n_act, n_dh = self.bench.n_actuators, int(self.bench.dark_hole.sum())
@@ -145,7 +148,7 @@ class DarkHoleEnv(gym.Env):
         previous, self.contrast = self.contrast, self.bench.noiseless_contrast(self.command)
         obs = self._measure()
         terminated = self.contrast > self.rl_config.divergence_factor * self.initial_contrast
-        truncated = self._step >= self.rl_config.episode_steps
+        truncated = self._step >= self.wfsc_config.steps
         return obs, reward(previous, self.contrast), bool(terminated), bool(truncated), self._info()
 
     def _measure(self) -> np.ndarray:

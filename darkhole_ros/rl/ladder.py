@@ -11,7 +11,8 @@ compact observation) learnt from the reward alone, on three rungs of rising diff
 Each rung is trained with each critic (``contrast``: :class:`~darkhole_ros.rl.critic.ContrastPolicy`;
 ``mlp``: SB3's ``MlpPolicy`` critic), both with the same linear actor, as a ``darkhole-train``
 run of its own (``<out>/<rung>_<critic>/``, resumable: the same command goes on where it
-stopped). Its ``sac.yaml`` and ``rl.yaml`` are the base files with the rung's changes.
+stopped). Its ``sac.yaml``, ``rl.yaml`` and ``wfsc.yaml`` are the base files with the rung's
+changes (the episode length is ``wfsc.steps``).
 
 Then, on the held-out episodes of the deterministic policy, every state it acts in is
 examined (:func:`diagnose`). With the compact observation the policy sees the field only
@@ -61,7 +62,7 @@ from darkhole_ros.outputs import (
     save_figure,
     write_text,
 )
-from darkhole_ros.wfsc import dark_hole_jacobian, wfsc_config_from_dict
+from darkhole_ros.wfsc import WfscConfig, dark_hole_jacobian, load_wfsc_config, wfsc_config_from_dict
 from darkhole_ros.wfsc.estimation import PerfectEstimator
 from darkhole_ros.wfsc.loop import within_stroke
 
@@ -92,7 +93,8 @@ class Rung:
     ----------
     name : str
     description : str
-    episode_steps : int
+    steps : int
+        Correction steps per episode (the run's ``wfsc.steps``).
     aberration_seed : int
         -1: a new aberration each episode; else the one aberration of every episode.
     timesteps : int
@@ -105,7 +107,7 @@ class Rung:
 
     name: str
     description: str
-    episode_steps: int
+    steps: int
     aberration_seed: int
     timesteps: int
     eval_freq: int
@@ -124,10 +126,13 @@ _GRADIENT_ASCENT_STEPS = 300
 _GRADIENT_ASCENT_RATE = 0.01  # action units per Adam step
 
 
-def rung_configs(rung: Rung, critic: str, rl: RLConfig, sac: SacConfig, timesteps: int | None = None,
-                 stroke: float | None = None,
-                 hyperparams: dict[str, Any] | None = None) -> tuple[RLConfig, SacConfig]:
+def rung_configs(rung: Rung, critic: str, wfsc: WfscConfig, rl: RLConfig, sac: SacConfig,
+                 timesteps: int | None = None, stroke: float | None = None,
+                 hyperparams: dict[str, Any] | None = None) -> tuple[WfscConfig, RLConfig, SacConfig]:
     """The base configurations with the rung's and the critic's changes.
+
+    The rung sets the episode length (``wfsc.steps``), the plain formulation with the compact
+    observation and its aberration seed; the critic, the SAC policy and its hidden layers.
 
     The replay buffer holds the rung's default run (``buffer_size`` = :attr:`Rung.timesteps`),
     so a checkpoint's buffer is no larger than that run, and ``timesteps`` (a shorter or
@@ -143,8 +148,7 @@ def rung_configs(rung: Rung, critic: str, rl: RLConfig, sac: SacConfig, timestep
     if stroke is not None:
         data["training"]["exploration_log_std"] -= math.log(stroke / rl.stroke)
         rl = rl.replace(stroke=stroke)
-    rl = rl.replace(formulation="plain", observation="compact", episode_steps=rung.episode_steps,
-                    aberration_seed=rung.aberration_seed)
+    rl = rl.replace(formulation="plain", observation="compact", aberration_seed=rung.aberration_seed)
     data.update(n_timesteps=timesteps, policy=policy, buffer_size=rung.timesteps)
     data["policy_kwargs"] = {**data.get("policy_kwargs", {}),
                              "net_arch": {**data.get("policy_kwargs", {}).get("net_arch", {"pi": []}),
@@ -157,29 +161,31 @@ def rung_configs(rung: Rung, critic: str, rl: RLConfig, sac: SacConfig, timestep
         for section in sections:
             target = target.setdefault(section, {})
         target[name] = value
-    return rl, sac_config_from_dict(data)
+    return wfsc.replace(steps=rung.steps), rl, sac_config_from_dict(data)
 
 
-def _write_configs(run_dir: Path, rl: RLConfig, sac: SacConfig) -> tuple[Path, Path]:
+def _write_configs(run_dir: Path, wfsc: WfscConfig, rl: RLConfig, sac: SacConfig) -> tuple[Path, Path, Path]:
     """The rung's files, beside its run folder (``<out>/configs/``: a run set aside by
     :func:`~darkhole_ros.rl.pipeline.resolve_run` takes its folder's files with it)."""
     folder = run_dir.parent / "configs"
     folder.mkdir(parents=True, exist_ok=True)
-    rl_path, sac_path = folder / f"{run_dir.name}_rl.yaml", folder / f"{run_dir.name}_sac.yaml"
-    rl_path.write_text(yaml.safe_dump({"/**": {"ros__parameters": {"rl": section_to_dict(rl)}}}))
+    wfsc_path, rl_path, sac_path = (folder / f"{run_dir.name}_{name}.yaml" for name in ("wfsc", "rl", "sac"))
+    for path, name, config in ((wfsc_path, "wfsc", wfsc), (rl_path, "rl", rl)):
+        path.write_text(yaml.safe_dump({"/**": {"ros__parameters": {name: section_to_dict(config)}}}))
     sac_path.write_text(yaml.safe_dump({ENV_ID: sac.to_dict()}, sort_keys=False))
-    return rl_path, sac_path
+    return wfsc_path, rl_path, sac_path
 
 
-def train_rung(run_dir: Path, rl: RLConfig, sac: SacConfig, seed: int, threads: int) -> SAC:
+def train_rung(run_dir: Path, wfsc: WfscConfig, rl: RLConfig, sac: SacConfig, seed: int, threads: int) -> SAC:
     """Train (or resume) one rung's run as ``darkhole-train`` would; returns its newest
     checkpoint, so a finished run measured again is measured on the same model. (When the run's
     length is a multiple of its evaluation period, that is the model of its last ``eval.csv``
     row; the model in memory after SB3's last update is one update further.)"""
-    rl_path, sac_path = _write_configs(run_dir, rl, sac)
-    args = pipeline.parse_args(["--run-dir", str(run_dir), "--rl-config", str(rl_path), "--sac-config",
-                                str(sac_path), "--timesteps", str(sac.sac["n_timesteps"]), "--seed",
-                                str(seed), "--threads", str(threads), "--no-progress"])
+    wfsc_path, rl_path, sac_path = _write_configs(run_dir, wfsc, rl, sac)
+    args = pipeline.parse_args(["--run-dir", str(run_dir), "--wfsc-config", str(wfsc_path), "--rl-config",
+                                str(rl_path), "--sac-config", str(sac_path), "--timesteps",
+                                str(sac.sac["n_timesteps"]), "--seed", str(seed), "--threads", str(threads),
+                                "--no-progress"])
     pipeline.train_sac(pipeline.resolve_run(args), run_dir, progress=False)
     checkpoint, _ = latest_checkpoint(run_dir)
     return SAC.load(checkpoint, device="cpu")
@@ -250,7 +256,7 @@ def _episode(env: DarkHoleEnv, seed: int, increment_at: Increment) -> list[float
         obs, _, terminated, truncated, info = env.apply_increment(increment_at(env, obs, len(contrast) - 1))
         contrast.append(info["contrast"])
         done = terminated or truncated
-    return contrast + contrast[-1:] * (env.rl_config.episode_steps + 1 - len(contrast))
+    return contrast + contrast[-1:] * (env.wfsc_config.steps + 1 - len(contrast))
 
 
 def _states(model: SAC, env: DarkHoleEnv,
@@ -460,7 +466,7 @@ def plot_ladder(run_dirs: dict[tuple[str, str], Path], results: dict[tuple[str, 
                 continue
             with (run_dir / "eval.csv").open() as handle:
                 table = list(csv.DictReader(handle))
-            final = f"median_c{RUNGS[rung].episode_steps}"
+            final = f"median_c{RUNGS[rung].steps}"
             line, = axis.semilogy([float(r["sac_interactions"]) for r in table],
                                   [float(r[final]) for r in table], marker="o", label=f"SAC, {critic} critic")
             axis.axhline(results[(rung, critic)]["efc"][-1], color="k", linestyle="--", linewidth=1)
@@ -540,16 +546,17 @@ def ladder(args: argparse.Namespace, argv: Sequence[str]) -> dict[tuple[str, str
     """Train (or resume) every rung with every critic in turn, rung by rung, and measure each;
     the table and figure are rewritten after each run, so a stopped ladder reports as far as it got."""
     torch.set_num_threads(args.threads)
-    base_rl, base_sac = load_rl_config(args.rl_config), load_sac_config(args.sac_config)
+    base_wfsc, base_rl = load_wfsc_config(), load_rl_config(args.rl_config)  # the shipped wfsc.yaml
+    base_sac = load_sac_config(args.sac_config)
     command = " ".join(["darkhole-ladder", *argv])
     results, run_dirs, ceilings = {}, {}, {}
     for rung in sorted(args.rungs):
         for critic in args.critics:
             run_dir = args.out / f"{rung}_{critic}"
-            rl, sac = rung_configs(RUNGS[rung], critic, base_rl, base_sac, args.timesteps.get(rung),
-                                   args.stroke, args.hyperparams)
-            model = train_rung(run_dir, rl, sac, args.seed, args.threads)
-            run = yaml.safe_load((run_dir / "run.yaml").read_text())
+            wfsc, rl, sac = rung_configs(RUNGS[rung], critic, base_wfsc, base_rl, base_sac,
+                                         args.timesteps.get(rung), args.stroke, args.hyperparams)
+            model = train_rung(run_dir, wfsc, rl, sac, args.seed, args.threads)
+            run = pipeline.read_run(run_dir)
             results[(rung, critic)], run_dirs[(rung, critic)] = diagnose(model, run, run_dir), run_dir
             if rung not in ceilings:
                 ceilings[rung] = squashing_ceiling(run, sorted({*CEILING_STROKES, rl.stroke}))

@@ -50,6 +50,7 @@ from .config import (
     SacConfig,
     load_rl_config,
     load_sac_config,
+    migrate_record,
     rl_config_from_dict,
     sac_config_from_dict,
 )
@@ -66,7 +67,7 @@ from .training import (
     save_checkpoint,
 )
 
-__all__ = ["collect_labels", "export", "resolve_run", "train_main", "train_sac", "warm_start"]
+__all__ = ["collect_labels", "export", "read_run", "resolve_run", "train_main", "train_sac", "warm_start"]
 
 _DESCRIPTION = "Train the RL dark-hole controller: SAC from the reward, optionally warm-started."
 
@@ -218,7 +219,10 @@ def resolve_run(args: argparse.Namespace) -> dict[str, Any]:
     states must equal the run's, or ``--force-config`` applies it and records the change in
     ``run.yaml`` (``record.config_changes``). A run resumes only from a checkpoint: a
     ``run.yaml`` left by a run that failed before its first checkpoint is set aside with that
-    run's other files (``abandoned-<time>/``), so the command's own settings apply.
+    run's other files (``abandoned-<time>/``), so the command's own settings apply. The
+    ``run.yaml`` of a run recorded before issue 22 is read through :func:`read_run`: its
+    episode length moves from ``rl.episode_steps`` to ``wfsc.steps``, so the resume keeps it,
+    and the record is written back in the current schema.
 
     Raises
     ------
@@ -231,7 +235,7 @@ def resolve_run(args: argparse.Namespace) -> dict[str, Any]:
         print(f"{path}: the run never checkpointed; starting afresh with this command's settings "
               f"(its files kept in {kept})", flush=True)
     elif path.is_file():
-        run = _completed(yaml.safe_load(path.read_text()))
+        run = _completed(read_run(args.run_dir))
         _resume_with(run, args, path)
         if args.timesteps is not None:  # extend (or shorten) a resumed run
             run["sac"]["n_timesteps"] = args.timesteps
@@ -245,6 +249,23 @@ def resolve_run(args: argparse.Namespace) -> dict[str, Any]:
     args.run_dir.mkdir(parents=True, exist_ok=True)
     _save_record(run, args.run_dir)
     return run
+
+
+def read_run(run_dir: Path) -> dict[str, Any]:
+    """A run folder's ``run.yaml``, in the current schema.
+
+    Parameters
+    ----------
+    run_dir : Path
+        A run folder (``darkhole-train --run-dir``).
+
+    Returns
+    -------
+    dict
+        The record's sections, as stored but for :func:`~darkhole_ros.rl.config.migrate_record`
+        (a run recorded before issue 22: its ``rl.episode_steps`` is its ``wfsc.steps``).
+    """
+    return migrate_record(yaml.safe_load((Path(run_dir) / "run.yaml").read_text()))
 
 
 def _set_aside(run_dir: Path) -> Path:

@@ -23,7 +23,7 @@ from darkhole_ros.optics import BenchConfig, config_from_dict
 from darkhole_ros.optics.geometry import dark_hole_mask
 from darkhole_ros.wfsc import FieldEstimate, WfscConfig, wfsc_config_from_dict
 
-from .config import RLConfig, rl_config_from_dict
+from .config import RLConfig, migrate_record, rl_config_from_dict
 from .observation import LOG_CONTRAST_CENTRE, LOG_SPAN, increment_from_action, observation
 
 __all__ = ["DEFAULT_POLICY", "PolicyController", "actor_action", "attach_metadata", "initialise_actor"]
@@ -131,6 +131,11 @@ class PolicyController:
     def load(cls, path: str | Path | None = None) -> PolicyController:
         """Load an SB3 SAC zip saved by ``scripts/train.py`` (the shipped policy when ``None``).
 
+        The zip's configurations are read through :func:`~darkhole_ros.rl.config.migrate_record`:
+        a policy saved before issue 22 (the shipped one among them) still holds
+        ``rl.episode_steps``, which acting does not read; its value becomes the stored
+        ``wfsc.steps``, the length of the policy's training episodes, as a newer zip records it.
+
         Raises
         ------
         ValueError
@@ -155,6 +160,8 @@ class PolicyController:
         if metadata is None:
             raise ValueError(f"policy: {path} is a SAC model without darkhole_ros configuration "
                              "(save it with scripts/train.py)")
+        metadata = migrate_record(metadata)
+        setattr(model, _METADATA, metadata)
         bench = config_from_dict(metadata["bench"])
         return cls(model, rl_config_from_dict(metadata["rl"]),
                    dark_hole_mask(bench.dark_hole, bench.detector.size_px, bench.detector.sampling))

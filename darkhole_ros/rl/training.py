@@ -169,7 +169,7 @@ def policy_contrasts(model: SAC | None, env: DarkHoleEnv, seeds: list[int]) -> n
     """``(len(seeds), steps + 1)`` true dark-hole contrast of the deterministic policy's
     episodes in ``env``, one per seed (an episode ended early repeats its last value);
     ``model`` ``None``: the zero action (the EFC increment itself in the residual formulation)."""
-    steps, rows = env.rl_config.episode_steps, []
+    steps, rows = env.wfsc_config.steps, []
     for seed in seeds:
         observation, info = env.reset(seed=seed)
         row, done = [info["initial_contrast"]], False
@@ -219,7 +219,7 @@ class ContrastEvalCallback(EvalCallback):
         super().__init__(Monitor(self.held_out), n_eval_episodes=len(seeds), eval_freq=eval_freq,
                          best_model_save_path=str(self.staging), log_path=str(self.staging),
                          deterministic=True, verbose=0, warn=False)
-        self.run_dir, self.steps = Path(run_dir), eval_env.rl_config.episode_steps
+        self.run_dir, self.steps = Path(run_dir), eval_env.wfsc_config.steps
         self.interactions_offset, self.wall_offset, self.on_row = interactions_offset, wall_offset, on_row
         self.session_start = time.time()
         self._episodes: list[list[float]] = []

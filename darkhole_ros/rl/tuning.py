@@ -80,7 +80,15 @@ from darkhole_ros.outputs import check_output_dir
 from darkhole_ros.wfsc import load_wfsc_config
 
 from . import pipeline
-from .config import ENV_ID, FORMULATIONS, SacConfig, load_rl_config, load_sac_config, sac_config_from_dict
+from .config import (
+    ENV_ID,
+    FORMULATIONS,
+    SacConfig,
+    load_rl_config,
+    load_sac_config,
+    migrate_record,
+    sac_config_from_dict,
+)
 
 __all__ = ["BEST_CONFIG", "make_study", "objective_value", "parse_args", "sample_params", "trial_config",
            "tune", "tune_main"]
@@ -275,6 +283,9 @@ def make_study(storage: str | optuna.storages.BaseStorage, study_name: str, sett
     study_name : str
     settings : dict
         What the study's trials share (:func:`tune` builds it); recorded by the first worker.
+        Settings recorded before issue 22 are compared through
+        :func:`~darkhole_ros.rl.config.migrate_record` (their ``rl.episode_steps`` is their
+        ``wfsc.steps``).
     startup_trials : int
         Random trials of the TPE sampler, and complete trials before the median pruner prunes.
     timesteps : int
@@ -298,7 +309,7 @@ def make_study(storage: str | optuna.storages.BaseStorage, study_name: str, sett
     if recorded is None:
         study.set_user_attr("settings", settings)
     else:
-        different = next(_differences(recorded, settings, "settings"), None)
+        different = next(_differences(migrate_record(recorded), settings, "settings"), None)
         if different is not None:
             raise ValueError(f"--study-name {study_name}: the study was started with other settings: "
                              f"{different} (join it with the same configuration files and options, or name "

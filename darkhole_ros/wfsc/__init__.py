@@ -10,7 +10,7 @@ from .config import EfcConfig, PwpConfig, WfscConfig, load_wfsc_config, wfsc_con
 from .control import EFC
 from .estimation import FieldEstimate, PairwiseProbing, PerfectEstimator
 from .jacobian import dark_hole_jacobian
-from .loop import EpisodeRecord, controllers_for, run_episode, synthetic_model
+from .loop import EpisodeRecord, estimator_and_efc, run_episode, synthetic_model
 
 __all__ = [
     "EFC",
@@ -21,8 +21,8 @@ __all__ = [
     "PerfectEstimator",
     "PwpConfig",
     "WfscConfig",
-    "controllers_for",
     "dark_hole_jacobian",
+    "estimator_and_efc",
     "load_wfsc_config",
     "run_episode",
     "synthetic_model",

@@ -32,12 +32,12 @@ from darkhole_ros.optics import Bench, BenchConfig
 from darkhole_ros.optics.dm import clamp_to_stroke
 
 from .bench_interface import BenchDevice, BenchTruth
-from .config import WfscConfig
+from .config import EfcConfig, PwpConfig, WfscConfig
 from .control import EFC
 from .estimation import FieldEstimate, PairwiseProbing, PerfectEstimator
 
 __all__ = ["EpisodeRecord", "StepMeasurement", "measure_step", "estimate_at", "apply_increment",
-           "within_stroke", "run_episode", "synthetic_model", "controllers_for", "true_contrast",
+           "within_stroke", "run_episode", "synthetic_model", "estimator_and_efc", "true_contrast",
            "episode_record", "ESTIMATORS"]
 
 ESTIMATORS = ("pwp", "perfect")
@@ -116,11 +116,30 @@ def synthetic_model(bench_config: BenchConfig) -> Bench:
     return Bench(bench_config.nominal())
 
 
+def estimator_and_efc(bench_config: BenchConfig, config: WfscConfig) -> tuple[PairwiseProbing, EFC]:
+    """The PWP estimator and the EFC controller of a loop, built on :func:`synthetic_model`.
+
+    Parameters
+    ----------
+    bench_config : BenchConfig
+        The bench whose synthetic model both are built on.
+    config : WfscConfig
+        The loop; only its ``pwp`` and ``efc`` sections are read.
+
+    Returns
+    -------
+    tuple of PairwiseProbing and EFC
+        Cached: loops that differ only elsewhere (``steps``, ``iefc``, ``adaptive``) share one
+        build, and one Jacobian.
+    """
+    return _estimator_and_efc(bench_config, config.pwp, config.efc)
+
+
 @functools.lru_cache(maxsize=8)
-def controllers_for(bench_config: BenchConfig, config: WfscConfig) -> tuple[PairwiseProbing, EFC]:
-    """Cached PWP estimator and EFC controller built on :func:`synthetic_model`."""
+def _estimator_and_efc(bench_config: BenchConfig, pwp: PwpConfig,
+                       efc: EfcConfig) -> tuple[PairwiseProbing, EFC]:
     model = synthetic_model(bench_config)
-    return PairwiseProbing(model, config.pwp), EFC(model, config.efc)
+    return PairwiseProbing(model, pwp), EFC(model, efc)
 
 
 def within_stroke(bench: BenchDevice, command: np.ndarray) -> np.ndarray:
@@ -208,7 +227,7 @@ def run_episode(bench: BenchDevice, estimator: str = "pwp", seed: int = 0, steps
     if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:
         raise ValueError(f"steps: must be a non-negative integer, got {steps!r}")
     if pwp is None or efc is None:
-        default_pwp, default_efc = controllers_for(bench.config, config)
+        default_pwp, default_efc = estimator_and_efc(bench.config, config)
         pwp, efc = pwp or default_pwp, efc or default_efc
     bench.reset(seed=seed)
     command = np.zeros(bench.n_actuators)
