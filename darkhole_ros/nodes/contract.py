@@ -6,6 +6,7 @@ taken under it and everything derived from that exposure carry the same stamp.
 
 from __future__ import annotations
 
+import array
 import math
 from collections.abc import Iterable
 from typing import NamedTuple
@@ -115,7 +116,10 @@ def stamp_from_nanoseconds(value: int) -> Time:
 
 def joint_state(stamp: Time, names: list[str], values: Iterable[float], frame_id: str = "") -> JointState:
     """A stamped vector of named values (actuator OPD [m], or a record's fields)."""
-    return JointState(header=_header(stamp, frame_id), name=names, position=[float(v) for v in values])
+    # the message takes an array.array('d') as is, a list element by element (24 us vs 50 here)
+    vector = np.asarray(values if isinstance(values, np.ndarray) else list(values), dtype=np.float64)
+    position = array.array("d", vector.tobytes())
+    return JointState(header=_header(stamp, frame_id), name=names, position=position)
 
 
 def record_values(message: JointState) -> dict[str, float]:
