@@ -2,6 +2,8 @@
 # environment id, SB3 SAC keyword arguments plus n_timesteps and policy), with this
 # project's extras in two typed sections (darkhole_ros.rl.config: BehaviourCloningConfig,
 # TrainingConfig). Read by scripts/train.py; `make policy` trains the shipped policy with it.
+# In those two sections each key's comment (on its line, or the lines right above it) is its
+# entry in the class's docstring (help(TrainingConfig)).
 DarkHole-v0:
   n_timesteps: 30000              # SAC interactions (after the warm start, if any)
   policy: ContrastPolicy          # SB3 SAC with the physics-shaped critic (rl/critic.py)
@@ -20,21 +22,25 @@ DarkHole-v0:
   policy_kwargs:
     net_arch: {pi: [], qf: [64, 64]}  # a linear actor; qf: the critic's value head g (3 inputs)
   # --- darkhole_ros extras (not SAC arguments) ---
-  behaviour_cloning:              # warm start from simulator labels (rl/bc.py); 0 episodes: none
-    episodes: 0
-    epochs: 150
-    batch_size: 256
-    learning_rate: 1.0e-3
-    loss: contrast                # contrast: |G e|^2 / |G a*|^2 (rl/bc.py contrast_metric) | mse
+  behaviour_cloning:              # warm start of the actor from simulator labels (rl/bc.py)
+    episodes: 0                   # labelled episodes (wfsc.steps labels each); 0: no warm start
+    epochs: 150                   # passes over the labels
+    batch_size: 256               # labels per Adam step
+    learning_rate: 1.0e-3         # initial Adam learning rate (decayed linearly to 0)
+    # contrast: the first-order contrast the action error leaves, |G e|^2 / |G a*|^2 (rl/bc.py
+    # contrast_metric) | mse: the squared action error
+    loss: contrast
     excess_floor: 1.0             # contrast loss denominators floored at this x their median
   training:
-    n_envs: 1
-    exploration_log_std: -3.5     # initial pre-tanh std 0.03 action units in every state
-    actor_warmup_steps: 20000     # critic-only updates after learning_starts (actor frozen): the
-                                  # critic learns PWP+EFC's values before it may move the actor
+    n_envs: 1                     # environment copies stepped per SAC update
+    exploration_log_std: -3.5     # initial pre-tanh log std of the actor at contrast 1e-4 (-3.5: 0.03 action units)
+    # exploration_contrast_power: 0.5  # initial std ~ C_m ** this (absent: 0, alike in every state; > 0 needs a linear actor)
+    # critic-only updates after learning_starts (actor frozen): the critic learns PWP+EFC's values
+    # before it may move the actor
+    actor_warmup_steps: 20000
     actor_learning_rate_factor: 0.01  # actor lr = this x learning_rate (rl/training.py FineTuneSAC)
-    final_learning_rate_factor: 0.01  # both rates fall exponentially to 1 % at n_timesteps
+    final_learning_rate_factor: 0.01  # both rates fall exponentially to this x their start at n_timesteps (1: constant)
     eval_freq: 10000              # interactions between evaluations (SB3 EvalCallback)
     eval_seeds: 20                # held-out seeds 0..N-1 (training draws 63-bit seeds)
     checkpoint_freq: 10000        # interactions between checkpoints (SB3 CheckpointCallback)
-    save_replay_buffer: false     # true: checkpoints also write the replay buffer
+    save_replay_buffer: false     # true: checkpoints also write the replay buffer (buffer_size observations, twice)

@@ -6,16 +6,23 @@ checking every field's type against its annotation, so that a bad value raises a
 ``ValueError`` whose message starts with the dotted name of the field
 (``bench.coronagraph.model: ...``). The YAML files are ROS 2 parameter files
 (``/**: ros__parameters: <section>: {...}``), which the nodes load as parameters.
+
+What a field means is written once, as its comment in the shipped file
+(:func:`parameter_comments`): the ROS parameter descriptions are those comments, and so is
+the numpydoc ``Attributes`` section of each configuration dataclass (:func:`documented`).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
+import inspect
 import os
 import re
 import sys
+import textwrap
 import typing
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -23,7 +30,7 @@ import yaml
 
 __all__ = ["require", "build_section", "section_to_dict", "replace_fields", "read_parameter_file",
            "read_parameters", "require_complete", "merge_parameter_files", "shipped_config",
-           "parameter_comments"]
+           "parameter_comments", "attributes_section", "documented"]
 
 Section = TypeVar("Section")
 
@@ -154,7 +161,7 @@ def shipped_config(name: str) -> Path:
                      f"{prefixes[1]}/config)")
 
 
-_KEY_LINE = re.compile(r"^(?P<indent> *)(?P<key>[A-Za-z_]\w*):(?P<rest>.*)$")
+_KEY_LINE = re.compile(r"^(?P<indent> *)(?P<key>[A-Za-z_][\w-]*):(?P<rest>.*)$")  # DarkHole-v0: too
 # a parameter a file leaves out, written commented out: ``# dead_actuators: [3, 17]  # what it is``
 _LEFT_OUT = re.compile(r"^(?P<indent> *)# *(?P<key>[A-Za-z_]\w*): +\S.*? +# +(?P<text>.+)$")
 
@@ -166,9 +173,11 @@ def parameter_comments(path: Path) -> dict[str, str]:
     with its unit, follows its value on its line or, for a long one, fills the comment lines
     right above it; a parameter the file leaves out (``truth.dead_actuators``) is a
     commented-out line ``# name: example  # comment``. The ROS parameter descriptors are
-    these comments (:mod:`darkhole_ros.nodes.params`).
-    Names are dotted from the section down (``bench.dm.max_stroke``); a mapping's own
-    comment (``truth:  # ...``) names no parameter.
+    these comments (:mod:`darkhole_ros.nodes.params`), and so are the ``Attributes`` of the
+    configuration dataclasses (:func:`documented`).
+    Names are dotted from the section down (``bench.dm.max_stroke``; ``DarkHole-v0.training.n_envs``
+    in ``config/sac.yaml``); a mapping's own comment (``truth:  # ...``) names no parameter, and a
+    commented-out line is not part of the comment of the key below it.
     """
     comments: dict[str, str] = {}
     parents: list[tuple[int, str]] = []  # (indentation, key) of the mappings the line is in
@@ -183,7 +192,9 @@ def parameter_comments(path: Path) -> dict[str, str]:
             left_out = _LEFT_OUT.match(line)
             if left_out:
                 comments[dotted(len(left_out["indent"]), left_out["key"])] = left_out["text"].strip()
-            above.append(line.lstrip().lstrip("#").strip())
+                above = []
+            else:
+                above.append(line.lstrip().lstrip("#").strip())
             continue
         match = _KEY_LINE.match(line)
         if match:
@@ -196,6 +207,99 @@ def parameter_comments(path: Path) -> dict[str, str]:
                 parents.append((indent, match["key"]))
         above = []
     return comments
+
+
+def _type_name(annotation: Any) -> str:
+    """A field's annotation as numpydoc writes it: ``int``, ``(float, float)``, ``tuple of int``."""
+    if typing.get_origin(annotation) is tuple:
+        items = typing.get_args(annotation)
+        if len(items) == 2 and items[1] is Ellipsis:
+            return f"tuple of {_type_name(items[0])}"
+        return f"({', '.join(map(_type_name, items))})"
+    return getattr(annotation, "__name__", str(annotation))
+
+
+def attributes_section(cls: type, comments: Mapping[str, str], section: str, source: str | Path) -> str:
+    """The numpydoc ``Attributes`` section of configuration dataclass ``cls``, from its file's comments.
+
+    Parameters
+    ----------
+    cls : type
+        A dataclass whose fields are the parameters ``<section>.<field>``.
+    comments : Mapping
+        ``{dotted name: comment}`` of the file (:func:`parameter_comments`).
+    section : str
+        The dotted name of ``cls``'s section in the file (``bench.truth``).
+    source : str or Path
+        The file, for the error message.
+
+    Returns
+    -------
+    str
+        One entry per field, in field order: ``name : type`` (from the annotation), then the
+        comment's text, or for a nested dataclass a pointer to its class and its own section.
+
+    Raises
+    ------
+    ValueError
+        One line naming the first field that has no comment in the file, or the first
+        commented name under ``section`` that is no field of ``cls``.
+    """
+    hints = typing.get_type_hints(cls)
+    names = [field.name for field in dataclasses.fields(cls)]
+    for name in comments:
+        if name.startswith(f"{section}.") and name.removeprefix(f"{section}.").split(".")[0] not in names:
+            raise ValueError(f"{name}: described in {source} but no field of {cls.__name__}")
+    lines = ["Attributes", "----------"]
+    for name in names:
+        hint, dotted = hints[name], f"{section}.{name}"
+        if dataclasses.is_dataclass(hint):
+            text = f"The ``{dotted}`` parameters: see :class:`{hint.__name__}`."
+        elif comments.get(dotted, "").strip():
+            text = " ".join(comments[dotted].split())
+        else:
+            raise ValueError(f"{dotted}: no comment in {source} (a configuration field's meaning is its "
+                             f"comment there: on its line, on the lines right above it, or, left out of the "
+                             f"file, as '# {name}: example  # comment')")
+        lines.append(f"{name} : {_type_name(hint)}")
+        lines += textwrap.wrap(text, 96, initial_indent="    ", subsequent_indent="    ",
+                               break_long_words=False, break_on_hyphens=False)
+    return "\n".join(lines)
+
+
+@functools.cache
+def _shipped_comments(name: str) -> tuple[Path, dict[str, str]]:
+    path = shipped_config(name)
+    return path, parameter_comments(path)
+
+
+# the classes :func:`documented` has decorated: ``{class: (shipped file, section)}``
+DOCUMENTED: dict[type, tuple[str, str]] = {}
+
+
+def documented(config_file: str, section: str) -> Callable[[type[Section]], type[Section]]:
+    """Class decorator: ``cls``'s docstring gets its ``Attributes`` from ``config_file``'s comments.
+
+    ``@documented("bench.yaml", "bench.truth")`` above ``@dataclasses.dataclass`` appends
+    :func:`attributes_section` of the shipped ``config_file`` (:func:`shipped_config`) to the
+    class's own docstring, at import, so ``help(TruthConfig)`` and ``TruthConfig.__doc__`` say
+    what the ROS parameter descriptions say, from the same text. A field the file does not
+    describe stops the import with :func:`attributes_section`'s one-line ``ValueError``: the
+    shipped file is part of the package (its keys are the complete set every configuration
+    needs), so a field it does not describe is a broken package, caught by the first import
+    of a test or a node rather than shipped as a hole in ``help()``.
+    """
+    def document(cls: type[Section]) -> type[Section]:
+        path, comments = _shipped_comments(config_file)
+        own = inspect.cleandoc(cls.__doc__ or "").rstrip()
+        if "\nAttributes\n----------" in own:
+            raise TypeError(f"{cls.__name__}: its Attributes section is written from {path}, not by hand")
+        cls.__doc__ = f"{own}\n\n{attributes_section(cls, comments, section, path)}\n"
+        DOCUMENTED[cls] = (config_file, section)
+        return cls
+
+    return document
+
 
 
 def _ros_parameters(path: Path) -> dict[str, Any]:

@@ -16,6 +16,7 @@ from typing import Any
 
 from darkhole_ros.config_schema import (
     build_section,
+    documented,
     read_parameters,
     replace_fields,
     require,
@@ -37,19 +38,10 @@ __all__ = [
 ]
 
 
+@documented("bench.yaml", "bench.pupil")
 @dataclasses.dataclass(frozen=True)
 class PupilConfig:
-    """Entrance pupil and Lyot stop.
-
-    Attributes
-    ----------
-    diameter_px : int
-        Pupil diameter in pupil-plane pixels; the array is exactly this wide and the
-        pupil is centred between the four central pixels.
-    lyot_stop_ratio : float
-        Lyot-stop diameter over pupil diameter. The paper is silent; 1.0 (a stop the
-        size of the pupil) is the default.
-    """
+    """Entrance pupil and Lyot stop."""
 
     diameter_px: int = 80
     lyot_stop_ratio: float = 1.0
@@ -60,26 +52,10 @@ class PupilConfig:
                  "must be in (0, 1]", self.lyot_stop_ratio)
 
 
+@documented("bench.yaml", "bench.dm")
 @dataclasses.dataclass(frozen=True)
 class DMConfig:
-    """Deformable mirror in the pupil plane.
-
-    Attributes
-    ----------
-    actuators_across : int
-        Actuators per side of the square grid; the grid spans the pupil diameter.
-    coupling : float
-        Gaussian influence function value at one pitch from its actuator.
-    grid_offset_px : tuple of float
-        (x, y) shift of the actuator grid with respect to the pupil centre, in pupil
-        pixels. A centred 8x8 grid is four-fold symmetric and can only give 60 or 64
-        active actuators; the paper's 62 needs a registration offset (see docs).
-    active_threshold : float
-        An actuator is active when the volume of its influence function inside the
-        pupil exceeds this fraction of the largest such volume.
-    max_stroke : float
-        Largest absolute OPD a single actuator may be commanded to [m]; drivers clamp.
-    """
+    """Deformable mirror in the pupil plane."""
 
     actuators_across: int = 8
     coupling: float = 0.15
@@ -103,26 +79,10 @@ CORONAGRAPH_MODELS = ("fqpm", "ideal", "physical")
 ABERRATION_BASES = ("all", "active")
 
 
+@documented("bench.yaml", "bench.coronagraph")
 @dataclasses.dataclass(frozen=True)
 class CoronagraphConfig:
-    """Four-quadrant phase mask coronagraph.
-
-    Attributes
-    ----------
-    model : str
-        ``fqpm`` (default, the paper's simulator): the sampled FQPM and Lyot stop applied
-        to the field minus its projection on the unaberrated pupil mode, so a flat
-        wavefront gives exactly no light while the mask still acts on the aberrated light;
-        ``ideal`` removes that projection and applies no mask at all;
-        ``physical`` propagates the whole field through the sampled FQPM (its own
-        diffraction residual sets a floor).
-    fqpm_sampling : float
-        Samples per lambda/D of the intermediate focal plane (``fqpm``, ``physical``).
-    fqpm_field_radius : float
-        Half-width of the intermediate focal plane in lambda/D (``fqpm``, ``physical``);
-        at most half the pupil diameter in pixels, the full band of the sampled pupil
-        (beyond it the sampled pupil's spectrum repeats).
-    """
+    """Four-quadrant phase mask coronagraph."""
 
     model: str = "fqpm"
     fqpm_sampling: float = 32.0
@@ -137,10 +97,10 @@ class CoronagraphConfig:
                  self.fqpm_field_radius)
 
 
+@documented("bench.yaml", "bench.detector")
 @dataclasses.dataclass(frozen=True)
 class DetectorConfig:
-    """Science camera: ``size_px`` square pixels at ``sampling`` pixels per lambda/D,
-    centred between the four central pixels."""
+    """Science camera, centred between its four central pixels."""
 
     size_px: int = 48
     sampling: float = 3.0
@@ -153,14 +113,10 @@ class DetectorConfig:
 DARK_HOLE_SHAPES = ("square", "circle")
 
 
+@documented("bench.yaml", "bench.dark_hole")
 @dataclasses.dataclass(frozen=True)
 class DarkHoleConfig:
-    """Controlled region of the detector, in lambda/D.
-
-    ``square``: max(|x|, |y|) <= outer_radius; ``circle``: hypot(x, y) <= outer_radius.
-    Pixels closer than ``inner_radius`` (same metric) are excluded. ``side`` keeps the
-    whole region (``both``) or the half with x > 0 (``right``) or x < 0 (``left``).
-    """
+    """Controlled region of the detector, in lambda/D."""
 
     shape: str = "square"
     outer_radius: float = 4.0
@@ -177,23 +133,10 @@ class DarkHoleConfig:
                  "must be both, left or right", self.side)
 
 
+@documented("bench.yaml", "bench.aberration")
 @dataclasses.dataclass(frozen=True)
 class AberrationConfig:
     """Static entrance phase screen (paper, "Training and Evaluation Setup").
-
-    Attributes
-    ----------
-    rms : float
-        Phase RMS over the pupil after piston removal [rad].
-    psd_knee : float
-        rho_c of PSD(rho) ~ 1 / (1 + (rho / rho_c)^2), in FFT bins of the actuator grid.
-    basis : str
-        Influence functions the screen is synthesised on: ``all`` (the paper's "8x8 actuator
-        influence-function basis", active or not) or ``active`` (only the controlled ones).
-        With ``all``, the in-pupil tails of the inactive actuators are a phase the DM cannot
-        fully cancel: the loop's floor is then a median 1.4e-11 with the ``fqpm``
-        coronagraph (7.9e-11 with ``ideal``); with ``active`` every aberration is in the
-        DM's span and there is no such floor.
     """
 
     rms: float = 0.1
@@ -207,10 +150,10 @@ class AberrationConfig:
         require(self.basis in ABERRATION_BASES, f"{prefix}.basis", "must be all or active", self.basis)
 
 
+@documented("bench.yaml", "bench.noise")
 @dataclasses.dataclass(frozen=True)
 class NoiseConfig:
-    """Photon noise. ``snr`` is the requested mean Poisson SNR over the dark hole,
-    ``<sqrt(I beta N_tel)>_DH`` (paper, noise section); ``.inf`` is noiseless."""
+    """Photon noise."""
 
     snr: float = math.inf
 
@@ -218,6 +161,7 @@ class NoiseConfig:
         require(self.snr > 0.0, f"{prefix}.snr", "must be > 0 (use .inf for no noise)", self.snr)
 
 
+@documented("bench.yaml", "bench.truth")
 @dataclasses.dataclass(frozen=True)
 class TruthConfig:
     """How the simulated bench differs from the model the controllers use (issue 13).
@@ -226,45 +170,6 @@ class TruthConfig:
     (:func:`darkhole_ros.wfsc.synthetic_model`) drops it. The defaults are a bench that
     is its model. The same 62 actuators are commanded: a misregistration moves their
     influence functions, it does not change which ones are active.
-
-    Attributes
-    ----------
-    dm_shift_px : (float, float)
-        ``(x, y)`` position of the true actuator grid minus the model's [px].
-    dm_rotation_deg : float
-        Rotation of the true grid about the pupil centre [deg].
-    dm_magnification : float
-        True actuator pitch / the model's (the influence functions scale with it).
-    dm_coupling : float
-        True influence at one pitch; 0 keeps the model's ``dm.coupling``.
-    gain_rms : float
-        RMS of the per-actuator relative gain errors (true OPD = ``(1 + e_k) u_k``).
-    dead_actuators : tuple of int
-        Active-actuator indices that do not move (gain 0).
-    drift_rms : float
-        RMS over the pupil of the aberration added after each correction step [rad]
-        (same PSD as the static aberration; a random walk).
-    randomise : bool
-        Domain randomisation: at each reset the shift, rotation, magnification error,
-        coupling error and gain errors are each multiplied by a factor drawn uniformly in
-        [-1, 1] (the gain errors' rms is then uniform in [0, ``gain_rms``]).
-    coronagraph : str
-        The true coronagraph model (``fqpm``, ``ideal``, ``physical``); empty: the model's.
-    fqpm_phase_error : float
-        Error of the true mask's pi phase step [rad] (``fqpm``, ``physical``).
-    read_noise : float
-        Detector read noise [photo-electrons rms per pixel per exposure]; needs a finite
-        ``noise.snr`` (the photon budget that converts electrons to contrast).
-    dark_current : float
-        Dark signal [photo-electrons per pixel per exposure], dark-subtracted: it adds its
-        Poisson noise; needs a finite ``noise.snr``.
-    jitter_rms : float
-        Tip-tilt of each exposure [lambda/D rms per axis], drawn per image.
-    seed : int
-        Where the true DM (gains, geometry, randomised factors) is drawn from: -1, from each
-        episode's reset seed (a new DM every episode: domain randomisation); >= 0, from this
-        seed once for every episode (a lab's one bench, calibrated once). The drift, jitter
-        and detector streams stay those of the episode.
 
     Every draw comes from the reset seed (its own streams, so the aberration and the
     photon noise of a seed do not change): the same seed gives the same perturbed bench
@@ -321,20 +226,10 @@ class TruthConfig:
 PRECISIONS = ("single", "double")
 
 
+@documented("bench.yaml", "bench")
 @dataclasses.dataclass(frozen=True)
 class BenchConfig:
-    """Everything that defines the simulated bench.
-
-    Attributes
-    ----------
-    wavelength : float
-        Monochromatic wavelength [m].
-    precision : str
-        Floating-point precision of the propagation: ``single`` (complex64, fast) or
-        ``double`` (complex128).
-    truth : TruthConfig
-        How the bench differs from the controllers' model (nothing by default).
-    """
+    """Everything that defines the simulated bench."""
 
     wavelength: float = 500e-9
     precision: str = "single"

@@ -16,6 +16,7 @@ import yaml
 
 from darkhole_ros.config_schema import (
     build_section,
+    documented,
     first_missing,
     read_parameter_file,
     replace_fields,
@@ -38,42 +39,10 @@ def _positive(value: float) -> bool:
     return value > 0.0 and math.isfinite(value)
 
 
+@documented("rl.yaml", "rl")
 @dataclasses.dataclass(frozen=True)
 class RLConfig:
-    """Environment and action conventions of the RL controller.
-
-    Attributes
-    ----------
-    formulation : str
-        ``residual``: increment = EFC increment + ``kappa * max(rms(EFC), min_scale) * action``;
-        ``plain``: increment = ``stroke * action`` (the paper).
-    observation : str
-        ``paper``: science image, estimate, estimate change, EFC increment and two scale
-        scalars (``5 n_dh + n_act + 2`` entries); ``compact``: the EFC increment and the
-        scalars only (``n_act + 2``). See :mod:`darkhole_ros.rl.observation`.
-    kappa : float
-        Residual action scale in units of the rms of the EFC increment.
-    stroke : float
-        Plain action scale per actuator [m].
-    min_scale : float
-        Floor of the residual action scale [m].
-    divergence_factor : float
-        The episode terminates early when the true dark-hole contrast exceeds this
-        factor times its initial value.
-    observation_clip : float
-        Bound of every normalised observation entry.
-    snr : float
-        Photon-noise SNR of the episodes; NaN keeps the bench configuration's.
-    proposal : str
-        Whose EFC increment the observation holds and the residual adds to: ``nominal``,
-        PWP+EFC on the model; ``adaptive``, PWP+EFC on the model whose DM gains are fitted
-        from the episode's own steps (:class:`darkhole_ros.wfsc.adaptive.AdaptiveModel`, a
-        fresh fit each episode: no calibration).
-    aberration_seed : int
-        -1: every episode draws a new aberration (the task); a seed >= 0: every episode,
-        training and evaluation alike, corrects the aberration of that seed (the learning
-        ladder's first rung, :mod:`darkhole_ros.rl.ladder`).
-    """
+    """Environment and action conventions of the RL controller."""
 
     formulation: str = "residual"
     observation: str = "compact"
@@ -195,24 +164,10 @@ def load_rl_config(path: str | Path | None = None) -> RLConfig:
 BC_LOSSES = ("contrast", "mse")
 
 
+@documented("sac.yaml", "DarkHole-v0.behaviour_cloning")
 @dataclasses.dataclass(frozen=True)
 class BehaviourCloningConfig:
-    """Optional warm start of the SAC actor from simulator labels (``rl/bc.py``).
-
-    Attributes
-    ----------
-    episodes : int
-        Labelled episodes (``wfsc.steps`` labels each); 0: no warm start.
-    epochs, batch_size : int
-        Passes over the labels and samples per Adam step.
-    learning_rate : float
-        Initial Adam learning rate (decayed linearly to 0).
-    loss : str
-        ``contrast``: first-order contrast left by the action error (``bc.contrast_metric``);
-        ``mse``: squared action error.
-    excess_floor : float
-        Contrast-loss denominators are floored at this times their median.
-    """
+    """Optional warm start of the SAC actor from simulator labels (``rl/bc.py``)."""
 
     episodes: int = 0
     epochs: int = 150
@@ -232,34 +187,10 @@ class BehaviourCloningConfig:
         _check(self, checks, prefix)
 
 
+@documented("sac.yaml", "DarkHole-v0.training")
 @dataclasses.dataclass(frozen=True)
 class TrainingConfig:
-    """How a SAC run explores, evaluates and checkpoints (``rl/training.py``).
-
-    Attributes
-    ----------
-    n_envs : int
-        Environment copies stepped per SAC update.
-    exploration_log_std : float
-        Initial pre-tanh log standard deviation of the actor at a measured contrast of 1e-4.
-    exploration_contrast_power : float
-        The initial standard deviation scales like ``C_m ** power`` (0: the same in every
-        state; needs a linear actor otherwise, see ``policy.initialise_actor``).
-    actor_warmup_steps : int
-        Critic-only updates after ``learning_starts`` (the actor is frozen).
-    actor_learning_rate_factor : float
-        Actor learning rate = this times the SAC ``learning_rate``.
-    final_learning_rate_factor : float
-        The learning rates fall exponentially to this times their initial value at
-        ``n_timesteps`` (1: constant).
-    eval_freq, checkpoint_freq : int
-        Interactions between held-out evaluations and between checkpoints.
-    eval_seeds : int
-        Held-out aberration seeds ``0 .. eval_seeds - 1`` (training draws 63-bit seeds).
-    save_replay_buffer : bool
-        Checkpoints also write the replay buffer (as large as ``buffer_size`` observations
-        twice); without it a resumed run refills its buffer.
-    """
+    """How a SAC run explores, evaluates and checkpoints (``rl/training.py``)."""
 
     n_envs: int = 1
     exploration_log_std: float = -3.5

@@ -15,6 +15,7 @@ from typing import Any
 
 from darkhole_ros.config_schema import (
     build_section,
+    documented,
     read_parameters,
     replace_fields,
     require,
@@ -29,24 +30,10 @@ PROBE_MODELS = ("flat", "relinearised")
 REGULARISATIONS = ("tikhonov", "truncation")
 
 
+@documented("wfsc.yaml", "wfsc.pwp")
 @dataclasses.dataclass(frozen=True)
 class PwpConfig:
-    """Pair-wise probing (paper, "PWP + EFC"; Potier et al. 2020).
-
-    Attributes
-    ----------
-    probe_actuators : tuple of int
-        One active-actuator index per probe; each probe is a single-actuator poke.
-    probe_amplitude : float
-        OPD of each signed probe [m]; + and - differ by twice this.
-    probe_model : str
-        ``flat``: probe fields ``iC[A phi_k]`` of the synthetic model at flat DM (the
-        paper's PWP, the reference). ``relinearised``: probe fields of the synthetic model
-        around the current DM command.
-    max_condition : float
-        Pixels whose per-pixel probe matrix has a condition number above this are
-        flagged invalid and their estimate set to zero.
-    """
+    """Pair-wise probing (paper, "PWP + EFC"; Potier et al. 2020)."""
 
     probe_actuators: tuple[int, ...] = (27, 35)
     probe_amplitude: float = 20e-9
@@ -70,24 +57,10 @@ class PwpConfig:
                  self.max_condition)
 
 
+@documented("wfsc.yaml", "wfsc.efc")
 @dataclasses.dataclass(frozen=True)
 class EfcConfig:
-    """Electric field conjugation (paper, Eq. efc_correction; Groff et al. 2016).
-
-    Attributes
-    ----------
-    regularisation : str
-        ``tikhonov``: singular values filtered by ``s / (s^2 + alpha^2)``;
-        ``truncation``: modes with ``s^2 < alpha^2`` dropped.
-    schedule : tuple of float
-        ``log10(alpha^2 / s_max^2)`` for step 0, 1, ...; the last entry is used for all
-        later steps. A schedule is data, as in FALCO's ``log10reg`` tables.
-    gain : float
-        Loop gain multiplying the EFC increment.
-    relinearise : bool
-        Rebuild the Jacobian at the current DM command every step instead of using the
-        one at flat DM (about 30 ms per step).
-    """
+    """Electric field conjugation (paper, Eq. efc_correction; Groff et al. 2016)."""
 
     regularisation: str = "tikhonov"
     schedule: tuple[float, ...] = (-6.0,)
@@ -111,24 +84,10 @@ def _schedule_ok(schedule: tuple[float, ...]) -> bool:
     return len(schedule) >= 1 and all(math.isfinite(v) and v <= 0.0 for v in schedule)
 
 
+@documented("wfsc.yaml", "wfsc.iefc")
 @dataclasses.dataclass(frozen=True)
 class IefcConfig:
-    """Implicit EFC (:mod:`darkhole_ros.wfsc.iefc`; Haffert et al. 2023), on the PWP probes.
-
-    Attributes
-    ----------
-    poke_amplitude : float
-        OPD of each signed calibration poke [m].
-    calibration_rounds : int
-        Calibrations: one at flat DM, then after each dig one around the state it reached.
-    calibration_steps : int
-        iEFC steps of each calibration dig.
-    calibration_schedule, schedule : tuple of float
-        Tikhonov ``log10(alpha^2 / s_max^2)`` per step (the last repeating) of the
-        calibration digs and of the loop.
-    gain : float
-        Loop gain on the iEFC increment.
-    """
+    """Implicit EFC (:mod:`darkhole_ros.wfsc.iefc`; Haffert et al. 2023), on the PWP probes."""
 
     poke_amplitude: float = 20e-9
     calibration_rounds: int = 3
@@ -154,16 +113,10 @@ class IefcConfig:
         return EfcConfig(schedule=self.calibration_schedule if calibration else self.schedule, gain=self.gain)
 
 
+@documented("wfsc.yaml", "wfsc.adaptive")
 @dataclasses.dataclass(frozen=True)
 class AdaptiveConfig:
-    """The adaptive model (:mod:`darkhole_ros.wfsc.adaptive`): DM gains fitted online.
-
-    Attributes
-    ----------
-    regularisation : float
-        Weight of the prior ``g = 1`` relative to the mean diagonal of the first step's
-        normal matrix.
-    """
+    """The adaptive model (:mod:`darkhole_ros.wfsc.adaptive`): DM gains fitted online."""
 
     regularisation: float = 0.1
 
@@ -172,6 +125,7 @@ class AdaptiveConfig:
                  "must be positive and finite", self.regularisation)
 
 
+@documented("wfsc.yaml", "wfsc")
 @dataclasses.dataclass(frozen=True)
 class WfscConfig:
     """Everything that defines the PWP + EFC loop (and the iEFC alternative)."""
