@@ -50,6 +50,6 @@ setup(
         f"darkhole-rl-targets = {PACKAGE}.experiments.rl_targets:rl_targets_main",
         f"darkhole-critic-divergence = {PACKAGE}.experiments.critic_divergence:critic_divergence_main",
         *(f"darkhole-benchmark-{part} = {PACKAGE}.benchmarks.{part}:main"
-          for part in ("optics", "wfsc", "ros", "rl")),
+          for part in ("optics", "wfsc", "ros", "rl", "table")),
     ]},
 )

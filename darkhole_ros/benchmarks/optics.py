@@ -6,39 +6,32 @@ and 1024 commands, for each coronagraph model, precision and 1 and 2 BLAS thread
 operands and outputs, same shapes, dtypes and thread count; ``ratio`` is the call's
 time over theirs, 1 when nothing but the products costs. Best of interleaved repeats;
 asserts nothing. Run with ``make benchmark`` or
-``.venv/bin/python scripts/benchmark_optics.py [--models fqpm] [--precisions single]``.
+``.venv/bin/python scripts/benchmark_optics.py [--models fqpm] [--precisions single] [--table FILE]``
+(``--table``: the README table's rows, :mod:`darkhole_ros.benchmarks.table`).
 """
 
 from __future__ import annotations
 
 import os
-import platform
 from collections import Counter
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 from threadpoolctl import threadpool_info, threadpool_limits
 
 from darkhole_ros.commandline import OneLineParser
-from darkhole_ros.optics import Bench, load_config
+from darkhole_ros.optics import Bench, BenchConfig, load_config
 from darkhole_ros.optics.config import CORONAGRAPH_MODELS
 from darkhole_ros.optics.stacks import recording
 from darkhole_ros.timing import wall_times
 
+from .table import TABLE_HELP, Row, cpu_name, fragment
+
 # (case, batch size, calls per timing, rounds): rounds alternate the call and its products.
 CASES = (("one image", None, 200, 5), ("batch 64", 64, 5, 4), ("batch 1024", 1024, 1, 3))
-
-
-def cpu_name() -> str:
-    """The CPU's model name (``/proc/cpuinfo``), or the platform's word for it."""
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as cpuinfo:
-            for line in cpuinfo:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
+TARGET = 1.3
+"""Issue 24's bound on the ``fqpm`` single-precision image over its products, one image and batched."""
 
 
 def replay(products: list[tuple[np.ndarray, np.ndarray]]) -> Callable[[], None]:
@@ -110,30 +103,59 @@ def time_bench(bench: Bench, threads: int, rng: np.random.Generator
     return rows, one_image
 
 
-def main() -> int:
+def benchmark(config: BenchConfig, models: list[str], precisions: list[str], threads: list[int]) -> list[Row]:
+    """Print the timings of each model, precision and thread count (one line per case, then the
+    products of one image of each model and precision) and return them as table rows.
+
+    Parameters
+    ----------
+    config : BenchConfig
+        The bench configuration whose ``coronagraph.model`` and ``precision`` are varied.
+    models, precisions : list of str
+        The coronagraph models and precisions (``single``, ``double``) to time.
+    threads : list of int
+        The BLAS thread limits to time each at.
+
+    Returns
+    -------
+    list of Row
+        Per image against its own matrix products, in the printed order; ``fqpm`` single
+        precision carries :data:`TARGET`.
+    """
+    print("products: the call's own matrix products alone; ratio: per image / products")
+    print(f"{'model':>9} {'precision':>9} {'threads':>7} {'case':>11} {'per image [us]':>15} "
+          f"{'products [us]':>14} {'ratio':>6} {'images/s':>9}")
+    rng = np.random.default_rng(0)
+    described, table = {}, []
+    for model in models:
+        for precision in precisions:
+            bench = Bench(config.replace(**{"coronagraph.model": model, "precision": precision}))
+            bench.reset(seed=0)
+            for limit in threads:
+                rows, described[model, precision] = time_bench(bench, limit, rng)
+                for case, elapsed, floor in rows:
+                    print(f"{model:>9} {precision:>9} {limit:>7} {case:>11} {elapsed * 1e6:>15.1f} "
+                          f"{floor * 1e6:>14.1f} {elapsed / floor:>6.2f} {1 / elapsed:>9.0f}")
+                    figure = f"`{model}` {precision}, {case}" + ("" if case == "one image" else ", per image")
+                    target = TARGET if (model, precision) == ("fqpm", "single") else None
+                    table.append(Row(figure, elapsed * 1e6, "µs", "its matrix products", floor * 1e6,
+                                     str(limit), target))
+    for (model, precision), products in described.items():
+        print(f"products of one image, {model} {precision}: {products}")
+    return table
+
+
+def main(argv: list[str] | None = None) -> int:
     parser = OneLineParser(prog="darkhole-benchmark-optics", description=__doc__.splitlines()[0])
     parser.add_argument("--config", help="default: the shipped config/bench.yaml")
     parser.add_argument("--models", nargs="+", choices=CORONAGRAPH_MODELS, default=list(CORONAGRAPH_MODELS))
     parser.add_argument("--precisions", nargs="+", choices=("single", "double"), default=["single", "double"])
     parser.add_argument("--threads", nargs="+", type=int, default=[1, 2])
-    args = parser.parse_args()
+    parser.add_argument("--table", type=Path, help=TABLE_HELP)
+    args = parser.parse_args(argv)
     config = load_config(args.config)
     blas = ", ".join(f"{i['internal_api']} {i.get('version', '')}" for i in threadpool_info())
     print(f"machine: {cpu_name()}, {os.cpu_count()} cores; BLAS: {blas}")
-    print("products: the call's own matrix products alone; ratio: per image / products")
-    print(f"{'model':>9} {'precision':>9} {'threads':>7} {'case':>11} {'per image [us]':>15} "
-          f"{'products [us]':>14} {'ratio':>6} {'images/s':>9}")
-    rng = np.random.default_rng(0)
-    described = {}
-    for model in args.models:
-        for precision in args.precisions:
-            bench = Bench(config.replace(**{"coronagraph.model": model, "precision": precision}))
-            bench.reset(seed=0)
-            for threads in args.threads:
-                rows, described[model, precision] = time_bench(bench, threads, rng)
-                for case, elapsed, floor in rows:
-                    print(f"{model:>9} {precision:>9} {threads:>7} {case:>11} {elapsed * 1e6:>15.1f} "
-                          f"{floor * 1e6:>14.1f} {elapsed / floor:>6.2f} {1 / elapsed:>9.0f}")
-    for (model, precision), products in described.items():
-        print(f"products of one image, {model} {precision}: {products}")
+    with fragment("optics", args.table) as rows:
+        rows += benchmark(config, args.models, args.precisions, args.threads)
     return 0

@@ -4,7 +4,9 @@ whole ``PolicyController.increment`` (observation + forward pass + action map), 
 torch/BLAS threads; then a training interaction split into env step, SAC update and SB3's
 loop, per SAC configuration, on 1 thread. Prints, asserts nothing.
 
-    .venv/bin/python scripts/benchmark_rl.py [--policy ZIP]
+    .venv/bin/python scripts/benchmark_rl.py [--policy ZIP] [--table FILE]
+
+(``--table``: the README table's rows, :mod:`darkhole_ros.benchmarks.table`).
 """
 
 from __future__ import annotations
@@ -22,11 +24,17 @@ from darkhole_ros.commandline import OneLineParser
 from darkhole_ros.rl import DarkHoleEnv, PolicyController
 from darkhole_ros.wfsc import run_episode
 
+from .table import TABLE_HELP, Row, fragment
 from .wfsc import median_ms
 
+TARGET = 1.2
+"""Issue 24's bound on the env step over the in-process step (PWP+EFC's increments)."""
 
-def measure(controller: PolicyController, repeats: int) -> str:
-    """One line of figures at the current thread limits."""
+
+def measure(controller: PolicyController, repeats: int, threads: int) -> tuple[str, list[Row]]:
+    """One line of figures at the current thread limits, ``threads``, and the table's rows: the
+    env's step over the in-process loop's (with :data:`TARGET`), and the forward pass over the
+    env step."""
     env = DarkHoleEnv(controller.bench_config, controller.wfsc_config, controller.rl_config)
     first, _ = env.reset(seed=0)
     later, *_ = env.step(controller.action(first))
@@ -53,17 +61,24 @@ def measure(controller: PolicyController, repeats: int) -> str:
 
     env_ms = median_ms(env_episode, max(repeats // 20, 5)) / steps
     loop_ms = median_ms(loop_episode, max(repeats // 20, 5)) / steps
-    return (f"forward pass {forward_first:.2f} ms (first step) / {forward_later:.2f} ms (later steps), "
+    line = (f"forward pass {forward_first:.2f} ms (first step) / {forward_later:.2f} ms (later steps), "
             f"PolicyController.increment {increment_ms:.2f} ms; env step (PWP+EFC measurement) "
             f"{step_ms:.2f} ms; ratio forward(first) / env step {forward_first / step_ms:.2f}; per step of a "
             f"{steps}-step episode, reset included: env {env_ms:.2f} ms, in-process loop {loop_ms:.2f} ms, "
             f"ratio {env_ms / loop_ms:.2f}")
+    return line, [
+        Row(f"`DarkHoleEnv` step, per step of a {steps}-step episode with its reset (the zero action: "
+            "PWP+EFC's increments)", env_ms, "ms", "the same episode in process (`run_episode`), per step",
+            loop_ms, str(threads), TARGET),
+        Row("policy forward pass (first-step observation)", forward_first, "ms",
+            "one env step (PWP+EFC measurement)", step_ms, str(threads))]
 
 
-def training_split(sac_config: Path, interactions: int) -> str:
+def training_split(sac_config: Path, interactions: int) -> tuple[str, list[Row]]:
     """One line: a SAC interaction's wall time split into the env step (PWP+EFC measurement,
     reward), one gradient update, and the rest of SB3's collection loop, from
-    ``interactions`` interactions of ``sac_config`` after its ``learning_starts``."""
+    ``interactions`` interactions of ``sac_config`` after its ``learning_starts``; and the
+    table's rows: the interaction and the update, each over the env step (1 thread)."""
     from stable_baselines3.common.logger import Logger
 
     from darkhole_ros.rl.config import load_rl_config, load_sac_config
@@ -79,8 +94,10 @@ def training_split(sac_config: Path, interactions: int) -> str:
     start = time.perf_counter()
     model.learn(interactions, reset_num_timesteps=False)
     whole = 1e3 * (time.perf_counter() - start) / interactions
-    return (f"{sac_config.name}: interaction {whole:.2f} ms ({1e3 / whole:.0f} /s) = env step {env_step:.2f} "
+    line = (f"{sac_config.name}: interaction {whole:.2f} ms ({1e3 / whole:.0f} /s) = env step {env_step:.2f} "
             f"+ SAC update {update:.2f} + SB3 loop {whole - env_step - update:.2f} ms")
+    return line, [Row(f"SAC {what} (`{sac_config.name}`)", value, "ms", "its env step", env_step, "1")
+                  for what, value in (("training interaction", whole), ("gradient update", update))]
 
 
 def _step_or_reset(env: DarkHoleEnv) -> None:
@@ -95,15 +112,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=400)
     parser.add_argument("--sac-config", type=Path, nargs="*", default=[Path("config/sac.yaml")],
                         help="SAC configurations whose training interaction is split (default: sac.yaml)")
+    parser.add_argument("--table", type=Path, help=TABLE_HELP)
     args = parser.parse_args(argv)
     controller = PolicyController.load(args.policy)
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs")
-    for threads in (1, 2):
-        torch.set_num_threads(threads)
-        with threadpool_limits(limits=threads, user_api="blas"), torch.no_grad():
-            print(f"{threads} thread(s): {measure(controller, args.repeats)}", flush=True)
-    torch.set_num_threads(1)
-    with threadpool_limits(limits=1, user_api="blas"):
-        for path in args.sac_config:
-            print(f"1 thread, training: {training_split(path, args.repeats)}", flush=True)
+    with fragment("rl", args.table) as rows:
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            with threadpool_limits(limits=threads, user_api="blas"), torch.no_grad():
+                line, measured = measure(controller, args.repeats, threads)
+            print(f"{threads} thread(s): {line}", flush=True)
+            rows += measured
+        torch.set_num_threads(1)
+        with threadpool_limits(limits=1, user_api="blas"):
+            for path in args.sac_config:
+                line, measured = training_split(path, args.repeats)
+                print(f"1 thread, training: {line}", flush=True)
+                rows += measured
     return 0

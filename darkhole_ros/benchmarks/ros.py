@@ -3,7 +3,9 @@
 One ROS step = 4 probe exposures + 1 science exposure, the estimate and the correction,
 each a message between separate processes (bench_sim, pwp_estimator, efc_controller).
 The ROS figure comes from the stamps of the step records (the bench's clock), so the
-orchestrator's own overhead is not counted.
+orchestrator's own overhead is not counted. The in-process step runs on the nodes' BLAS
+thread count (:func:`darkhole_ros.environment.ros_environment`: one), so that both sides
+compute the same kernels.
 
 With the dashboard: episodes alternate on the same three nodes, without the ``dashboard``
 node, with the node alone (as when its page is watched from another machine) and with its
@@ -13,7 +15,9 @@ page's own record of each camera frame it drew gives the camera/image -> screen 
 (from the frame's stamp, taken before the exposure is computed, and from the dashboard
 node's reception, to the animation frame that draws it).
 
-    .venv/bin/python scripts/benchmark_ros.py --steps 40
+    .venv/bin/python scripts/benchmark_ros.py --steps 40 [--table FILE]
+
+(``--table``: the README table's rows, :mod:`darkhole_ros.benchmarks.table`).
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
-from threadpoolctl import threadpool_info
+from threadpoolctl import threadpool_info, threadpool_limits
 
 from darkhole_ros.commandline import OneLineParser
 from darkhole_ros.config_schema import shipped_config
@@ -36,7 +40,11 @@ from darkhole_ros.experiments.ros_client import LoopClient
 from darkhole_ros.optics import Bench, load_config
 from darkhole_ros.wfsc import load_wfsc_config, run_episode
 
+from .table import TABLE_HELP, Row, fragment
+
 PARAMS = [arg for name in ("bench.yaml", "wfsc.yaml") for arg in ("--params-file", str(shipped_config(name)))]
+TARGET = 3.5
+"""Issue 24's bound on the ROS step over the in-process step."""
 
 
 def in_process_step(steps: int, repeats: int = 5) -> float:
@@ -139,33 +147,66 @@ def dashboard_comparison(steps: int, domain_id: int, rounds: int, page: bool) ->
     return steps_of, latencies
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     parser = OneLineParser(prog="darkhole-benchmark-ros", description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=40)
     parser.add_argument("--domain-id", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "0")))
     parser.add_argument("--dashboard-rounds", type=int, default=3,
                         help="episodes per condition: without the dashboard, its node alone, node and "
                              "page (0: no comparison)")
-    args = parser.parse_args()
+    parser.add_argument("--table", type=Path, help=TABLE_HELP)
+    args = parser.parse_args(argv)
     threads = sorted({info["num_threads"] for info in threadpool_info()})
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"BLAS/OpenMP threads {threads}")
-    local = in_process_step(args.steps)
-    remote = ros_step(args.steps, args.domain_id)
-    print(f"in-process step: {local * 1e3:.2f} ms")
-    print("ROS step (5 exposures + estimate + command over DDS): "
-          f"{remote * 1e3:.2f} ms")
-    print(f"ratio ROS / in-process: {remote / local:.1f}")
-    if args.dashboard_rounds > 0:
-        from darkhole_ros.dashboard.browser import browser_missing
-
-        why_no_page = browser_missing()
-        _print_dashboard(*dashboard_comparison(args.steps, args.domain_id, args.dashboard_rounds,
-                                               why_no_page is None), why_no_page)
+    with fragment("ros", args.table) as rows:
+        rows += benchmark(args.steps, args.domain_id, args.dashboard_rounds)
     return 0
 
 
-def _print_dashboard(steps_of: dict[str, list[float]], latencies: list, why_no_page: str | None) -> None:
+def benchmark(steps: int, domain_id: int, dashboard_rounds: int) -> list[Row]:
+    """Print the ROS step beside the in-process step, then (``dashboard_rounds`` > 0) the
+    dashboard comparison, and return them as table rows.
+
+    Parameters
+    ----------
+    steps : int
+        Steps per episode.
+    domain_id : int
+        The DDS domain of the nodes.
+    dashboard_rounds : int
+        Episodes per dashboard condition (0: no comparison).
+
+    Returns
+    -------
+    list of Row
+        The ROS step over the in-process step (with :data:`TARGET`; the in-process step on the
+        nodes' BLAS thread count), and the ROS step of each dashboard condition over the step
+        without it.
+    """
+    node_threads = ros_environment()["OPENBLAS_NUM_THREADS"]
+    with threadpool_limits(limits=int(node_threads), user_api="blas"):  # the nodes' kernels, as the tests
+        local = in_process_step(steps)
+    remote = ros_step(steps, domain_id)
+    print(f"in-process step ({node_threads} BLAS thread(s), as each node): {local * 1e3:.2f} ms")
+    print("ROS step (5 exposures + estimate + command over DDS): "
+          f"{remote * 1e3:.2f} ms")
+    print(f"ratio ROS / in-process: {remote / local:.1f}")
+    rows = [Row(f"closed-loop step through ROS (median of a {steps}-step episode: 5 exposures + estimate + "
+                "command over DDS)", remote * 1e3, "ms", "in-process step (best of 5 episodes)", local * 1e3,
+                f"{node_threads} per node and in process", TARGET)]
+    if dashboard_rounds > 0:
+        from darkhole_ros.dashboard.browser import browser_missing
+
+        why_no_page = browser_missing()
+        steps_of, latencies = dashboard_comparison(steps, domain_id, dashboard_rounds, why_no_page is None)
+        rows += _print_dashboard(steps_of, latencies, why_no_page, node_threads)
+    return rows
+
+
+def _print_dashboard(steps_of: dict[str, list[float]], latencies: list, why_no_page: str | None,
+                     node_threads: str) -> list[Row]:
+    """Print the dashboard comparison; its rows: each condition's median step over the step without."""
     medians = {condition: float(np.median(values)) for condition, values in steps_of.items()}
     plain = medians["without"]
     rounds = len(steps_of["without"])
@@ -181,3 +222,9 @@ def _print_dashboard(steps_of: dict[str, list[float]], latencies: list, why_no_p
               f"{np.percentile(stamp, 95):.1f} ms, max {stamp.max():.1f} ms over {stamp.size} frames drawn "
               f"(from the exposure's stamp; from the dashboard node's reception: median "
               f"{np.median(node):.1f} ms)")
+    described = {"node": "the `dashboard` node",
+                 "node + page": "the `dashboard` node + its page in headless Chromium"}
+    episodes = f"{rounds} episode{'s' * (rounds != 1)}"
+    return [Row(f"ROS step with {described[condition]} (median of {episodes})", value * 1e3, "ms",
+                "ROS step without it (alternating episodes)", plain * 1e3, f"{node_threads} per node")
+            for condition, value in medians.items() if condition != "without"]
