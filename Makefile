@@ -29,11 +29,9 @@ demo: $(STAMP)
 	$(BIN)/python scripts/evaluate.py --compare results/demo/results.json --plot results/demo/contrast.png
 	$(BIN)/python scripts/demo.py --out results/demo
 
-# One process by default. PYTEST_WORKERS=2 runs two pytest-xdist workers (test/conftest.py gives
-# each its own DDS domains): 4.9 min instead of 7.5 on this 2-core VM, but under that load the
-# recorder once kept none of an episode's estimator topics (README, Layout, test/), so it is not
-# the default until that is understood.
-PYTEST_WORKERS ?= 0
+# Two pytest-xdist workers (test/conftest.py gives each its own DDS domains); PYTEST_WORKERS=0
+# runs the suite in one process.
+PYTEST_WORKERS ?= 2
 test: $(STAMP)
 	$(BIN)/ruff check darkhole_ros scripts test
 	$(BIN)/python -m pytest -q test -m "not slow" -n $(PYTEST_WORKERS)
@@ -42,11 +40,17 @@ test: $(STAMP)
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q test -m slow
 
+# The four benchmarks print their figures and each writes its ratio rows to a JSON fragment in
+# $(BENCHMARK); the last command renders them as README.md's one table between its
+# benchmark:begin/end markers (darkhole_ros/benchmarks/table.py). Run it on an idle machine.
+BENCHMARK := results/benchmark
 benchmark: $(STAMP)
-	$(BIN)/python scripts/benchmark_optics.py
-	$(BIN)/python scripts/benchmark_wfsc.py
-	$(BIN)/python scripts/benchmark_ros.py
-	$(BIN)/python scripts/benchmark_rl.py
+	$(BIN)/python scripts/benchmark_optics.py --table $(BENCHMARK)/optics.json
+	$(BIN)/python scripts/benchmark_wfsc.py --table $(BENCHMARK)/wfsc.json
+	$(BIN)/python scripts/benchmark_ros.py --steps 200 --table $(BENCHMARK)/ros.json
+	$(BIN)/python scripts/benchmark_rl.py --table $(BENCHMARK)/rl.json
+	$(BIN)/python scripts/benchmark_table.py $(BENCHMARK)/optics.json $(BENCHMARK)/wfsc.json \
+		$(BENCHMARK)/ros.json $(BENCHMARK)/rl.json --readme README.md
 
 # The shipped RL policy, from nothing but the repository: SAC from the reward with
 # config/sac.yaml on the default bench (about 20 min on one core of a 2-core VM), exported

@@ -23,10 +23,10 @@ threadpool_limits(1, user_api="blas")
 
 ROOT = Path(__file__).resolve().parents[1]
 PARAMS = [str(ROOT / "config" / "bench.yaml"), str(ROOT / "config" / "wfsc.yaml")]
-# Every integration test has its own DDS domain, ``DOMAIN_BASE + offset``; a second suite on
-# the same machine moves its base (``DARKHOLE_TEST_DOMAIN_BASE=120 make test``) to stay apart.
-# pytest-xdist's workers (``make test`` runs two) each take the next 64 domains: worker gw1 of
-# the default suite takes 104..167.
+# Every integration test has its own DDS domain, ``DOMAIN_BASE + offset``. pytest-xdist's
+# workers (``make test`` runs two) each take the next 64 domains: the default suite's gw0 takes
+# 40..103 and gw1 104..167, so a second suite on the same machine runs in one process above
+# them (``PYTEST_WORKERS=0 DARKHOLE_TEST_DOMAIN_BASE=168 make test``).
 DOMAIN_OFFSETS = 64  # DDS domain ids end at 232; the default suite's first worker takes 40..103
 _WORKER = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw"))
 _SUITE_BASE = int(os.environ.get("DARKHOLE_TEST_DOMAIN_BASE", "40"))
