@@ -1,4 +1,6 @@
-"""The environment of this project's ROS processes: DDS discovery on loopback only.
+"""The environment of this project's ROS processes: DDS discovery on loopback only, and the
+project's Fast DDS profile (``darkhole_ros/data/fastdds.xml``: reliable writers repair a
+missed sample after 100 ms, not Fast DDS's default 3 s heartbeat).
 
 Kilted's default discovery range sends DDS multicast out of the network interface, and
 ``ROS_LOCALHOST_ONLY=1`` is silently ignored; with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``
@@ -14,18 +16,23 @@ from __future__ import annotations
 
 import os
 import sys
+from pathlib import Path
 
-__all__ = ["DISCOVERY_RANGE", "LOCALHOST", "SUBNET", "ros_environment", "stay_on_loopback"]
+__all__ = ["DDS_PROFILE", "DISCOVERY_RANGE", "LOCALHOST", "PROFILES_FILE", "SUBNET", "prepare_dds",
+           "ros_environment"]
 
 DISCOVERY_RANGE = "ROS_AUTOMATIC_DISCOVERY_RANGE"  # the variable rmw reads
 LOCALHOST = "LOCALHOST"  # loopback only: every process of this project, unless told otherwise
 SUBNET = "SUBNET"  # the namespaces' subnet of ``run_loop --hosts`` (multicast on that link only)
+PROFILES_FILE = "FASTDDS_DEFAULT_PROFILES_FILE"  # the variable Fast DDS reads its profiles from
+DDS_PROFILE = Path(__file__).resolve().parent / "data" / "fastdds.xml"
 
 
 def ros_environment(domain_id: int | None = None, discovery: str = LOCALHOST) -> dict[str, str]:
     """The environment of a ROS process this project starts: this process's, with ``discovery``
-    as the discovery range (whatever the user's shell set), BLAS on one thread and the venv as
-    ``AMENT_PREFIX_PATH`` unless set, and ``ROS_DOMAIN_ID`` when given.
+    as the discovery range (whatever the user's shell set), BLAS on one thread, the venv as
+    ``AMENT_PREFIX_PATH`` and :data:`DDS_PROFILE` as the Fast DDS profile unless set, and
+    ``ROS_DOMAIN_ID`` when given.
 
     Parameters
     ----------
@@ -40,13 +47,15 @@ def ros_environment(domain_id: int | None = None, discovery: str = LOCALHOST) ->
     for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         env.setdefault(name, "1")
     env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+    env.setdefault(PROFILES_FILE, str(DDS_PROFILE))
     if domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(domain_id)
     return env
 
 
-def stay_on_loopback(keep_users: bool) -> None:
-    """Put this process's DDS discovery on loopback, before ``rclpy.init``.
+def prepare_dds(keep_users: bool) -> None:
+    """Put this process's DDS discovery on loopback, before ``rclpy.init``, and give it
+    :data:`DDS_PROFILE` unless the user names a Fast DDS profile file of their own.
 
     Parameters
     ----------
@@ -59,3 +68,4 @@ def stay_on_loopback(keep_users: bool) -> None:
         os.environ.setdefault(DISCOVERY_RANGE, LOCALHOST)
     else:
         os.environ[DISCOVERY_RANGE] = LOCALHOST
+    os.environ.setdefault(PROFILES_FILE, str(DDS_PROFILE))

@@ -85,11 +85,11 @@ def ros_domain(domain_id: int, logs: Path) -> Iterator:
     SIGKILL) on exit."""
     import rclpy
 
-    from darkhole_ros.environment import ros_environment, stay_on_loopback
+    from darkhole_ros.environment import prepare_dds, ros_environment
     from darkhole_ros.experiments.processes import ProcessGroup
     from darkhole_ros.experiments.ros_client import LoopClient
 
-    stay_on_loopback(keep_users=False)
+    prepare_dds(keep_users=False)
     rclpy.init(domain_id=domain_id)
     group = ProcessGroup(ros_environment(domain_id), logs)
     client = LoopClient(group, name="test_client")

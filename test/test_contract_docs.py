@@ -42,11 +42,11 @@ def test_ready_reply_is_documented_as_the_nodes_send_it():
     from rclpy.executors import SingleThreadedExecutor
     from std_srvs.srv import Trigger
 
-    from darkhole_ros.environment import stay_on_loopback
+    from darkhole_ros.environment import prepare_dds
     from darkhole_ros.nodes.runtime import add_ready_service
 
     purpose = table_rows()["<node>/ready"][3]
-    stay_on_loopback(keep_users=False)
+    prepare_dds(keep_users=False)
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain(28))
     executor = SingleThreadedExecutor(context=context)

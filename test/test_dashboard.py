@@ -280,14 +280,14 @@ def live_run(tmp_path_factory):
     recorded by episode_recorder; yields what the tests read."""
     import rclpy
 
-    from darkhole_ros.environment import ros_environment, stay_on_loopback
+    from darkhole_ros.environment import prepare_dds, ros_environment
     from darkhole_ros.experiments.processes import ProcessGroup
     from darkhole_ros.experiments.ros_client import LoopClient
     from darkhole_ros.nodes.contract import stamp_nanoseconds
 
     root = tmp_path_factory.mktemp("dashboard")
     domain_id = domain(0)
-    stay_on_loopback(keep_users=False)
+    prepare_dds(keep_users=False)
     rclpy.init(domain_id=domain_id)
     group = ProcessGroup(ros_environment(domain_id), root / "logs")
     client = LoopClient(group, name="test_client")

@@ -17,7 +17,7 @@ import yaml
 from conftest import ROOT, assert_as_in_process, domain
 from stable_baselines3.common.logger import configure
 
-from darkhole_ros.environment import stay_on_loopback
+from darkhole_ros.environment import prepare_dds
 from darkhole_ros.experiments.cli import evaluate_main
 from darkhole_ros.optics import load_config
 from darkhole_ros.rl.config import load_rl_config, load_sac_config
@@ -156,7 +156,8 @@ def test_a_resume_refuses_other_settings_unless_forced_and_records_the_change(tm
 
 def test_a_run_recorded_before_issue_22_resumes_with_its_own_episode_length(tmp_path, capsys):
     """``rl.episode_steps`` was the RL episode's length beside the loop's ``wfsc.steps``: a run
-    recorded then, resumed with the files it was started with, keeps its length."""
+    recorded then keeps its length when resumed; the rl file it was started with still states
+    the retired key, so that file is refused in one line until the key is removed."""
     one_step = tmp_path / "steps1.yaml"
     one_step.write_text("/**:\n  ros__parameters:\n    wfsc:\n      steps: 1\n")
     run = tmp_path / "run"
@@ -169,7 +170,12 @@ def test_a_run_recorded_before_issue_22_resumes_with_its_own_episode_length(tmp_
     old_rl = tmp_path / "old_rl.yaml"  # and the rl file it was started with
     old_rl.write_text((ROOT / "config" / "rl.yaml").read_text().replace(
         "      kappa:", "      episode_steps: 1\n      kappa:"))
-    assert train_main(common + ["--rl-config", str(old_rl), "--timesteps", "60"]) == 0  # not refused
+    capsys.readouterr()
+    assert train_main(common + ["--rl-config", str(old_rl), "--timesteps", "60"]) == 2
+    error = capsys.readouterr().err.strip().splitlines()
+    assert len(error) == 1 and "rl.episode_steps: retired" in error[0] and str(old_rl) in error[0], error
+    old_rl.write_text((ROOT / "config" / "rl.yaml").read_text())  # the key removed: the run resumes
+    assert train_main(common + ["--rl-config", str(old_rl), "--timesteps", "60"]) == 0
     record = yaml.safe_load((run / "run.yaml").read_text())
     assert record["wfsc"]["steps"] == 1 and "episode_steps" not in record["rl"]
     assert "config_changes" not in record["record"] and record["record"]["sac_interactions"] == 60
@@ -337,7 +343,7 @@ def test_the_abort_line_quotes_a_dead_node_s_last_log_line_as_that(tmp_path):
 # --- run_loop: the record is what the nodes ran ---
 
 def test_run_loop_records_the_merged_parameter_files_the_nodes_ran(tmp_path, gain_file):
-    stay_on_loopback(keep_users=False)
+    prepare_dds(keep_users=False)
     out = tmp_path / "out"
     process = command("run_loop.py", "--out", "out", "--domain-id", str(domain(29)),
                       "--episodes", "1", "--seed-start", "2", "--steps", "2", "--timeout", "60", "--params",

@@ -4,6 +4,7 @@ runs the loop with ``iefc_controller`` as the in-process loop does, reuses a cal
 file, and refuses a file or a bench it cannot use in one line."""
 
 import json
+import re
 import subprocess
 import sys
 
@@ -33,8 +34,9 @@ FAST = ("/**:\n  ros__parameters:\n    wfsc:\n      iefc:\n        calibration_r
 def lab(tmp_path_factory):
     """Parameter files of one perturbed lab bench (10 % gain errors, one fixed true DM)."""
     folder = tmp_path_factory.mktemp("lab")
-    bench_yaml = ((ROOT / "config" / "bench.yaml").read_text()
-                  .replace("gain_rms: 0.0 ", "gain_rms: 0.1 ").replace("seed: -1 ", "seed: 424242 "))
+    bench_yaml = re.sub(r"(?m)^( +gain_rms:) 0\.0\b", r"\1 0.1", (ROOT / "config" / "bench.yaml").read_text())
+    bench_yaml = re.sub(r"(?m)^( +seed:) -1\b", r"\1 424242", bench_yaml)
+    assert "gain_rms: 0.1" in bench_yaml and bench_yaml.count("seed: 424242") == 1  # both lines found
     (folder / "bench.yaml").write_text(bench_yaml)
     (folder / "fast.yaml").write_text(FAST)
     params = [folder / "bench.yaml", ROOT / "config" / "wfsc.yaml", folder / "fast.yaml"]

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import yaml
 from conftest import bags, domain, params_args, ros_domain
+from rclpy.duration import Duration
 from rosbags.rosbag2 import Reader
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import UInt32
@@ -213,3 +214,23 @@ def test_a_stopped_reader_stalls_latched_writes_once_per_change_of_readers(ros, 
         assert waits == [True, False, False]  # a new reader: waited again, the stopped one still silent
     finally:
         os.kill(recorder.popen.pid, signal.SIGCONT)
+
+
+@pytest.mark.parametrize("ros", [52], indirect=True)
+def test_states_a_stopped_recorder_missed_are_repaired_before_it_would_close_its_bag(ros, tmp_path):
+    # The project's Fast DDS profile (environment.DDS_PROFILE): a reliable writer repairs a missed
+    # sample at its next heartbeat, 100 ms there; at Fast DDS's default 3 s the same repair took
+    # 2.4 s here, longer than the recorder's idle_close (2 s), so its bag split and the loop stalled
+    _, client = ros
+    recorder = client.start("episode_recorder", ["-p", f"output:={tmp_path}"])
+    writer = client.create_publisher(Image, "wfsc/conditioning", TOPICS["wfsc/conditioning"][1])
+    client.wait_matched()
+    os.kill(recorder.popen.pid, signal.SIGSTOP)
+    try:
+        for _ in range(2000):  # more than its shared-memory segment holds: samples are dropped
+            writer.publish(array_to_image(np.ones((48, 48)), client.get_clock().now().to_msg(), "64FC1"))
+    finally:
+        os.kill(recorder.popen.pid, signal.SIGCONT)
+    idle_close = 2.0  # the recorder's default
+    assert writer.wait_for_all_acked(Duration(seconds=idle_close))
+    assert recorder.stop() == 0

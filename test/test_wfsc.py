@@ -73,7 +73,9 @@ def test_estimator_and_efc_are_the_loops_pwp_and_efc_shared_by_loops_that_differ
     pwp, efc = estimator_and_efc(bench_config, config)
     assert isinstance(pwp, PairwiseProbing) and isinstance(efc, EFC)
     assert (pwp.config, efc.config) == (config.pwp, config.efc)
-    assert pwp.model is efc.model is synthetic_model(bench_config)
+    # on one model, the synthetic one (not necessarily synthetic_model's cached object: an
+    # earlier test of the same process may have built this pair, and that cache evicted its model)
+    assert pwp.model is efc.model and pwp.model.config == synthetic_model(bench_config).config
     shorter = estimator_and_efc(bench_config, config.replace(steps=1, **{"iefc.gain": 0.5}))
     assert shorter[0] is pwp and shorter[1] is efc  # one build (one Jacobian) for both loops
     other = estimator_and_efc(bench_config, config.replace(**{"efc.gain": 0.5}))

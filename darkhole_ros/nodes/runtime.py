@@ -21,7 +21,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from std_srvs.srv import Trigger
 
-from darkhole_ros.environment import stay_on_loopback
+from darkhole_ros.environment import prepare_dds
 
 from .params import check_overrides, check_parameter_files
 
@@ -36,7 +36,8 @@ _RCLError = rclpy_implementation.RCLError  # what rclpy.init raises on a params 
 # run lost every dm/correction of an episode, another 111 of 2001 surfaces of a burst).
 _DRAIN_QUIET = 3.5
 # [s] a latched write waits at most this long for the previous sample's acknowledgements:
-# longer than the heartbeat period (3 s, above) after which a missed sample is repaired
+# longer than the heartbeat period after which a missed sample is repaired (100 ms in the
+# project's profile, environment.DDS_PROFILE; 3 s, Fast DDS's default, in a user's own)
 ACK_WAIT = 4.0
 _DRAIN_LIMIT = 8.0  # [s] ... or after this (run_loop and the tests SIGKILL after 10 s)
 
@@ -50,7 +51,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     ``node.close()`` (when defined) runs before the node is destroyed. Returns the
     process exit status.
     """
-    stay_on_loopback(keep_users=True)  # DDS must not multicast off the machine unless the user asked
+    prepare_dds(keep_users=True)  # DDS must not multicast off the machine unless the user asked
     args = sys.argv if args is None else args
     try:
         check_parameter_files(args)
