@@ -8,6 +8,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from collections import Counter, defaultdict
 from pathlib import Path
 
@@ -34,11 +35,20 @@ from conftest import (
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
+from std_msgs.msg import UInt32
 from std_srvs.srv import Trigger
 
 from darkhole_ros.experiments.kill_study import episode_counts, recorded_counts
 from darkhole_ros.experiments.recover import recover_main
-from darkhole_ros.nodes.contract import TOPICS, actuator_names, array_to_image, joint_state, reader_qos
+from darkhole_ros.nodes.contract import (
+    TOPICS,
+    actuator_names,
+    array_to_image,
+    joint_state,
+    reader_qos,
+    stamp_nanoseconds,
+    step_values,
+)
 from darkhole_ros.optics import Bench, load_config
 from darkhole_ros.rl import DarkHoleEnv, PolicyController
 from darkhole_ros.rl.config import load_rl_config, load_sac_config, sac_config_from_dict
@@ -416,3 +426,25 @@ def test_the_readme_run_loop_commands_run_as_written_with_small_counts(efc_run, 
     for index, command in enumerate(RUN_LOOP_COMMANDS):
         if command not in map(readme_command, shared):
             run_readme_command(command, tmp_path / f"run{index}", domain(27), 1, 1)
+
+
+@pytest.mark.parametrize("ros", [53], indirect=True)
+def test_the_orchestrator_keeps_every_step_record_of_a_long_episode_it_lags_behind(ros):
+    # its wfsc/step reader keeps all (recorder_qos): with the latched readers' depth 50 this
+    # process, not spinning while the loop ran 200 steps, kept only the last 50 records
+    _, client = ros
+    steps = 200
+    client.start("bench_sim", params_args())
+    client.start("pwp_estimator", params_args(f"wfsc.steps:={steps}"))
+    client.start("efc_controller", params_args())
+    client.run_episode(seed=1, steps=1)  # all matched and warm
+    reset = client.create_publisher(UInt32, "bench/reset", TOPICS["bench/reset"][1])
+    client.wait_for(lambda: reset.get_subscription_count() > 0, 30, "bench/reset subscriber")
+    requested = client.get_clock().now().nanoseconds
+    reset.publish(UInt32(data=2))
+    time.sleep(max(3.0, 0.1 * steps))  # no spin: the episode (about 10 ms a step) runs meanwhile
+
+    def records():
+        return [r for r in client.records if stamp_nanoseconds(r.header.stamp) >= requested]
+    client.wait_for(lambda: len(records()) > steps, 60, f"{steps + 1} step records")
+    assert [step_values(r)[0] for r in records()] == list(range(steps + 1))

@@ -34,7 +34,7 @@ from darkhole_ros.nodes.contract import (
     stamp_nanoseconds,
     step_values,
 )
-from darkhole_ros.nodes.episode_recorder import CLOSE_SERVICE
+from darkhole_ros.nodes.episode_recorder import CLOSE_SERVICE, recorder_qos
 from darkhole_ros.nodes.runtime import CommandSender
 
 from .processes import NodeProcess, ProcessGroup
@@ -57,12 +57,24 @@ class LoopClient(Node):
         super().__init__(name)
         self.group = group
         self.records: list[JointState] = []
+        self._record_keys: list[tuple[int, int]] = []  # (stamp [ns], step) of each record
         self.episodes: list[JointState] = []
         self._reset = self.create_publisher(UInt32, "bench/reset", TOPICS["bench/reset"][1])
-        self.create_subscription(JointState, "wfsc/step", self._keep_valid(self.records, step_values),
-                                 reader_qos("wfsc/step"))
+        # The records are the measurement: kept all, as the recorder keeps them. A depth-50
+        # reader lost records of a 200-step episode (2 runs in 4) whenever this process lagged
+        # 50 steps behind the loop.
+        self.create_subscription(JointState, "wfsc/step", self._on_record, recorder_qos("wfsc/step"))
         self.create_subscription(JointState, "bench/episode", self._keep_valid(self.episodes, episode_seed),
                                  reader_qos("bench/episode"))
+
+    def _on_record(self, message: JointState) -> None:
+        try:
+            step, _ = step_values(message)
+        except ValueError as error:
+            self.get_logger().error(f"message dropped: {error}")
+            return
+        self.records.append(message)
+        self._record_keys.append((stamp_nanoseconds(message.header.stamp), step))
 
     def _keep_valid(self, kept: list[JointState], parse: Callable[[JointState], object]):
         """Callback appending the messages that ``parse`` accepts to ``kept``; others are logged."""
@@ -198,9 +210,9 @@ class LoopClient(Node):
 
     def _episode_records(self, start: int) -> list[JointState]:
         """Records of the episode that starts at ``start``, in step order, up to a gap."""
-        chosen = []
-        for record in self.records:
-            if stamp_nanoseconds(record.header.stamp) >= start and step_values(record)[0] == len(chosen):
+        chosen = []  # parsed once, on arrival: wait_for asks this at every spin
+        for record, (stamp, step) in zip(self.records, self._record_keys, strict=True):
+            if stamp >= start and step == len(chosen):
                 chosen.append(record)
         return chosen
 
