@@ -48,6 +48,16 @@ def reset(client, seed):
     client.wait_for(started, 30, f"episode marker of seed {seed}")
 
 
+def recorder_and_writer(client, output, topic):
+    """The recorder, started into ``output``, and a contract writer of ``topic`` in the client,
+    matched on both sides: a latched writer keeps one sample, so what it sent before the
+    recorder's reader matched it would be lost (under load the sides match seconds apart)."""
+    recorder = client.start("episode_recorder", ["-p", f"output:={output}"])
+    writer = client.create_publisher(TOPICS[topic][0], topic, TOPICS[topic][1])
+    client.wait_matched()
+    return recorder, writer
+
+
 @pytest.fixture(scope="module")
 def burst(tmp_path_factory):
     """bench_sim and the recorder, a reset, then ``BURST`` corrections as fast as the test
@@ -122,11 +132,7 @@ def test_bags_carry_the_publishers_qos(burst):
 @pytest.mark.parametrize("ros", [43], indirect=True)
 def test_recorder_records_malformed_markers_and_refuses_an_existing_bag(ros, tmp_path):
     group, client = ros
-    recorder = client.start("episode_recorder", ["-p", f"output:={tmp_path}"])
-    marker = client.create_publisher(JointState, "bench/episode", TOPICS["bench/episode"][1])
-    # both sides matched: the latched writer keeps one sample, so markers sent before the
-    # recorder's reader has matched it would be lost (under load the sides match seconds apart)
-    client.wait_matched()
+    recorder, marker = recorder_and_writer(client, tmp_path, "bench/episode")
     now = client.get_clock().now().to_msg()
     for names, values in ((["seed"], [float("nan")]), ([], []), (["seed"], [-1.0]), (["seed"], [2.5])):
         marker.publish(joint_state(now, names, values))
@@ -177,9 +183,7 @@ def test_recorder_keeps_every_latched_state_of_a_burst(ros, tmp_path):
     # Written with a bare publish, 4 of 6 such bursts lost 7 to 215 of the 500 states: the
     # KEEP_LAST 1 writer replaces a state before the recorder has it
     _, client = ros
-    recorder = client.start("episode_recorder", ["-p", f"output:={tmp_path}"])
-    writer = client.create_publisher(JointState, "wfsc/step", TOPICS["wfsc/step"][1])
-    client.wait_matched()
+    recorder, writer = recorder_and_writer(client, tmp_path, "wfsc/step")
     states = StateSender(client)
     for step in range(LATCHED_BURST):
         states.publish(writer, step_message(client.get_clock().now().to_msg(), step, 1e-8, np.zeros(62)))
@@ -191,9 +195,7 @@ def test_recorder_keeps_every_latched_state_of_a_burst(ros, tmp_path):
 @pytest.mark.parametrize("ros", [46], indirect=True)
 def test_a_stopped_reader_stalls_latched_writes_once_per_change_of_readers(ros, tmp_path):
     _, client = ros
-    recorder = client.start("episode_recorder", ["-p", f"output:={tmp_path}"])
-    writer = client.create_publisher(JointState, "wfsc/step", TOPICS["wfsc/step"][1])
-    client.wait_matched()
+    recorder, writer = recorder_and_writer(client, tmp_path, "wfsc/step")
     waits = []
     wait = writer.wait_for_all_acked
     writer.wait_for_all_acked = lambda timeout: waits.append(wait(timeout)) or waits[-1]
@@ -222,9 +224,7 @@ def test_states_a_stopped_recorder_missed_are_repaired_before_it_would_close_its
     # sample at its next heartbeat, 100 ms there; at Fast DDS's default 3 s the same repair took
     # 2.4 s here, longer than the recorder's idle_close (2 s), so its bag split and the loop stalled
     _, client = ros
-    recorder = client.start("episode_recorder", ["-p", f"output:={tmp_path}"])
-    writer = client.create_publisher(Image, "wfsc/conditioning", TOPICS["wfsc/conditioning"][1])
-    client.wait_matched()
+    recorder, writer = recorder_and_writer(client, tmp_path, "wfsc/conditioning")
     os.kill(recorder.popen.pid, signal.SIGSTOP)
     try:
         for _ in range(2000):  # more than its shared-memory segment holds: samples are dropped
