@@ -51,7 +51,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     ``node.close()`` (when defined) runs before the node is destroyed. Returns the
     process exit status.
     """
-    prepare_dds(keep_users=True)  # DDS must not multicast off the machine unless the user asked
+    prepare_dds(keep_users=True)  # loopback discovery unless the user set a range; the project profile
     args = sys.argv if args is None else args
     try:
         check_parameter_files(args)
