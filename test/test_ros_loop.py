@@ -46,7 +46,6 @@ from darkhole_ros.nodes.contract import (
     array_to_image,
     joint_state,
     reader_qos,
-    stamp_nanoseconds,
     step_values,
 )
 from darkhole_ros.optics import Bench, load_config
@@ -437,14 +436,10 @@ def test_the_orchestrator_keeps_every_step_record_of_a_long_episode_it_lags_behi
     client.start("bench_sim", params_args())
     client.start("pwp_estimator", params_args(f"wfsc.steps:={steps}"))
     client.start("efc_controller", params_args())
-    client.run_episode(seed=1, steps=1)  # all matched and warm
     reset = client.create_publisher(UInt32, "bench/reset", TOPICS["bench/reset"][1])
-    client.wait_for(lambda: reset.get_subscription_count() > 0, 30, "bench/reset subscriber")
-    requested = client.get_clock().now().nanoseconds
+    client.wait_matched()
+    client.wait_for(lambda: reset.get_subscription_count() > 0, 30, "bench/reset subscriber")  # this writer's
     reset.publish(UInt32(data=2))
     time.sleep(max(3.0, 0.1 * steps))  # no spin: the episode (about 10 ms a step) runs meanwhile
-
-    def records():
-        return [r for r in client.records if stamp_nanoseconds(r.header.stamp) >= requested]
-    client.wait_for(lambda: len(records()) > steps, 60, f"{steps + 1} step records")
-    assert [step_values(r)[0] for r in records()] == list(range(steps + 1))
+    client.wait_for(lambda: len(client.records) > steps, 60, f"{steps + 1} step records")
+    assert [step_values(r)[0] for r in client.records] == list(range(steps + 1))  # none lost, none other
