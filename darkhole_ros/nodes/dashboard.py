@@ -36,7 +36,7 @@ from darkhole_ros.dashboard.live import LiveView, NodeStatus
 from darkhole_ros.dashboard.server import DEFAULT_PORT, DashboardServer
 from darkhole_ros.driver import decode_step
 
-from .contract import TOPICS, actuator_vector, checked_image, episode_seed, reader_qos, stamp_nanoseconds
+from .contract import TOPICS, actuator_vector, checked_image, episode_seed, stamp_nanoseconds
 from .episode_recorder import header_stamp
 from .params import bench_config, declare_section, declare_value, wfsc_config
 from .runtime import run_node
@@ -54,6 +54,12 @@ WATCHED = tuple(node.name for node in roster.NODES if node.role != "monitor")
 CAMERA_ENCODINGS = ("32FC1", "64FC1")
 _BEST_EFFORT = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                           reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
+# The latched topics best effort too: a latched writer waits for its reliable readers'
+# acknowledgements (nodes.runtime.StateSender), and a viewer starved of CPU (a browser on the
+# loop's cores) stalled the loop for seconds, long enough to split the recorder's bags.
+_LATCHED_BEST_EFFORT = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                                  reliability=ReliabilityPolicy.BEST_EFFORT,
+                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
 _POLL = 1.0  # [s] node table period
 _ANSWER_WINDOW = 2.5  # [s] a node is up while its last ~/ready answer is this recent
 
@@ -141,17 +147,17 @@ class Dashboard(Node):
         self._seen: set[str] = set()  # the nodes that have been in the graph
         self._errors: set[tuple[str, str]] = set()
         # The marker first: callbacks ready together run in subscription order.
-        self.create_subscription(JointState, "bench/episode", self._on_episode, reader_qos("bench/episode"))
-        self.create_subscription(JointState, "wfsc/step", self._on_step, reader_qos("wfsc/step"))
+        self.create_subscription(JointState, "bench/episode", self._on_episode, _LATCHED_BEST_EFFORT)
+        self.create_subscription(JointState, "wfsc/step", self._on_step, _LATCHED_BEST_EFFORT)
         self.create_subscription(Image, "camera/image", self._on_camera, _BEST_EFFORT, raw=True)
-        self.create_subscription(Image, "wfsc/science", self._on_science, reader_qos("wfsc/science"),
+        self.create_subscription(Image, "wfsc/science", self._on_science, _LATCHED_BEST_EFFORT,
                                  raw=True)
         self.create_subscription(JointState, "dm/surface", self._on_surface, _BEST_EFFORT, raw=True)
         self.create_subscription(JointState, "dm/saturation", self._on_saturation,
-                                 reader_qos("dm/saturation"))
-        self.create_subscription(Image, "wfsc/estimate", self._on_estimate, reader_qos("wfsc/estimate"),
+                                 _BEST_EFFORT)
+        self.create_subscription(Image, "wfsc/estimate", self._on_estimate, _LATCHED_BEST_EFFORT,
                                  raw=True)
-        self.create_subscription(JointState, "efc/proposal", self._on_proposal, reader_qos("efc/proposal"),
+        self.create_subscription(JointState, "efc/proposal", self._on_proposal, _LATCHED_BEST_EFFORT,
                                  raw=True)
         self.create_timer(_POLL, self._poll)
         self.get_logger().info(f"serving {url} (read-only view of the loop)")
