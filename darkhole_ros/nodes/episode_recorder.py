@@ -198,7 +198,9 @@ class EpisodeRecorder(Node):
         if not 0.1 <= self._idle_close <= 3600.0:
             raise ValueError(f"idle_close: must be in [0.1, 3600] s, got {self._idle_close}")
         self.create_timer(min(self._idle_close / 4, 0.5), self._close_idle)
-        self._settle = declare_value(self, "close_settle", 0.1, "seconds without a message before a "
+        # 0.3 s: three heartbeats of the project's Fast DDS profile (environment.DDS_PROFILE), so
+        # a sample dropped at this reader's port and repaired lands before a requested close
+        self._settle = declare_value(self, "close_settle", 0.3, "seconds without a message before a "
                                      "~/close_bags request closes the open bags", read_only=True)
         if not 0.01 <= self._settle <= 10.0:
             raise ValueError(f"close_settle: must be in [0.01, 10] s, got {self._settle}")
