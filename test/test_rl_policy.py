@@ -67,12 +67,19 @@ def test_controller_uses_the_env_observation_and_action_maps():
     assert not np.allclose(in_loop, run_episode(Bench(BenchConfig()), seed=11).contrast, rtol=1e-3)
 
 
-def test_save_load_round_trip_and_bad_files(tmp_path):
+def biased_policy():
+    """An env and a small SAC policy whose actor's bias is 0.1 (it acts unlike PWP+EFC), with
+    the default configurations attached as train.py saves them."""
     env = DarkHoleEnv()
     model = small_sac(env)
     with torch.no_grad():
         model.actor.mu.bias.fill_(0.1)
     attach_metadata(model, BenchConfig(), WfscConfig(), RLConfig())
+    return env, model
+
+
+def test_save_load_round_trip_and_bad_files(tmp_path):
+    env, model = biased_policy()
     model.save(tmp_path / "policy.zip")
     loaded = PolicyController.load(tmp_path / "policy.zip")
     obs, _ = env.reset(seed=0)
@@ -91,11 +98,7 @@ def test_save_load_round_trip_and_bad_files(tmp_path):
 
 
 def test_a_policy_saved_before_issue_22_loads_and_acts_its_episode_length_in_wfsc_steps(tmp_path):
-    env = DarkHoleEnv()
-    model = small_sac(env)
-    with torch.no_grad():
-        model.actor.mu.bias.fill_(0.1)
-    attach_metadata(model, BenchConfig(), WfscConfig(), RLConfig())
+    env, model = biased_policy()
     model.darkhole_ros_metadata["rl"]["episode_steps"] = 1  # a one-step ladder rung's, as saved then
     model.save(tmp_path / "old.zip")
     loaded = PolicyController.load(tmp_path / "old.zip")
