@@ -33,7 +33,7 @@ demo: $(STAMP)
 # runs the suite in one process.
 PYTEST_WORKERS ?= 2
 test: $(STAMP)
-	$(BIN)/ruff check darkhole_ros scripts test
+	$(BIN)/ruff check darkhole_ros scripts test launch
 	$(BIN)/python -m pytest -q test -m "not slow" -n $(PYTEST_WORKERS) --durations=12
 
 # The studies marked slow (test/test_hosts.py: hosts as network namespaces, needs root); .ci/run runs both

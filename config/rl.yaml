@@ -19,7 +19,7 @@
       kappa: 2.0                  # residual action scale, in units of the EFC increment's rms
       stroke: 3.0e-8              # [m] plain action scale per actuator (10 nm clips step-1 EFC: 1.9)
       min_scale: 1.0e-13          # [m] floor of the residual action scale (EFC increment ~ 0)
-      divergence_factor: 10.0     # early termination: true dark-hole contrast above this * its initial value
+      divergence_factor: 10.0     # early termination: noiseless dark-hole contrast above this * its initial value
       observation_clip: 100.0     # normalised observation entries are clipped to +-this
       snr: .nan                   # photon-noise SNR of the episodes; .nan keeps bench.noise.snr
       # whose EFC increment the observation holds and the residual adds to: nominal (PWP+EFC on

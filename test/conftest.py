@@ -170,7 +170,7 @@ def set_parameter(client, node: str, name: str, value):
 
 
 def pwp_efc_episode(bench, seed: int, steps: int, wfsc_config) -> np.ndarray:
-    """The in-process PWP + EFC episode's true contrast per step (what ``--controller efc`` runs)."""
+    """The in-process PWP + EFC episode's noiseless contrast per step (what ``--controller efc`` runs)."""
     from darkhole_ros.wfsc import run_episode
 
     return run_episode(bench, "pwp", seed, steps, wfsc_config).contrast
@@ -275,7 +275,7 @@ def efc_run(tmp_path_factory) -> Path:
 
 
 class LabDevices:
-    """A bench as a lab has it, a DM and a camera without truth: the simulator behind only
+    """A bench as a lab has it, a DM and a camera without :class:`BenchTruth`: the simulator behind only
     :class:`BenchDevice`'s methods."""
 
     def __init__(self, simulator) -> None:

@@ -275,7 +275,7 @@ def test_the_loop_runs_on_a_bench_that_has_only_its_devices():
     simulated = run_episode(Bench(config), "pwp", seed=2, steps=3)
     # the same exposures in the same order: the same photon-noise draws, the same episode
     np.testing.assert_array_equal(record.measured_contrast, simulated.measured_contrast)
-    np.testing.assert_array_equal(record.contrast, record.measured_contrast)  # no truth to score with
+    np.testing.assert_array_equal(record.contrast, record.measured_contrast)  # nothing noiseless to score
     assert record.entrance_phase.size == 0
     with pytest.raises(ValueError, match="only a simulated bench knows"):
         run_episode(lab, "perfect", seed=2, steps=1)

@@ -57,7 +57,7 @@ def measure(bench_config: BenchConfig, config: WfscConfig, threads: int) -> tupl
     episode_ms = median_ms(lambda: run_episode(bench, "pwp", next(seeds), 5, config, pwp=pwp, efc=efc), 100)
     line = (f"Jacobian build {jacobian_ms:.1f} ms, PWP+EFC setup (Jacobian + SVD) {setup_ms:.1f} ms, "
             f"one PWP+EFC step {step_ms:.2f} ms (its 5 images alone {5 * image_ms:.2f} ms), 5-step episode "
-            f"(reset + 5 steps + final image + true contrasts) {episode_ms:.2f} ms")
+            f"(reset + 5 steps + final image + noiseless contrasts) {episode_ms:.2f} ms")
     row = Row(f"one PWP+EFC step in process (`{bench_config.coronagraph.model}` {bench_config.precision}: "
               "5 exposures + estimate + command)", step_ms, "ms", "its 5 exposures alone (5 × `Bench.image`)",
               5 * image_ms, str(threads))

@@ -11,7 +11,7 @@ deterministic actor is compared with their discounted Monte-Carlo return.
 Then the physics-shaped critic's contrast model alone (:class:`PredictedContrast`) is fitted
 by regression to the *measured* next contrast of the same transitions (the level scalar of
 the next observation: a camera measurement, no oracle), and each critic's best action
-``mu(s_0)`` is applied to the held-out first states: its true step-1 contrast over PWP+EFC's
+``mu(s_0)`` is applied to the held-out first states: its noiseless step-1 contrast over PWP+EFC's
 says whether a critic ranks actions well enough for an actor to climb it.
 """
 
@@ -89,7 +89,7 @@ def collect_transitions(sac_config: SacConfig, n_random: int, n_policy: int, hel
 
 
 def best_action_ratio(best_action: torch.nn.Module, seeds: Sequence[int]) -> float:
-    """Median over ``seeds`` of the true step-1 contrast after the action ``best_action(s_0)``
+    """Median over ``seeds`` of the noiseless step-1 contrast after the action ``best_action(s_0)``
     (clipped to [-1, 1]) over the step-1 contrast of PWP+EFC (action 0)."""
     env = DarkHoleEnv()
     ratios = []
@@ -223,7 +223,7 @@ def report(results: dict[str, list[dict[str, float]]], fitted: list[dict[str, fl
               "| updates | error [dex] | rms mu(s_0) |", "|---|---|---|"]
     lines += [f"| {row['updates']} | {row['error']:.3f} | {row['best_action_rms']:.3f} |" for row in fitted]
     lines += ["", "Each critic's best action mu(s_0) applied at the held-out first states: median "
-              "true step-1 contrast over PWP+EFC's (1 = as good as PWP+EFC):", ""]
+              "noiseless step-1 contrast over PWP+EFC's (1 = as good as PWP+EFC):", ""]
     ratios = {name: rows[-1]["best_action_ratio"] for name, rows in results.items()
               if "best_action_ratio" in rows[-1]}
     ratios["contrast model fitted to the measured contrast"] = fitted[-1]["best_action_ratio"]

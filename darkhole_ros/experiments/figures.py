@@ -78,7 +78,7 @@ def plot_state(bench: Bench, record: EpisodeRecord, path: Path) -> None:
     surface = np.where(inside, bench.dm.surface(record.commands[-1]) * 1e9, np.nan)
     _centred(c, figure, surface, f"(c) final DM surface ({len(record.commands) - 1} steps)", "nm OPD",
              pupil_extent, "x / D")
-    d.semilogy(np.arange(len(record.contrast)), record.contrast, "o-", label="true (noiseless)")
+    d.semilogy(np.arange(len(record.contrast)), record.contrast, "o-", label="noiseless")
     d.semilogy(np.arange(len(record.measured_contrast)), record.measured_contrast, "x--", label="measured")
     d.set_title("(d) dark-hole contrast", fontsize=9)
     d.set_xlabel("correction step", fontsize=8)

@@ -53,7 +53,7 @@ class CurvePoint:
     exposures : int
         Bench exposures those interactions cost (module docstring).
     median : list of float
-        Held-out median true contrast per step (step 0: the aberration).
+        Held-out median noiseless contrast per step (step 0: the aberration).
     map : MapError or None
         The actor's map at that checkpoint against the model-correcting one (``None``
         without a checkpoint or for a truth that does not move the DM).
@@ -107,7 +107,7 @@ def fine_tuning_curve(run_dir: Path) -> list[CurvePoint]:
 def format_fine_tuning_table(curves: dict[str, list[CurvePoint]], truth: str) -> str:
     """Markdown: one row per evaluation of each run."""
     steps = len(next(iter(curves.values()))[0].median)
-    lines = [f"Bench: {truth}. Held-out median true contrast per step; map error: the actor's map "
+    lines = [f"Bench: {truth}. Held-out median noiseless contrast per step; map error: the actor's map "
              "against the model-correcting one (1 = PWP+EFC, 0 = ideal), its diagonal slope and the "
              "off-diagonal weight (both relative to the needed diagonal).", "",
              "| run | interactions | exposures | " + " | ".join(f"step {t}" for t in range(1, steps))
@@ -243,7 +243,7 @@ def plot_comparison_steps(rows: Sequence[ComparisonRow], path: Path, truth: str)
 def format_comparison(rows: Sequence[ComparisonRow], truth: str, seeds: int) -> str:
     """Markdown: one row per method, median per step, the final step's quartiles, exposures."""
     steps = len(rows[0].median) - 1
-    lines = [f"Bench: {truth}; {seeds} held-out seeds, median true contrast per step.", "",
+    lines = [f"Bench: {truth}; {seeds} held-out seeds, median noiseless contrast per step.", "",
              "| method | " + " | ".join(f"step {t}" for t in range(1, steps + 1))
              + f" | step {steps} 25-75 % | exposures before (calibration, training) | per episode |",
              "|---|" + "---|" * steps + "---|---|---|"]

@@ -69,7 +69,7 @@ LAB_TRUTH_SEED = 424242  # the study's one true DM (issue 20's measurements use 
 
 @dataclasses.dataclass(frozen=True)
 class RobustnessRow:
-    """One baseline at one level: its true contrast per step, median over seeds and per seed.
+    """One baseline at one level: its noiseless contrast per step, median over seeds and per seed.
 
     Attributes
     ----------
@@ -267,7 +267,7 @@ def plot_robustness_steps(rows: Sequence[RobustnessRow], path: Path, truth: str 
         axes.set_xlabel("correction step")
         axes.set_xticks(np.arange(len(rows[0].median)))
         axes.grid(True, alpha=0.3)
-    panels[0][0].set_ylabel("dark-hole contrast (true, noiseless)")
+    panels[0][0].set_ylabel("noiseless dark-hole contrast")
     panels[0][0].legend(fontsize=7)
     also = f"; base truth: {truth}" if truth else ""
     figure.suptitle(f"median and 25-75 % of {len(rows[0].seeds)} seeds, {_drawn(truth_seed)}{also}",

@@ -178,7 +178,7 @@ class Bench:
         self._noise.adapt(self.noiseless_contrast(command))
 
     def noiseless_contrast(self, command: np.ndarray) -> float:
-        """True dark-hole mean contrast at ``command`` (no photon noise, float64)."""
+        """Noiseless dark-hole mean contrast at ``command`` (no photon noise, float64)."""
         return self.contrast(np.abs(self.field(command)).astype(np.float64) ** 2)
 
     # ------------------------------------------------------------ propagation

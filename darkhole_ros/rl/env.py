@@ -12,7 +12,7 @@ calls are those of :func:`darkhole_ros.wfsc.run_episode`, in the same order, so 
   increment(action_t)``, ``bench.step(u_{t+1})`` (drift, exposure); measure ``u_{t+1}``.
 
 Reward (paper, Eq. of ``R_t``): ``R_t = -log10(C_t) * log10(C_{t-1} / C_t)`` with ``C_t`` the
-noiseless true dark-hole mean contrast at ``u_t``, which only a simulator knows; using it
+noiseless dark-hole mean contrast at ``u_t``, which only a simulator knows; using it
 keeps the reward free of photon noise so the noisy settings train on the same objective.
 
 Termination: the episode is truncated after ``wfsc.steps`` steps (the closed loop's number of
@@ -81,7 +81,7 @@ class DarkHoleEnv(gym.Env):
     efc_increment : ndarray
         ``(n_act,)`` EFC increment at the current state [m].
     contrast : float
-        True dark-hole contrast at the current state.
+        Noiseless dark-hole contrast at the current state.
     """
 
     metadata = {"render_modes": []}

@@ -215,7 +215,7 @@ def _exploration_std(model: SAC, obs: np.ndarray) -> float:
 
 
 def _one_step(env: DarkHoleEnv, increment: np.ndarray) -> float:
-    """True contrast one increment away from the env's current state (the bench is unchanged)."""
+    """Noiseless contrast one increment away from the env's current state (the bench is unchanged)."""
     return env.bench.noiseless_contrast(within_stroke(env.bench, env.command + increment))
 
 
@@ -248,7 +248,7 @@ def _squashed_identity(env: DarkHoleEnv, obs: np.ndarray, step: int) -> np.ndarr
 
 
 def _episode(env: DarkHoleEnv, seed: int, increment_at: Increment) -> list[float]:
-    """True contrast per step of one episode whose increment at each state is
+    """Noiseless contrast per step of one episode whose increment at each state is
     ``increment_at(env, observation, step)`` (an early end repeats its last value)."""
     obs, info = env.reset(seed=seed)
     contrast, done = [info["initial_contrast"]], False
@@ -262,7 +262,7 @@ def _episode(env: DarkHoleEnv, seed: int, increment_at: Increment) -> list[float
 def _states(model: SAC, env: DarkHoleEnv,
             seeds: Sequence[int]) -> tuple[list[dict[str, Any]], np.ndarray, np.ndarray]:
     """Every state of the deterministic policy's held-out episodes (:func:`_state_row` plus the
-    contrast the policy's action reached), and the true contrast per step of the policy's and
+    contrast the policy's action reached), and the noiseless contrast per step of the policy's and
     of PWP+EFC's episodes, ``(len(seeds), steps + 1)`` each."""
     fixed, stroke = env.rl_config.aberration_seed >= 0, env.rl_config.stroke
     rows: list[dict[str, Any]] = []
@@ -344,7 +344,7 @@ def diagnose(model: SAC, run: dict[str, Any], run_dir: Path) -> dict[str, Any]:
     -------
     dict
         ``interactions``, ``wall_s``, ``rate`` (interactions/s), ``policy`` and ``efc``
-        (median true contrast per step of the policy's and PWP+EFC's held-out episodes),
+        (median noiseless contrast per step of the policy's and PWP+EFC's held-out episodes),
         ``td_loss`` and ``steps``: per step index, :func:`_step_summary`.
     """
     rl = rl_config_from_dict(run["rl"])
@@ -445,7 +445,7 @@ def ladder_table(results: dict[tuple[str, str], dict[str, Any]], command: str,
     lines = ["# The learning ladder (issue 19, target 1)", "",
              f"Made by `{command}` (`darkhole_ros/rl/ladder.py`). Rungs: {rungs}. The paper's plain "
              "formulation from the reward alone, the linear actor of `config/sac_plain.yaml`; held-out "
-             "seeds, deterministic policy, true contrast. A ratio is policy / PWP+EFC (1: as good).", "",
+             "seeds, deterministic policy, noiseless contrast. A ratio is policy / PWP+EFC (1: as good).", "",
              *_markdown(_HEADER, rows), "", "Per step (the state the policy acts in):", "",
              *_markdown(_STEP_HEADER, step_rows), "",
              "The squashing's ceiling: the best a linear actor can do through SAC's tanh, the "

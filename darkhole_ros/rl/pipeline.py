@@ -9,7 +9,7 @@
 
 A run folder holds ``run.yaml``, ``checkpoints/`` (:class:`~darkhole_ros.rl.training.RunCheckpoints`),
 ``best_model.zip`` and ``evaluations.npz`` (SB3 ``EvalCallback``), ``eval.csv`` and
-``curve.png`` (true contrast per held-out step) and SB3's ``progress.csv`` per session.
+``curve.png`` (noiseless contrast per held-out step) and SB3's ``progress.csv`` per session.
 Rerunning the same command resumes from the newest checkpoint until ``n_timesteps`` SAC
 interactions are done::
 

@@ -30,8 +30,8 @@ from .loop import (
     StepMeasurement,
     apply_increment,
     episode_record,
+    noiseless_contrast_or_none,
     synthetic_model,
-    true_contrast,
     within_stroke,
 )
 
@@ -171,7 +171,7 @@ def run_adaptive_episode(bench: BenchDevice, seed: int, steps: int, config: Wfsc
     command = np.zeros(bench.n_actuators)
     commands, increments, images, estimates, contrasts = [command], [], [], [], []
     for step in range(steps + 1):
-        contrasts.append(true_contrast(bench, command))
+        contrasts.append(noiseless_contrast_or_none(bench, command))
         measured = adaptive.measure(bench, command, step)
         images.append(measured.science)
         if step == steps:

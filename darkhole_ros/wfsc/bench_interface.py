@@ -67,7 +67,7 @@ class BenchTruth(Protocol):
     entrance_phase: np.ndarray
 
     def noiseless_contrast(self, command: np.ndarray) -> float:
-        """True dark-hole mean contrast at ``command``, without noise."""
+        """Noiseless dark-hole mean contrast at ``command``."""
 
     def field(self, command: np.ndarray) -> np.ndarray:
         """True complex focal-plane field ``(m, m)`` [sqrt(contrast)] at ``command``."""

@@ -54,7 +54,7 @@ from darkhole_ros.optics import BenchConfig
 from .bench_interface import BenchDevice
 from .config import EfcConfig, IefcConfig
 from .control import control_matrix
-from .loop import EpisodeRecord, episode_record, true_contrast
+from .loop import EpisodeRecord, episode_record, noiseless_contrast_or_none
 
 __all__ = ["CALIBRATION_SEED", "DmCamera", "IefcCalibration", "IefcDig", "ImplicitEFC", "SimulatedDriver",
            "calibrate_iefc", "calibrate_in_dark_hole", "calibration_offsets", "image_differences", "iefc_dig",
@@ -108,9 +108,10 @@ class SimulatedDriver:
 
     Attributes
     ----------
-    true_contrast : list of float or None
+    noiseless_contrasts : list of float or None
         Noiseless dark-hole contrast of every reset and correction state, when exposed
-        (:func:`~darkhole_ros.wfsc.loop.true_contrast`: ``None`` on a bench without truth).
+        (:func:`~darkhole_ros.wfsc.loop.noiseless_contrast_or_none`: ``None`` on a bench without
+        :class:`~darkhole_ros.wfsc.bench_interface.BenchTruth`).
     """
 
     def __init__(self, bench: BenchDevice) -> None:
@@ -118,7 +119,7 @@ class SimulatedDriver:
         self.channels = DMChannels(bench.n_actuators, bench.config.dm.max_stroke)
         self.surface = np.zeros(bench.n_actuators)
         self.exposures = 0
-        self.true_contrast: list[float] = []
+        self.noiseless_contrasts: list[float | None] = []
 
     def reset(self, seed: int) -> np.ndarray:
         """Flat DM, ``bench.reset(seed)``; its exposure."""
@@ -141,7 +142,7 @@ class SimulatedDriver:
         self.surface = self.channels.applied()[0]
         if step:
             self.bench.step(self.surface)
-        self.true_contrast.append(true_contrast(self.bench, self.surface))
+        self.noiseless_contrasts.append(noiseless_contrast_or_none(self.bench, self.surface))
         self.exposures += 1
         return self.bench.image(self.surface)
 
@@ -428,8 +429,9 @@ def run_iefc_episode(bench: BenchDevice, controller: ImplicitEFC, seed: int, ste
     (the measured one on a bench without :class:`~darkhole_ros.wfsc.bench_interface.BenchTruth`)."""
     driver = SimulatedDriver(bench)
     dug = iefc_dig(driver, controller, seed, steps)
-    return episode_record(bench, driver.true_contrast, list(dug.science), steps, seed=seed, estimator="iefc",
-                          controller="iefc", estimates=[], commands=dug.commands, increments=dug.increments)
+    return episode_record(bench, driver.noiseless_contrasts, list(dug.science), steps, seed=seed,
+                          estimator="iefc", controller="iefc", estimates=[], commands=dug.commands,
+                          increments=dug.increments)
 
 
 def require_one_bench(config: BenchConfig, who: str) -> None:

@@ -37,8 +37,8 @@ from .control import EFC
 from .estimation import FieldEstimate, PairwiseProbing, PerfectEstimator
 
 __all__ = ["EpisodeRecord", "StepMeasurement", "measure_step", "estimate_at", "apply_increment",
-           "within_stroke", "run_episode", "synthetic_model", "estimator_and_efc", "true_contrast",
-           "episode_record", "ESTIMATORS"]
+           "within_stroke", "run_episode", "synthetic_model", "estimator_and_efc",
+           "noiseless_contrast_or_none", "episode_record", "ESTIMATORS"]
 
 ESTIMATORS = ("pwp", "perfect")
 
@@ -57,7 +57,7 @@ class EpisodeRecord:
     controller : str
         ``efc``, or the name of the policy that chose the increments.
     contrast : ndarray
-        ``(N+1,)`` noiseless true dark-hole contrast at ``u_t`` (step 0: uncorrected); on a
+        ``(N+1,)`` noiseless dark-hole contrast at ``u_t`` (step 0: uncorrected); on a
         bench without :class:`~darkhole_ros.wfsc.bench_interface.BenchTruth`, the measured one.
     measured_contrast : ndarray
         ``(N+1,)`` dark-hole mean of the (possibly noisy) science image.
@@ -71,7 +71,7 @@ class EpisodeRecord:
         ``(N, n_act)`` applied increments [m].
     entrance_phase : ndarray
         ``(n, n)`` aberration of the episode [rad] (at its end, when it drifts); ``(0, 0)`` on
-        a bench without truth.
+        a bench without :class:`~darkhole_ros.wfsc.bench_interface.BenchTruth`.
     final_estimate : FieldEstimate or None
         Estimate at ``u_N`` when asked for (4 extra probe images after ``science_N``).
     """
@@ -89,23 +89,23 @@ class EpisodeRecord:
     controller: str = "efc"
 
 
-def true_contrast(bench: BenchDevice, command: np.ndarray) -> float | None:
-    """The noiseless dark-hole contrast at ``command`` on a bench with :class:`BenchTruth`;
-    ``None`` on one without (a lab's devices)."""
+def noiseless_contrast_or_none(bench: BenchDevice, command: np.ndarray) -> float | None:
+    """The noiseless dark-hole contrast at ``command`` (``bench.noiseless_contrast``) on a
+    bench with :class:`BenchTruth`; ``None`` on one without (a lab's devices)."""
     return bench.noiseless_contrast(command) if isinstance(bench, BenchTruth) else None
 
 
-def episode_record(bench: BenchDevice, true_contrasts: list[float | None], images: list[np.ndarray],
+def episode_record(bench: BenchDevice, noiseless_contrasts: list[float | None], images: list[np.ndarray],
                    steps: int, **fields) -> EpisodeRecord:
     """The :class:`EpisodeRecord` of an episode on ``bench``: the measured contrast of its
-    science ``images``, scored by ``true_contrasts`` (:func:`true_contrast` of each state)
-    where the bench knows them and by the measured contrast where it does not. ``fields``:
-    the record's others (``increments`` as a list of ``steps`` vectors)."""
+    science ``images``, scored by ``noiseless_contrasts`` (:func:`noiseless_contrast_or_none`
+    of each state) where the bench knows them and by the measured contrast where it does not.
+    ``fields``: the record's others (``increments`` as a list of ``steps`` vectors)."""
     measured = np.asarray(bench.contrast(np.array(images)), dtype=np.float64)
     truth = isinstance(bench, BenchTruth)
     fields["increments"] = np.array(fields["increments"]).reshape(steps, bench.n_actuators)
-    return EpisodeRecord(contrast=np.array(true_contrasts, dtype=np.float64) if truth else measured.copy(),
-                         measured_contrast=measured, science_images=np.array(images),
+    scored = np.array(noiseless_contrasts, dtype=np.float64) if truth else measured.copy()
+    return EpisodeRecord(contrast=scored, measured_contrast=measured, science_images=np.array(images),
                          entrance_phase=bench.entrance_phase.copy() if truth else np.zeros((0, 0)), **fields)
 
 
@@ -232,9 +232,9 @@ def run_episode(bench: BenchDevice, estimator: str = "pwp", seed: int = 0, steps
     bench.reset(seed=seed)
     command = np.zeros(bench.n_actuators)
     commands, increments, estimates, images = [command], [], [], []
-    contrasts = []  # true contrast of each state when it is imaged (the aberration may drift)
+    contrasts = []  # noiseless contrast of each state when it is imaged (the aberration may drift)
     for step in range(steps):
-        contrasts.append(true_contrast(bench, command))
+        contrasts.append(noiseless_contrast_or_none(bench, command))
         measured = measure_step(bench, pwp, efc, command, step, estimator)
         increment = measured.efc_increment
         if policy is not None:
@@ -244,7 +244,7 @@ def run_episode(bench: BenchDevice, estimator: str = "pwp", seed: int = 0, steps
         estimates.append(measured.estimate)
         increments.append(increment)
         commands.append(command)
-    contrasts.append(true_contrast(bench, command))
+    contrasts.append(noiseless_contrast_or_none(bench, command))
     images.append(bench.image(command))
     last = estimate_at(bench, estimator, pwp, command) if final_estimate else None
     return episode_record(bench, contrasts, images, steps, seed=seed, estimator=estimator,
