@@ -30,15 +30,15 @@ def test_rows_render_as_one_table_under_a_caption():
                        "cores other processes kept busy while it ran, on average: optics 10:00 (0.04), "
                        "ros 10:05 (unknown).")
     assert blank == ""
-    assert header == "| benchmark | figure | threads | measured | divided by | ratio | issue 24 target |"
+    assert header == "| benchmark | figure | threads | measured | divided by | ratio | target (issue) |"
     assert rule == "|---|---|---|---|---|---|---|"
     assert lines == [
         "| optics | `fqpm` single, one image | 1 | 234 µs | its matrix products, 156 µs | 1.50 "
-        "| ≤ 1.3: not met |",
+        "| ≤ 1.3 (24): not met |",
         "| optics | `fqpm` single, batch 64, per image | 1 | 226 µs | its matrix products, 178 µs | 1.27 "
-        "| ≤ 1.3: **met** |",
+        "| ≤ 1.3 (24): **met** |",
         "| ros | closed-loop step through ROS | 1 per node, 2 in process | 11.0 ms "
-        "| in-process step, 2.32 ms | 4.73 | ≤ 3.5: not met |",
+        "| in-process step, 2.32 ms | 4.73 | ≤ 3.5 (24): not met |",
         "| ros | SAC gradient update (`sac.yaml`) | 1 | 9.90 ms | its env step, 2.50 ms | 3.96 |  |",
         "| ros | policy forward pass | 2 | 0.0512 ms | one env step, 10.8 ms | 0.00474 |  |"]
 

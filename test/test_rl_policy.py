@@ -2,6 +2,7 @@
 PWP+EFC, the controller uses the env's maps, save/load, the physics-shaped critic, a short
 run of each formulation end to end, argument and configuration errors, and the shipped policy."""
 
+import dataclasses
 import importlib.resources
 import math
 from pathlib import Path
@@ -20,7 +21,7 @@ from darkhole_ros.rl.critic import ContrastCritic, PredictedContrast
 from darkhole_ros.rl.episode import run_policy_episode
 from darkhole_ros.rl.pipeline import train_main
 from darkhole_ros.rl.policy import actor_action, attach_metadata, default_policy_path
-from darkhole_ros.rl.training import make_sac
+from darkhole_ros.rl.training import FineTuneSAC, Sb3OwnSAC, make_sac
 from darkhole_ros.wfsc import WfscConfig, run_episode
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -177,6 +178,40 @@ def test_short_run_of_each_formulation_trains_checkpoints_resumes_and_exports(tm
     assert np.all(np.isfinite(contrast)) and contrast.shape == (6,)
     assert evaluate_main(["--controller", "rl", "--policy", str(tmp_path / "policy.zip"), "--episodes", "1",
                           "--steps", "2", "--out", str(tmp_path / "rl.json"), "--no-progress"]) == 0
+
+
+def parameters_after(model_class, config: str, formulation: str, interactions: int, frozen_actor: bool):
+    """The policy's parameters after ``interactions`` of a small run (60 random ones first)."""
+    env = DarkHoleEnv(rl_config=dataclasses.replace(RLConfig(), formulation=formulation))
+    model = make_sac(env, small_config(ROOT / "config" / config), env.rl_config, seed=0)
+    model.__class__ = model_class
+    for parameter in model.actor.parameters() if frozen_actor else ():  # as ActorWarmup does
+        parameter.requires_grad_(False)
+    model.learn(interactions)
+    return model._n_updates, [parameter.detach().clone() for parameter in model.policy.parameters()]
+
+
+@pytest.mark.parametrize("config, formulation, interactions, frozen_actor", [
+    ("sac.yaml", "residual", 90, False), ("sac.yaml", "residual", 90, True),
+    ("sac_plain.yaml", "plain", 61, False)])
+def test_the_lean_update_and_sampling_learn_exactly_what_sb3s_own_do(config, formulation, interactions,
+                                                                     frozen_actor):
+    # The same floating-point operations in the same order on the same draws, so bit for bit
+    # (measured: 0 difference). With gamma 0 only the first update is (the skipped next-state
+    # actions move torch's generator), hence 61 interactions: one update.
+    updates, lean = parameters_after(FineTuneSAC, config, formulation, interactions, frozen_actor)
+    sb3_updates, sb3 = parameters_after(Sb3OwnSAC, config, formulation, interactions, frozen_actor)
+    assert updates == sb3_updates == interactions - SMALL["learning_starts"]
+    assert all(torch.equal(mine, theirs) for mine, theirs in zip(lean, sb3, strict=True))
+
+
+def test_the_policy_mode_switch_reaches_every_actor_and_critic_module_not_the_targets():
+    model = small_sac(DarkHoleEnv())
+    for mode in (True, False, True):
+        model.policy.set_training_mode(mode)
+        assert model.policy.training is mode
+        assert {module.training for module in [*model.actor.modules(), *model.critic.modules()]} == {mode}
+        assert not any(module.training for module in model.critic_target.modules())
 
 
 def test_checkpoints_write_the_replay_buffer_only_when_asked(tmp_path):

@@ -2,7 +2,8 @@
 first-step and a later-step observation, the
 whole ``PolicyController.increment`` (observation + forward pass + action map), with 1 and 2
 torch/BLAS threads; then a training interaction split into env step, SAC update and SB3's
-loop, per SAC configuration, on 1 thread. Prints, asserts nothing.
+loop, per SAC configuration, on 1 thread, beside SB3's own update and sampling. Prints,
+asserts nothing.
 
     .venv/bin/python scripts/benchmark_rl.py [--policy ZIP] [--table FILE]
 
@@ -29,6 +30,8 @@ from .wfsc import median_ms
 
 TARGET = 1.2
 """Issue 24's bound on the env step over the in-process step (PWP+EFC's increments)."""
+INTERACTION_BUDGET_MS = 1e3 / 150
+"""Issue 19's target for a training interaction of the compact formulation on one core."""
 
 
 def measure(controller: PolicyController, repeats: int, threads: int) -> tuple[str, list[Row]]:
@@ -77,12 +80,14 @@ def measure(controller: PolicyController, repeats: int, threads: int) -> tuple[s
 def training_split(sac_config: Path, interactions: int) -> tuple[str, list[Row]]:
     """One line: a SAC interaction's wall time split into the env step (PWP+EFC measurement,
     reward), one gradient update, and the rest of SB3's collection loop, from
-    ``interactions`` interactions of ``sac_config`` after its ``learning_starts``; and the
-    table's rows: the interaction and the update, each over the env step (1 thread)."""
+    ``interactions`` interactions of ``sac_config`` after its ``learning_starts``, beside the
+    same interactions with SB3's own update and sampling (:class:`Sb3OwnSAC`: the same model,
+    alternating blocks); and the table's rows (1 thread): the interaction over issue 19's
+    budget (:data:`INTERACTION_BUDGET_MS`), over SB3's own, and the update over the env step."""
     from stable_baselines3.common.logger import Logger
 
     from darkhole_ros.rl.config import load_rl_config, load_sac_config
-    from darkhole_ros.rl.training import make_sac
+    from darkhole_ros.rl.training import FineTuneSAC, Sb3OwnSAC, make_sac
 
     rl_config, sac = load_rl_config(), load_sac_config(sac_config)
     env = DarkHoleEnv(rl_config=rl_config)
@@ -91,13 +96,26 @@ def training_split(sac_config: Path, interactions: int) -> tuple[str, list[Row]]
     model.learn(int(sac.sac.get("learning_starts", 100)) + 200)
     env_step = median_ms(lambda: _step_or_reset(env), interactions)
     update = median_ms(lambda: model.train(gradient_steps=1, batch_size=model.batch_size), interactions)
-    start = time.perf_counter()
-    model.learn(interactions, reset_num_timesteps=False)
-    whole = 1e3 * (time.perf_counter() - start) / interactions
+    spent = {FineTuneSAC: 0.0, Sb3OwnSAC: 0.0}
+    block = max(interactions // 8, 1)
+    for _ in range(4):
+        for kind in spent:
+            model.__class__ = kind
+            start = time.perf_counter()
+            model.learn(block, reset_num_timesteps=False)
+            spent[kind] += time.perf_counter() - start
+    model.__class__ = FineTuneSAC
+    whole, sb3 = (1e3 * spent[kind] / (4 * block) for kind in (FineTuneSAC, Sb3OwnSAC))
     line = (f"{sac_config.name}: interaction {whole:.2f} ms ({1e3 / whole:.0f} /s) = env step {env_step:.2f} "
-            f"+ SAC update {update:.2f} + SB3 loop {whole - env_step - update:.2f} ms")
-    return line, [Row(f"SAC {what} (`{sac_config.name}`)", value, "ms", "its env step", env_step, "1")
-                  for what, value in (("training interaction", whole), ("gradient update", update))]
+            f"+ SAC update {update:.2f} + SB3 loop {whole - env_step - update:.2f} ms; with SB3's own "
+            f"update and sampling {sb3:.2f} ms ({1e3 / sb3:.0f} /s)")
+    name = f"`{sac_config.name}`"
+    return line, [
+        Row(f"SAC training interaction ({name})", whole, "ms", "issue 19's budget (150 /s)",
+            INTERACTION_BUDGET_MS, "1", 1.0, 19),
+        Row(f"SAC training interaction ({name})", whole, "ms",
+            "the same with SB3's own update and sampling (alternating blocks)", sb3, "1"),
+        Row(f"SAC gradient update ({name})", update, "ms", "its env step", env_step, "1")]
 
 
 def _step_or_reset(env: DarkHoleEnv) -> None:
@@ -110,8 +128,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = OneLineParser(prog="darkhole-benchmark-rl", description=__doc__.splitlines()[0])
     parser.add_argument("--policy", type=Path, help="SB3 SAC zip (default: the shipped policy)")
     parser.add_argument("--repeats", type=int, default=400)
-    parser.add_argument("--sac-config", type=Path, nargs="*", default=[Path("config/sac.yaml")],
-                        help="SAC configurations whose training interaction is split (default: sac.yaml)")
+    parser.add_argument("--sac-config", type=Path, nargs="*",
+                        default=[Path("config/sac_plain.yaml"), Path("config/sac.yaml")],
+                        help="SAC configurations whose training interaction is split (default: "
+                             "sac_plain.yaml and sac.yaml, the compact formulation's two)")
     parser.add_argument("--table", type=Path, help=TABLE_HELP)
     args = parser.parse_args(argv)
     controller = PolicyController.load(args.policy)

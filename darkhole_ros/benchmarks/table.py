@@ -54,7 +54,9 @@ class Row:
     threads : str
         BLAS/torch threads of the figure, and of the reference where they differ.
     target : float, optional
-        Issue 24's bound on :attr:`ratio` (``ratio <= target``), when it sets one.
+        An issue's bound on :attr:`ratio` (``ratio <= target``), when one sets it.
+    issue : int
+        The issue that sets :attr:`target`.
     """
 
     figure: str
@@ -64,6 +66,7 @@ class Row:
     reference_value: float
     threads: str
     target: float | None = None
+    issue: int = 24
 
     @property
     def ratio(self) -> float:
@@ -218,11 +221,12 @@ def render(fragments: list[Fragment]) -> str:
                      for part, start in zip(fragments, starts, strict=True))
     lines = [f"Measured on {machines[0]}, {days}; each benchmark's start ({zones}) and the cores other "
              f"processes kept busy while it ran, on average: {each}.", "",
-             "| benchmark | figure | threads | measured | divided by | ratio | issue 24 target |",
+             "| benchmark | figure | threads | measured | divided by | ratio | target (issue) |",
              "|---|---|---|---|---|---|---|"]
     for part in fragments:
         for row in part.rows:
-            target = "" if row.target is None else f"≤ {row.target:g}: {'**met**' if row.met else 'not met'}"
+            target = ("" if row.target is None else
+                      f"≤ {row.target:g} ({row.issue}): {'**met**' if row.met else 'not met'}")
             cells = [part.benchmark, row.figure, row.threads, f"{_figure(row.value)} {row.unit}",
                      f"{row.reference}, {_figure(row.reference_value)} {row.unit}", _figure(row.ratio),
                      target]

@@ -166,16 +166,17 @@ class Bench:
 
     def calibrate_exposure(self, command: np.ndarray) -> None:
         """Set the photon budget so that the image at ``command`` has the requested SNR."""
-        intensity = np.abs(self.field(command)) ** 2
         self._noise = PhotonNoise(self.config.noise.snr)
-        self._noise.calibrate(intensity[self.dark_hole])
+        if self._noise.enabled:  # else nothing to calibrate: spare the propagation
+            self._noise.calibrate((np.abs(self.field(command)) ** 2)[self.dark_hole])
 
     def adapt_exposure(self, command: np.ndarray) -> None:
         """Follow ``N_tel(t) = N_tel(0) C(0) / C(t)`` after a correction step to ``command``.
 
         ``C(t)`` is the noiseless dark-hole contrast, which only a simulator knows.
         """
-        self._noise.adapt(self.noiseless_contrast(command))
+        if self._noise.enabled:  # else the exposure never changes: spare the propagation
+            self._noise.adapt(self.noiseless_contrast(command))
 
     def noiseless_contrast(self, command: np.ndarray) -> float:
         """Noiseless dark-hole mean contrast at ``command`` (no photon noise, float64)."""

@@ -192,6 +192,7 @@ class ContrastPolicy(SACPolicy):
             raise ValueError(f"ContrastPolicy: reads the observation's scalars, so it needs the default "
                              f"FlattenExtractor, got {extractor.__name__}")
         self.action_scale_follows_contrast = action_scale_follows_contrast
+        self._switched: list[nn.Module] | None = None
         self.proposal_neighbours = (None if proposal_neighbours is None
                                     else np.asarray(proposal_neighbours, dtype=bool))
         super().__init__(*args, **kwargs)
@@ -201,6 +202,17 @@ class ContrastPolicy(SACPolicy):
         data["action_scale_follows_contrast"] = self.action_scale_follows_contrast
         data["proposal_neighbours"] = self.proposal_neighbours
         return data
+
+    def set_training_mode(self, mode: bool) -> None:
+        """SB3's (the actor's and the critics' modules, not the target critics'), as one flat
+        pass over the modules: SB3 switches the mode twice per training interaction, and
+        ``nn.Module.train`` walks the module tree (0.3 ms each time here) to set a flag that no
+        layer of this policy reads (no dropout, no batch norm). The tree is fixed once built."""
+        if self._switched is None:
+            self._switched = [*self.actor.modules(), *self.critic.modules()]
+        for module in self._switched:
+            object.__setattr__(module, "training", bool(mode))
+        self.training = bool(mode)
 
     def _mask(self, n_obs: int) -> torch.Tensor | None:
         return None if self.proposal_neighbours is None else increment_mask(self.proposal_neighbours, n_obs)

@@ -2,7 +2,7 @@
 
 Evaluation and checkpoints are SB3's own callbacks: :class:`ContrastEvalCallback` is an
 ``EvalCallback`` (mean episode reward, ``best_model.zip``, ``evaluations.npz``) that also
-records the true dark-hole contrast of every held-out step (``eval.csv``, ``curve.png``);
+records the noiseless dark-hole contrast of every held-out step (``eval.csv``, ``curve.png``);
 checkpoints (:class:`RunCheckpoints`) are ``checkpoints/sac_<N>_steps.zip`` with their replay
 buffer, each written whole or not at all.
 """
@@ -21,9 +21,11 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import torch
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.utils import polyak_update
 from stable_baselines3.common.vec_env import VecEnv
 
 from darkhole_ros.outputs import pyplot, save_figure
@@ -52,7 +54,8 @@ def exponential_schedule(initial: float, final_factor: float) -> Callable[[float
 
 
 class FineTuneSAC(SAC):
-    """SAC whose actor learns ``actor_learning_rate_factor`` times slower than its critic.
+    """SB3's SAC with an actor that learns ``actor_learning_rate_factor`` times slower than its
+    critic, and a gradient update that does less work for the same result (:meth:`train`).
 
     Measured here: with one learning rate, the first actor updates after a behaviour-cloned
     warm start followed a critic that had not yet learnt the warm-started policy's values
@@ -65,6 +68,126 @@ class FineTuneSAC(SAC):
         super()._update_learning_rate(optimizers)
         for group in self.actor.optimizer.param_groups:
             group["lr"] *= self.actor_learning_rate_factor
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        # the tensors train() walks, listed once (module.parameters() is a generator over the tree)
+        self._actor_parameters = list(self.actor.parameters())
+        self._critic_parameters = list(self.critic.parameters())
+        self._target_parameters = list(self.critic_target.parameters())
+
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        """SB3's ``SAC.train`` (stable_baselines3 2.9 ``sac/sac.py``: the same losses, optimisers
+        and order) without the work whose result is never used:
+
+        - no next-state pass when the discount is 0 (``gamma: 0``, the plain configuration):
+          the target is then the reward alone, so the actor's next action and the two target
+          critics would only be multiplied by 0;
+        - the actor's loss is differentiated for the actor's parameters only (SB3 also fills
+          the critics' gradients, which the next critic step zeroes unread), and not at all
+          while :class:`ActorWarmup` freezes the actor (nor logged then);
+        - the target critics' Polyak average in one multi-tensor operation, the same
+          ``target (1 - tau) + tau param`` as SB3's ``polyak_update``, over parameter lists
+          made once (:meth:`_setup_model`);
+        - the losses are read back once per call instead of once per gradient step.
+
+        One gradient step is SB3's, draw for draw (``test_rl_env``); with ``gamma: 0`` the
+        skipped next-state actions leave torch's generator elsewhere, so the later steps
+        sample other, equally distributed, actions.
+        """
+        self.policy.set_training_mode(True)
+        optimizers = [self.actor.optimizer, self.critic.optimizer]
+        if self.ent_coef_optimizer is not None:
+            optimizers.append(self.ent_coef_optimizer)
+        self._update_learning_rate(optimizers)
+        actor_parameters = [parameter for parameter in self._actor_parameters if parameter.requires_grad]
+        losses: dict[str, list[torch.Tensor]] = {"ent_coef": [], "actor_loss": [], "critic_loss": [],
+                                                 "ent_coef_loss": []}
+        for gradient_step in range(gradient_steps):
+            replay = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            discounts = replay.discounts if replay.discounts is not None else self.gamma
+            if self.use_sde:
+                self.actor.reset_noise()
+            ent_coef = self._entropy_step(replay.observations, losses)
+            with torch.no_grad():
+                target = replay.rewards
+                if isinstance(discounts, torch.Tensor) or discounts != 0:
+                    next_actions, next_log_prob = self.actor.action_log_prob(replay.next_observations)
+                    next_q = torch.cat(self.critic_target(replay.next_observations, next_actions), dim=1)
+                    next_q = (torch.min(next_q, dim=1, keepdim=True)[0]
+                              - ent_coef * next_log_prob.reshape(-1, 1))
+                    target = replay.rewards + (1 - replay.dones) * discounts * next_q
+            current = self.critic(replay.observations, replay.actions)
+            critic_loss = 0.5 * sum(torch.nn.functional.mse_loss(q, target) for q in current)
+            losses["critic_loss"].append(critic_loss.detach())
+            self.critic.optimizer.zero_grad()
+            critic_loss.backward()
+            self.critic.optimizer.step()
+            if actor_parameters:
+                self._actor_step(replay.observations, ent_coef, actor_parameters, losses)
+            if gradient_step % self.target_update_interval == 0:
+                with torch.no_grad():
+                    torch._foreach_mul_(self._target_parameters, 1.0 - self.tau)
+                    torch._foreach_add_(self._target_parameters, self._critic_parameters, alpha=self.tau)
+                    polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+        self._n_updates += gradient_steps
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        for name, values in losses.items():
+            if values:
+                self.logger.record(f"train/{name}", float(torch.stack(values).mean()))
+
+    def _sample_action(self, learning_starts: int, action_noise: Any = None,
+                       n_envs: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """SB3's once the actor acts (``predict``'s actor call, then the same
+        ``unscale_action`` / ``scale_action`` sequence), without ``predict``'s checks of the
+        observation at every interaction; SB3's own before ``learning_starts``, with action
+        noise or gSDE."""
+        if self.num_timesteps < learning_starts or action_noise is not None or self.use_sde:
+            return super()._sample_action(learning_starts, action_noise, n_envs)
+        self.policy.set_training_mode(False)
+        with torch.no_grad():
+            squashed = self.actor(torch.as_tensor(self._last_obs).float(), deterministic=False).numpy()
+        buffer_action = self.policy.scale_action(
+            self.policy.unscale_action(squashed.reshape((-1, *self.action_space.shape))))
+        return self.policy.unscale_action(buffer_action), buffer_action
+
+    def _entropy_coefficient(self) -> torch.Tensor:
+        if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
+            return torch.exp(self.log_ent_coef.detach())
+        return self.ent_coef_tensor
+
+    def _entropy_step(self, observations: torch.Tensor,
+                      losses: dict[str, list[torch.Tensor]]) -> torch.Tensor:
+        """The entropy coefficient of this gradient step, after SB3's update of it when it is
+        learnt (``ent_coef: auto``); the actor's sampled actions are kept for its own step."""
+        self._actions_pi, log_prob = self.actor.action_log_prob(observations)
+        self._log_prob = log_prob.reshape(-1, 1)
+        ent_coef = self._entropy_coefficient()
+        if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
+            ent_coef_loss = -(self.log_ent_coef * (self._log_prob + self.target_entropy).detach()).mean()
+            losses["ent_coef_loss"].append(ent_coef_loss.detach())
+            self.ent_coef_optimizer.zero_grad()
+            ent_coef_loss.backward()
+            self.ent_coef_optimizer.step()
+        losses["ent_coef"].append(ent_coef.reshape(()))
+        return ent_coef
+
+    def _actor_step(self, observations: torch.Tensor, ent_coef: torch.Tensor, parameters: list[torch.Tensor],
+                    losses: dict[str, list[torch.Tensor]]) -> None:
+        q_pi = torch.cat(self.critic(observations, self._actions_pi), dim=1)
+        actor_loss = (ent_coef * self._log_prob - torch.min(q_pi, dim=1, keepdim=True)[0]).mean()
+        losses["actor_loss"].append(actor_loss.detach())
+        self.actor.optimizer.zero_grad()
+        actor_loss.backward(inputs=parameters)
+        self.actor.optimizer.step()
+
+
+class Sb3OwnSAC(FineTuneSAC):
+    """:class:`FineTuneSAC` with SB3's own gradient update and action sampling: the reference
+    its lean ones are tested (bit for bit) and timed (``scripts/benchmark_rl.py``) against."""
+
+    train = SAC.train
+    _sample_action = SAC._sample_action
 
 
 def make_sac(env: VecEnv | gym.Env, config: SacConfig, rl_config: RLConfig,
@@ -90,6 +213,8 @@ def make_sac(env: VecEnv | gym.Env, config: SacConfig, rl_config: RLConfig,
             raise ValueError(f"policy_kwargs.actuator_neighbourhood: must be a radius >= 0 [actuator "
                              f"pitches], got {radius!r}")
         policy_kwargs["proposal_neighbours"] = _bench_of(env).dm.neighbourhood(float(radius))
+    if "optimizer_class" not in policy_kwargs:  # SB3's Adam, fused: one kernel for all parameters
+        policy_kwargs["optimizer_kwargs"] = {"fused": True, **policy_kwargs.get("optimizer_kwargs", {})}
     if policy == "ContrastPolicy":
         policy = ContrastPolicy
         policy_kwargs["action_scale_follows_contrast"] = rl_config.formulation == "residual"
@@ -166,7 +291,7 @@ class HeldOutSeeds(gym.Wrapper):
 
 
 def policy_contrasts(model: SAC | None, env: DarkHoleEnv, seeds: list[int]) -> np.ndarray:
-    """``(len(seeds), steps + 1)`` true dark-hole contrast of the deterministic policy's
+    """``(len(seeds), steps + 1)`` noiseless dark-hole contrast of the deterministic policy's
     episodes in ``env``, one per seed (an episode ended early repeats its last value);
     ``model`` ``None``: the zero action (the EFC increment itself in the residual formulation)."""
     steps, rows = env.wfsc_config.steps, []
@@ -191,7 +316,7 @@ class ContrastEvalCallback(EvalCallback):
     the later model has the more trained critic) and ``evaluations.npz`` (SB3, which writes
     them into ``run_dir/.staging/``; each then replaces the run's copy whole, so an interrupt
     never leaves half of one), then appends
-    a row to ``eval.csv`` (interactions, wall time, mean reward, median true contrast per
+    a row to ``eval.csv`` (interactions, wall time, mean reward, median noiseless contrast per
     step) and redraws ``curve.png``. A resumed run keeps the earlier rows and best reward.
 
     Parameters
