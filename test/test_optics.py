@@ -268,7 +268,10 @@ def test_noiseless_image_is_deterministic(bench):
 ])
 def test_bad_commands_are_rejected(bench, command, message):
     pattern = message.replace("(", r"\(").replace(")", r"\)")
-    for call in (bench.field, bench.image, bench.field_jacobian, bench.direct_field):
+    # reset and step too, on this noise-free bench, where they propagate nothing
+    calls = (bench.field, bench.image, bench.field_jacobian, bench.direct_field, bench.step,
+             lambda bad: bench.reset(seed=0, command=bad))
+    for call in calls:
         with pytest.raises(ValueError, match=pattern):
             call(command)
 

@@ -166,6 +166,7 @@ class Bench:
 
     def calibrate_exposure(self, command: np.ndarray) -> None:
         """Set the photon budget so that the image at ``command`` has the requested SNR."""
+        command = self._check_commands(command, batched=False)
         self._noise = PhotonNoise(self.config.noise.snr)
         if self._noise.enabled:  # else nothing to calibrate: spare the propagation
             self._noise.calibrate((np.abs(self.field(command)) ** 2)[self.dark_hole])
@@ -175,6 +176,7 @@ class Bench:
 
         ``C(t)`` is the noiseless dark-hole contrast, which only a simulator knows.
         """
+        command = self._check_commands(command, batched=False)
         if self._noise.enabled:  # else the exposure never changes: spare the propagation
             self._noise.adapt(self.noiseless_contrast(command))
 
