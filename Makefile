@@ -61,7 +61,8 @@ policy: $(STAMP)
 
 # The README's RL tables and figures: the shipped policy against PWP+EFC on the default bench
 # (100 seeds, noiseless, SNR 30, SNR 10; about 1 min), docs/rl_results.md, docs/rl_targets.md,
-# docs/rl_comparison.png, and the training curves of runs/policy and runs/plain.
+# docs/rl_comparison.png, and the training curves of runs/policy and of the plain runs (their
+# eval.csv kept in docs/).
 RL := results/rl
 rl-results: $(STAMP)
 	@echo "make rl-results: deleting $(RL) (evaluate never overwrites a result) and running it again"
@@ -80,7 +81,8 @@ rl-results: $(STAMP)
 		--pair inf $(RL)/rl_snrinf.json $(RL)/efc_snrinf.json --pair 30 $(RL)/rl_snr30.json $(RL)/efc_snr30.json \
 		--pair 10 $(RL)/rl_snr10.json $(RL)/efc_snr10.json --out docs/rl_targets.md
 	cp runs/policy/curve.png docs/rl_training_curve.png
-	$(BIN)/python scripts/rl_curve.py runs/plain/eval.csv docs/rl_plain_before_fix.csv docs/rl_training_curve_plain.png
+	$(BIN)/python scripts/rl_curve.py docs/rl_training_curve_plain.png "before the fix=docs/rl_plain_before_fix.csv" \
+		"gamma 0=docs/rl_plain_gamma0_step5.csv" "gamma 0, 4 updates per interaction=docs/rl_plain_utd4.csv"
 
 # Why the residual critics diverged: offline policy evaluation of PWP+EFC's transitions,
 # bootstrapped past the fifth step or not (docs/rl_critic.md; 21 min on one core, 35 min with the other busy).

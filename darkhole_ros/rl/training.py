@@ -15,7 +15,7 @@ import re
 import shutil
 import time
 import zipfile
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -497,11 +497,12 @@ def plot_curve(csv_path: Path, png_path: Path) -> None:
 PAPER_POINTS = ((0, 1e-4), (300_000, 1e-9))
 
 
-def plot_paper_comparison(csv_path: Path, before_csv: Path, png_path: Path) -> None:
-    """Held-out median contrast after the last step against interactions: a run's
-    ``eval.csv``, an earlier run's (``before_csv``, dashed) and the paper's end points."""
-    figure, axes = pyplot().subplots(figsize=(5, 3.4))
-    for path, style, label in ((csv_path, "o-", "this run"), (before_csv, "s--", "before the fix")):
+def plot_paper_comparison(curves: Sequence[tuple[str, Path]], png_path: Path) -> None:
+    """Held-out median contrast after the last step against interactions, one line per
+    ``(label, eval.csv)`` of ``curves`` (the first dashed: the run before the fix), and the
+    paper's end points."""
+    figure, axes = pyplot().subplots(figsize=(5.6, 3.6))
+    for (label, path), style in zip(curves, ("s--", "o-", "^-", "v-", "d-"), strict=False):
         rows = _eval_rows(path)
         last = [key for key in rows[0] if key.startswith("median_c")][-1]
         axes.semilogy([int(row["interactions"]) for row in rows], [float(row[last]) for row in rows], style,
