@@ -166,19 +166,21 @@ class Bench:
 
     def calibrate_exposure(self, command: np.ndarray) -> None:
         """Set the photon budget so that the image at ``command`` has the requested SNR."""
-        command = self._check_commands(command, batched=False)
         self._noise = PhotonNoise(self.config.noise.snr)
-        if self._noise.enabled:  # else nothing to calibrate: spare the propagation
-            self._noise.calibrate((np.abs(self.field(command)) ** 2)[self.dark_hole])
+        if not self._noise.enabled:  # nothing to calibrate: check the command, spare the propagation
+            self._check_commands(command, batched=False)
+            return
+        self._noise.calibrate((np.abs(self.field(command)) ** 2)[self.dark_hole])
 
     def adapt_exposure(self, command: np.ndarray) -> None:
         """Follow ``N_tel(t) = N_tel(0) C(0) / C(t)`` after a correction step to ``command``.
 
         ``C(t)`` is the noiseless dark-hole contrast, which only a simulator knows.
         """
-        command = self._check_commands(command, batched=False)
-        if self._noise.enabled:  # else the exposure never changes: spare the propagation
-            self._noise.adapt(self.noiseless_contrast(command))
+        if not self._noise.enabled:  # the exposure never changes: check the command, spare the propagation
+            self._check_commands(command, batched=False)
+            return
+        self._noise.adapt(self.noiseless_contrast(command))
 
     def noiseless_contrast(self, command: np.ndarray) -> float:
         """Noiseless dark-hole mean contrast at ``command`` (no photon noise, float64)."""

@@ -10,6 +10,7 @@ buffer, each written whole or not at all.
 from __future__ import annotations
 
 import csv
+import itertools
 import os
 import re
 import shutil
@@ -91,7 +92,7 @@ class FineTuneSAC(SAC):
           made once (:meth:`_setup_model`);
         - the losses are read back once per call instead of once per gradient step.
 
-        One gradient step is SB3's, draw for draw (``test_rl_env``); with ``gamma: 0`` the
+        One gradient step is SB3's, draw for draw (``test_rl_policy``); with ``gamma: 0`` the
         skipped next-state actions leave torch's generator elsewhere, so the later steps
         sample other, equally distributed, actions.
         """
@@ -108,7 +109,7 @@ class FineTuneSAC(SAC):
             discounts = replay.discounts if replay.discounts is not None else self.gamma
             if self.use_sde:
                 self.actor.reset_noise()
-            ent_coef = self._entropy_step(replay.observations, losses)
+            ent_coef, actions_pi, log_prob = self._entropy_step(replay.observations, losses)
             with torch.no_grad():
                 target = replay.rewards
                 if isinstance(discounts, torch.Tensor) or discounts != 0:
@@ -124,7 +125,8 @@ class FineTuneSAC(SAC):
             critic_loss.backward()
             self.critic.optimizer.step()
             if actor_parameters:
-                self._actor_step(replay.observations, ent_coef, actor_parameters, losses)
+                self._actor_step(replay.observations, actions_pi, log_prob, ent_coef, actor_parameters,
+                                 losses)
             if gradient_step % self.target_update_interval == 0:
                 with torch.no_grad():
                     torch._foreach_mul_(self._target_parameters, 1.0 - self.tau)
@@ -151,31 +153,30 @@ class FineTuneSAC(SAC):
             self.policy.unscale_action(squashed.reshape((-1, *self.action_space.shape))))
         return self.policy.unscale_action(buffer_action), buffer_action
 
-    def _entropy_coefficient(self) -> torch.Tensor:
-        if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
-            return torch.exp(self.log_ent_coef.detach())
-        return self.ent_coef_tensor
-
-    def _entropy_step(self, observations: torch.Tensor,
-                      losses: dict[str, list[torch.Tensor]]) -> torch.Tensor:
-        """The entropy coefficient of this gradient step, after SB3's update of it when it is
-        learnt (``ent_coef: auto``); the actor's sampled actions are kept for its own step."""
-        self._actions_pi, log_prob = self.actor.action_log_prob(observations)
-        self._log_prob = log_prob.reshape(-1, 1)
-        ent_coef = self._entropy_coefficient()
-        if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
-            ent_coef_loss = -(self.log_ent_coef * (self._log_prob + self.target_entropy).detach()).mean()
+    def _entropy_step(self, observations: torch.Tensor, losses: dict[str, list[torch.Tensor]]
+                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The entropy coefficient of this gradient step (read before SB3's update of it when
+        it is learnt, ``ent_coef: auto``), and the actor's sampled actions and their
+        ``(batch, 1)`` log-probabilities, which its own step reuses."""
+        actions_pi, log_prob = self.actor.action_log_prob(observations)
+        log_prob = log_prob.reshape(-1, 1)
+        if self.ent_coef_optimizer is None or self.log_ent_coef is None:
+            ent_coef = self.ent_coef_tensor
+        else:
+            ent_coef = torch.exp(self.log_ent_coef.detach())
+            ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
             losses["ent_coef_loss"].append(ent_coef_loss.detach())
             self.ent_coef_optimizer.zero_grad()
             ent_coef_loss.backward()
             self.ent_coef_optimizer.step()
         losses["ent_coef"].append(ent_coef.reshape(()))
-        return ent_coef
+        return ent_coef, actions_pi, log_prob
 
-    def _actor_step(self, observations: torch.Tensor, ent_coef: torch.Tensor, parameters: list[torch.Tensor],
+    def _actor_step(self, observations: torch.Tensor, actions_pi: torch.Tensor, log_prob: torch.Tensor,
+                    ent_coef: torch.Tensor, parameters: list[torch.Tensor],
                     losses: dict[str, list[torch.Tensor]]) -> None:
-        q_pi = torch.cat(self.critic(observations, self._actions_pi), dim=1)
-        actor_loss = (ent_coef * self._log_prob - torch.min(q_pi, dim=1, keepdim=True)[0]).mean()
+        q_pi = torch.cat(self.critic(observations, actions_pi), dim=1)
+        actor_loss = (ent_coef * log_prob - torch.min(q_pi, dim=1, keepdim=True)[0]).mean()
         losses["actor_loss"].append(actor_loss.detach())
         self.actor.optimizer.zero_grad()
         actor_loss.backward(inputs=parameters)
@@ -502,7 +503,8 @@ def plot_paper_comparison(curves: Sequence[tuple[str, Path]], png_path: Path) ->
     ``(label, eval.csv)`` of ``curves`` (the first dashed: the run before the fix), and the
     paper's end points."""
     figure, axes = pyplot().subplots(figsize=(5.6, 3.6))
-    for (label, path), style in zip(curves, ("s--", "o-", "^-", "v-", "d-"), strict=False):
+    styles = itertools.chain(["s--"], itertools.cycle(["o-", "^-", "v-", "d-"]))
+    for (label, path), style in zip(curves, styles, strict=False):  # styles never run out
         rows = _eval_rows(path)
         last = [key for key in rows[0] if key.startswith("median_c")][-1]
         axes.semilogy([int(row["interactions"]) for row in rows], [float(row[last]) for row in rows], style,
