@@ -54,15 +54,17 @@ benchmark: $(STAMP)
 
 # The shipped RL policy, from nothing but the repository: SAC from the reward with
 # config/sac.yaml on the default bench (about 20 min on one core of a 2-core VM), exported
-# to the package data. Resumable: rerun after an interruption.
+# to the package data, its training curve to docs/rl_training_curve.png. Resumable: rerun
+# after an interruption.
 policy: $(STAMP)
 	OPENBLAS_NUM_THREADS=1 $(BIN)/python scripts/train.py --run-dir runs/policy --no-progress \
 		--export darkhole_ros/data/sac_policy.zip
+	cp runs/policy/curve.png docs/rl_training_curve.png
 
 # The README's RL tables and figures: the shipped policy against PWP+EFC on the default bench
 # (100 seeds, noiseless, SNR 30, SNR 10; about 1 min), docs/rl_results.md, docs/rl_targets.md,
-# docs/rl_comparison.png, and the training curves of runs/policy and of the plain runs (their
-# eval.csv kept in docs/).
+# docs/rl_comparison.png, and the training curve of the plain runs (their eval.csv kept in
+# docs/; runs/policy's curve is copied to docs/ by make policy).
 RL := results/rl
 rl-results: $(STAMP)
 	@echo "make rl-results: deleting $(RL) (evaluate never overwrites a result) and running it again"
@@ -80,7 +82,6 @@ rl-results: $(STAMP)
 	$(BIN)/python scripts/rl_targets.py --floor $(RL)/perfect_snrinf.json \
 		--pair inf $(RL)/rl_snrinf.json $(RL)/efc_snrinf.json --pair 30 $(RL)/rl_snr30.json $(RL)/efc_snr30.json \
 		--pair 10 $(RL)/rl_snr10.json $(RL)/efc_snr10.json --out docs/rl_targets.md
-	cp runs/policy/curve.png docs/rl_training_curve.png
 	$(BIN)/python scripts/rl_curve.py docs/rl_training_curve_plain.png "before the fix=docs/rl_plain_before_fix.csv" \
 		"gamma 0=docs/rl_plain_gamma0_step5.csv" "gamma 0, 4 updates per interaction=docs/rl_plain_utd4.csv"
 

@@ -35,6 +35,7 @@ DarkHole-v0:
     n_envs: 1                     # environment copies stepped per SAC update
     exploration_log_std: -3.5     # initial pre-tanh log std of the actor at contrast 1e-4 (-3.5: 0.03 action units)
     # exploration_contrast_power: 0.5  # initial std ~ C_m ** this (absent: 0, alike in every state; > 0 needs a linear actor)
+    # learn_exploration: false    # the std stays the initial one (absent: true, SAC learns it; false: the entropy term moves only the mean)
     # critic-only updates after learning_starts (actor frozen): the critic learns PWP+EFC's values
     # before it may move the actor
     actor_warmup_steps: 20000

@@ -205,6 +205,20 @@ def test_the_lean_update_and_sampling_learn_exactly_what_sb3s_own_do(config, for
     assert all(torch.equal(mine, theirs) for mine, theirs in zip(lean, sb3, strict=True))
 
 
+@pytest.mark.parametrize("learn_exploration", [True, False])
+def test_a_fixed_exploration_keeps_its_initial_width_while_the_mean_learns(learn_exploration):
+    data = small_config(ROOT / "config" / "sac_plain.yaml").to_dict()
+    data["training"]["learn_exploration"] = learn_exploration
+    env = DarkHoleEnv(rl_config=dataclasses.replace(RLConfig(), formulation="plain"))
+    model = make_sac(env, sac_config_from_dict(data), env.rl_config, seed=0)
+    exploration = list(model.actor.log_std.parameters())
+    before = [parameter.detach().clone() for parameter in (*exploration, model.actor.mu.weight)]
+    model.learn(80)
+    assert not torch.equal(model.actor.mu.weight, before[-1])
+    unchanged = all(torch.equal(now, then) for now, then in zip(exploration, before[:-1], strict=True))
+    assert unchanged is not learn_exploration
+
+
 def test_the_policy_mode_switch_reaches_every_actor_and_critic_module_not_the_targets():
     model = small_sac(DarkHoleEnv())
     for mode in (True, False, True):
@@ -291,6 +305,8 @@ def test_a_bad_actuator_neighbourhood_is_one_error(changes, message):
     ({"n_timesteps": -5}, "DarkHole-v0.n_timesteps: must be an integer >= 0"),
     ({"policy": "CnnPolicy2"}, "Policy CnnPolicy2 unknown"),
     ({"learning_rat": 1e-3}, "sac config:"),
+    ({"training": {"learn_exploration": "no"}},
+     "DarkHole-v0.training.learn_exploration: must be true or false"),
 ])
 def test_a_bad_sac_configuration_is_one_line_before_any_training(tmp_path, capsys, extra, message):
     data = load_sac_config().to_dict()

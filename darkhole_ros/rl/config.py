@@ -195,6 +195,7 @@ class TrainingConfig:
     n_envs: int = 1
     exploration_log_std: float = -3.5
     exploration_contrast_power: float = 0.0
+    learn_exploration: bool = True
     actor_warmup_steps: int = 5000
     actor_learning_rate_factor: float = 0.1
     final_learning_rate_factor: float = 1.0

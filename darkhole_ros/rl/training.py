@@ -56,7 +56,9 @@ def exponential_schedule(initial: float, final_factor: float) -> Callable[[float
 
 class FineTuneSAC(SAC):
     """SB3's SAC with an actor that learns ``actor_learning_rate_factor`` times slower than its
-    critic, and a gradient update that does less work for the same result (:meth:`train`).
+    critic, optionally an exploration width that stays the initial one (``learn_exploration``
+    false: the actor's log-std layer is not updated), and a gradient update that does less
+    work for the same result (:meth:`train`).
 
     Measured here: with one learning rate, the first actor updates after a behaviour-cloned
     warm start followed a critic that had not yet learnt the warm-started policy's values
@@ -64,6 +66,7 @@ class FineTuneSAC(SAC):
     """
 
     actor_learning_rate_factor: float = 1.0
+    learn_exploration: bool = True
 
     def _update_learning_rate(self, optimizers: Any) -> None:
         super()._update_learning_rate(optimizers)
@@ -74,6 +77,7 @@ class FineTuneSAC(SAC):
         super()._setup_model()
         # the tensors train() walks, listed once (module.parameters() is a generator over the tree)
         self._actor_parameters = list(self.actor.parameters())
+        self._exploration_parameters = list(self.actor.log_std.parameters()) if not self.use_sde else []
         self._critic_parameters = list(self.critic.parameters())
         self._target_parameters = list(self.critic_target.parameters())
 
@@ -101,7 +105,9 @@ class FineTuneSAC(SAC):
         if self.ent_coef_optimizer is not None:
             optimizers.append(self.ent_coef_optimizer)
         self._update_learning_rate(optimizers)
-        actor_parameters = [parameter for parameter in self._actor_parameters if parameter.requires_grad]
+        fixed = {id(parameter) for parameter in self._exploration_parameters if not self.learn_exploration}
+        actor_parameters = [parameter for parameter in self._actor_parameters
+                            if parameter.requires_grad and id(parameter) not in fixed]
         losses: dict[str, list[torch.Tensor]] = {"ent_coef": [], "actor_loss": [], "critic_loss": [],
                                                  "ent_coef_loss": []}
         for gradient_step in range(gradient_steps):
@@ -225,6 +231,7 @@ def make_sac(env: VecEnv | gym.Env, config: SacConfig, rl_config: RLConfig,
     except (TypeError, KeyError) as error:  # an unknown SAC keyword or policy name in sac.yaml
         raise ValueError(f"sac config: {error}") from None
     model.actor_learning_rate_factor = config.training.actor_learning_rate_factor
+    model.learn_exploration = config.training.learn_exploration
     initialise_actor(model, config.training.exploration_log_std, config.training.exploration_contrast_power)
     return model
 
