@@ -1,7 +1,9 @@
 # The paper's formulation from scratch (rl.formulation: plain; increment = rl.stroke x action),
-# learnt from the reward alone, with the fix measured on the learning ladder (issue 19): a
-# greedy critic (gamma 0: the paper's reward already credits each step's own improvement) and a
-# constant learning rate (the decay to 1 % starved the critic). Same layout as sac.yaml.
+# learnt from the reward alone, with the fixes measured on the learning ladder (issue 19): a
+# greedy critic (gamma 0: the paper's reward already credits each step's own improvement), a
+# learning rate falling only to 10 % (to 1 % starved the critic; constant, Adam's noise stayed)
+# and an exploration width that is not learnt (learnt, it collapsed 30x below what the critic
+# needs to locate the best action). Same layout as sac.yaml.
 #   scripts/train.py --formulation plain --sac-config config/sac_plain.yaml --run-dir runs/plain
 DarkHole-v0:
   n_timesteps: 300000
@@ -30,9 +32,10 @@ DarkHole-v0:
     n_envs: 1
     exploration_log_std: -3.1     # 0.045 x 30 nm = 1.4 nm rms at 1e-4 contrast ...
     exploration_contrast_power: 0.5   # ... falling with the field amplitude
+    learn_exploration: false      # held there (learnt, 0.04 nm at 200 nm per unit: rung (b) 1.6x worse)
     actor_warmup_steps: 2000
     actor_learning_rate_factor: 1.0
-    final_learning_rate_factor: 1.0   # constant (a decay to 1 % starved the critic on rung (a))
+    final_learning_rate_factor: 0.1   # 10 % at n_timesteps (rung (b) at 1e5: constant 2.8x, 3 % 1.3x worse)
     eval_freq: 20000
     eval_seeds: 20
     checkpoint_freq: 20000

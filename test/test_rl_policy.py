@@ -185,6 +185,7 @@ def parameters_after(model_class, config: str, formulation: str, interactions: i
     env = DarkHoleEnv(rl_config=dataclasses.replace(RLConfig(), formulation=formulation))
     model = make_sac(env, small_config(ROOT / "config" / config), env.rl_config, seed=0)
     model.__class__ = model_class
+    model.learn_exploration = True  # SB3's own update always learns the width (sac_plain.yaml's is held)
     for parameter in model.actor.parameters() if frozen_actor else ():  # as ActorWarmup does
         parameter.requires_grad_(False)
     model.learn(interactions)

@@ -48,7 +48,8 @@ key                                       values                     why
 Not sampled: the critic form and size (``policy``, ``net_arch``: structural choices the
 learning ladder compares), ``learning_starts`` and ``actor_warmup_steps`` (they move the
 budget of a short trial more than the learning), ``final_learning_rate_factor`` (a decay
-over a short trial would not transfer to a long run; the constant rate won on rung (a)),
+tuned over a short trial would not transfer to a long run; each trial decays over its own
+length as its base file says),
 ``buffer_size`` (a trial keeps every interaction when the base's holds ``--timesteps``).
 """
 
