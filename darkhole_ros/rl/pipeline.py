@@ -336,8 +336,7 @@ def train_sac(run: dict[str, Any], run_dir: Path, progress: bool = True,
     else:
         checkpoint, buffer = resumed
         model = FineTuneSAC.load(checkpoint, env=env, device="cpu")
-        model.actor_learning_rate_factor = training.actor_learning_rate_factor
-        model.learn_exploration = training.learn_exploration
+        model.apply_training(training)
         if buffer is not None:
             model.load_replay_buffer(buffer)
         print(f"resumed {checkpoint.name} ({'with' if buffer else 'without'} replay buffer)", flush=True)

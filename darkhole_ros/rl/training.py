@@ -31,7 +31,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from darkhole_ros.outputs import pyplot, save_figure
 
-from .config import RLConfig, SacConfig
+from .config import RLConfig, SacConfig, TrainingConfig
 from .critic import ContrastPolicy
 from .env import DarkHoleEnv
 from .policy import initialise_actor
@@ -67,6 +67,12 @@ class FineTuneSAC(SAC):
 
     actor_learning_rate_factor: float = 1.0
     learn_exploration: bool = True
+
+    def apply_training(self, training: TrainingConfig) -> None:
+        """Take the settings of ``training`` that this class adds to SB3's, on a new model and
+        again on a resumed one (from the run's configuration, not the checkpoint)."""
+        self.actor_learning_rate_factor = training.actor_learning_rate_factor
+        self.learn_exploration = training.learn_exploration
 
     def _update_learning_rate(self, optimizers: Any) -> None:
         super()._update_learning_rate(optimizers)
@@ -230,8 +236,7 @@ def make_sac(env: VecEnv | gym.Env, config: SacConfig, rl_config: RLConfig,
                             **kwargs)
     except (TypeError, KeyError) as error:  # an unknown SAC keyword or policy name in sac.yaml
         raise ValueError(f"sac config: {error}") from None
-    model.actor_learning_rate_factor = config.training.actor_learning_rate_factor
-    model.learn_exploration = config.training.learn_exploration
+    model.apply_training(config.training)
     initialise_actor(model, config.training.exploration_log_std, config.training.exploration_contrast_power)
     return model
 
