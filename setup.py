@@ -49,6 +49,7 @@ setup(
         f"darkhole-dashboard = {PACKAGE}.dashboard.replay:dashboard_main",
         f"darkhole-rl-targets = {PACKAGE}.experiments.rl_targets:rl_targets_main",
         f"darkhole-critic-divergence = {PACKAGE}.experiments.critic_divergence:critic_divergence_main",
+        f"darkhole-map-error = {PACKAGE}.experiments.map_error:map_error_main",
         *(f"darkhole-benchmark-{part} = {PACKAGE}.benchmarks.{part}:main"
           for part in ("optics", "wfsc", "ros", "rl", "table")),
     ]},

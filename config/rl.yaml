@@ -18,6 +18,14 @@
       observation: compact
       kappa: 2.0                  # residual action scale, in units of the EFC increment's rms
       stroke: 3.0e-8              # [m] plain action scale per actuator (10 nm clips step-1 EFC: 1.9)
+      # plain actions' axes: actuators (increment = stroke * action, the paper's) | field (increment =
+      # stroke * T action, T = s_max (G^T G + alpha^2)^(-1/2) on the model's dark-hole Jacobian G: one
+      # action unit moves the dark-hole field by stroke * s_max along every direction stronger than
+      # alpha; rl/observation.py)
+      action_basis: actuators
+      # log10(alpha^2 / s_max^2) of the field basis: -4 amplifies an isotropic action 25x per actuator
+      # (-6: 100x, clamping step 1's exploration at the DM's stroke)
+      field_regularisation: -4.0
       min_scale: 1.0e-13          # [m] floor of the residual action scale (EFC increment ~ 0)
       divergence_factor: 10.0     # early termination: noiseless dark-hole contrast above this * its initial value
       observation_clip: 100.0     # normalised observation entries are clipped to +-this

@@ -2,10 +2,13 @@
 error of a learned map against it."""
 
 import numpy as np
+import pytest
 
 from darkhole_ros.optics import Bench, BenchConfig
-from darkhole_ros.rl.diagnostics import map_error, model_correcting_map
-from darkhole_ros.wfsc import dark_hole_jacobian
+from darkhole_ros.experiments.map_error import map_error_main, map_error_study
+from darkhole_ros.rl import DarkHoleEnv, RLConfig
+from darkhole_ros.rl.diagnostics import map_error, map_error_cost, model_correcting_map
+from darkhole_ros.wfsc import dark_hole_jacobian, run_episode
 
 
 def test_per_actuator_gains_are_corrected_by_their_inverse():
@@ -29,3 +32,32 @@ def test_a_map_off_its_diagonal_is_counted_there():
     error = map_error(noisy, correcting)
     np.testing.assert_allclose(error.off_diagonal, 0.05 * np.sqrt(6) / np.sqrt(0.06))
     np.testing.assert_allclose(error.diagonal_slope, 1.0)
+
+
+@pytest.mark.parametrize("basis", ["actuators", "field"])
+def test_without_a_map_error_the_increments_are_pwp_efcs(basis):
+    env = DarkHoleEnv(rl_config=RLConfig(formulation="plain", action_basis=basis))
+    contrast = map_error_cost(env, np.zeros((62, 62)), [4])[0]
+    reference = run_episode(Bench(BenchConfig()), seed=4).contrast
+    if basis == "actuators":  # p + 0 p is p
+        np.testing.assert_array_equal(contrast, reference)
+    else:  # T T^-1 p: rounding 1e-12 relative (cond(T) 100); a step 3000x below the start in field
+        np.testing.assert_allclose(contrast, reference, rtol=1e-8)  # amplitude moves it < 1e-8
+
+
+def test_the_field_basis_keeps_a_map_error_from_leaking_into_the_strong_directions():
+    # measured with 3 draws x 20 seeds (docs/rl_map_error.md): at step 2, 368x PWP+EFC in the
+    # actuator basis against 3.75x in the field basis; one draw and 4 seeds keep 10x of that 100x
+    results = map_error_study(RLConfig(), [0.0, 0.03], draws=1, seeds=range(4))
+    efc, actuators, field = (results[key][2] for key in
+                             (("actuators", 0.0), ("actuators", 0.03), ("field", 0.03)))
+    assert actuators > 100 * efc and field < 10 * efc and field < actuators / 10
+    assert results[("field", 0.0)][2] == pytest.approx(efc, rel=1e-8)
+
+
+def test_map_error_cli_refuses_a_bad_error_in_one_line(capsys):
+    with pytest.raises(SystemExit) as stop:
+        map_error_main(["--errors", "1.5"])
+    assert stop.value.code == 2
+    line = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "--errors: each must be in [0, 1), got [1.5]" in line

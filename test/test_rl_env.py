@@ -22,7 +22,8 @@ from darkhole_ros.rl import (
 )
 from darkhole_ros.rl.bc import optimal_increment
 from darkhole_ros.rl.config import migrate_record, rl_config_from_dict
-from darkhole_ros.wfsc import WfscConfig, run_episode
+from darkhole_ros.rl.diagnostics import real_jacobian
+from darkhole_ros.wfsc import WfscConfig, dark_hole_jacobian, run_episode
 from darkhole_ros.wfsc.adaptive import run_adaptive_episode
 
 
@@ -120,6 +121,45 @@ def test_residual_action_is_efc_plus_kappa_rms_and_inverts(env):
     # the DM reaches the command within its stroke, as the DM driver clamps it
     limit = env.bench.config.dm.max_stroke
     np.testing.assert_allclose(env.command, np.clip(efc + 0.5 * scale, -limit, limit))
+
+
+FIELD = RLConfig(formulation="plain", action_basis="field", stroke=2e-7)
+
+
+def test_a_field_basis_action_unit_moves_the_dark_hole_field_alike_along_every_strong_direction():
+    env = DarkHoleEnv(rl_config=FIELD)
+    jacobian = real_jacobian(dark_hole_jacobian(env.efc.model))
+    singular = np.linalg.svd(jacobian, compute_uv=False)
+    alpha2 = 10.0**FIELD.field_regularisation * singular[0] ** 2
+    # G T = U diag(s_max s / sqrt(s^2 + alpha^2)) V^T: the field moved per action unit, direction by direction
+    moved = np.linalg.svd(jacobian @ env.basis.to_increment, compute_uv=False)
+    np.testing.assert_allclose(moved, singular[0] * singular / np.sqrt(singular**2 + alpha2), rtol=1e-9)
+    strong = singular > 10 * np.sqrt(alpha2)  # 50 of 62 directions, each moved within 0.5 % of s_max
+    assert strong.sum() == 50 and np.all(moved[strong] > 0.995 * singular[0])
+    assert singular[0] / singular[-1] > 500  # against 1: what the actuator axes would give
+    # T symmetric (G^T G's function, whatever the SVD's vectors), its inverse the observation's map;
+    # rounding: cond(T) <= 1 / sqrt(10^beta) = 100, times the 62-term sums' 1e-16
+    np.testing.assert_allclose(env.basis.to_increment, env.basis.to_increment.T, atol=1e-12)
+    np.testing.assert_allclose(env.basis.to_increment @ env.basis.to_action, np.eye(62), atol=1e-12)
+
+
+def test_in_the_field_basis_the_observed_efc_increment_is_the_action_that_reproduces_it():
+    env = DarkHoleEnv(rl_config=FIELD)
+    obs, _ = env.reset(seed=3)
+    efc = env.efc_increment
+    identity = action_from_increment(efc, efc, FIELD, env.basis, clip=False)
+    np.testing.assert_array_equal(obs[:62], identity.astype(np.float32))
+    scale = np.max(np.abs(efc))  # rounding bound of the round trip: cond(T) 100 x 62 x 1e-16, relative
+    np.testing.assert_allclose(increment_from_action(identity, efc, FIELD, env.basis), efc, atol=1e-12 * scale)
+    assert np.max(np.abs(identity)) < 1.0  # inside the action box: reproducible as an action
+    env.step(identity)
+    np.testing.assert_allclose(env.command, efc, atol=1e-12 * scale)
+    with pytest.raises(ValueError, match="rl.action_basis: field needs formulation plain"):
+        RLConfig(action_basis="field").validate()
+    with pytest.raises(ValueError, match="rl.action_basis: field needs FieldBasis"):
+        increment_from_action(identity, efc, FIELD)
+    with pytest.raises(ValueError, match="rl.field_regularisation"):
+        FIELD.replace(field_regularisation=1.0)
 
 
 def test_early_termination_fires_when_the_contrast_diverges():

@@ -68,6 +68,32 @@ def test_controller_uses_the_env_observation_and_action_maps():
     assert not np.allclose(in_loop, run_episode(Bench(BenchConfig()), seed=11).contrast, rtol=1e-3)
 
 
+def test_a_saved_field_basis_policy_acts_in_the_loop_as_in_the_env(tmp_path):
+    # the rl_policy node's path: the zip's configuration rebuilds the field basis from the model
+    rl = RLConfig(formulation="plain", action_basis="field", stroke=2e-7)
+    env = DarkHoleEnv(rl_config=rl)
+    model = small_sac(env)
+    with torch.no_grad():  # the identity on the observed EFC increment, slightly off
+        model.actor.mu.weight.zero_()
+        model.actor.mu.bias.zero_()
+        model.actor.mu.weight[:, :62] = 0.9 * torch.eye(62)
+    attach_metadata(model, BenchConfig(), WfscConfig(), rl)
+    model.save(tmp_path / "field.zip")
+    controller = PolicyController.load(tmp_path / "field.zip")
+    np.testing.assert_array_equal(controller.basis.to_increment, env.basis.to_increment)
+    obs, info = env.reset(seed=11)
+    in_env = [info["contrast"]]
+    for _ in range(env.wfsc_config.steps):
+        obs, _, _, _, info = env.step(actor_action(model, obs))
+        in_env.append(info["contrast"])
+    in_loop = run_policy_episode(Bench(BenchConfig()), controller, seed=11, steps=5, config=WfscConfig())
+    np.testing.assert_array_equal(in_loop.contrast, in_env)
+    efc = run_episode(Bench(BenchConfig()), seed=11).contrast
+    assert efc[1] < in_env[1] < 0.1 * efc[0]  # 0.9 of each step: short of EFC's, far below the start
+    with pytest.raises(ValueError, match="needs FieldBasis"):
+        PolicyController(model, rl, Bench(BenchConfig()).dark_hole)
+
+
 def biased_policy():
     """An env and a small SAC policy whose actor's bias is 0.1 (it acts unlike PWP+EFC), with
     the default configurations attached as train.py saves them."""

@@ -62,9 +62,9 @@ def collect_dataset(env: DarkHoleEnv, episodes: int, seed: int = 0,
         beta, done, step = rng.uniform(), False, 0
         while not done:
             label = optimal_increment(env.bench, env.command)
+            action = action_from_increment(label, env.efc_increment, env.rl_config, env.basis)
             for name, value in (("observations", obs), ("increments", label), ("seeds", episode_seed),
-                                ("steps", step),
-                                ("actions", action_from_increment(label, env.efc_increment, env.rl_config))):
+                                ("steps", step), ("actions", action)):
                 columns[name].append(value)
             executed = env.efc_increment + beta * (label - env.efc_increment)
             obs, _, terminated, truncated, _ = env.apply_increment(executed)

@@ -25,11 +25,12 @@ from darkhole_ros.config_schema import (
     shipped_config,
 )
 
-__all__ = ["BC_LOSSES", "ENV_ID", "FORMULATIONS", "OBSERVATIONS", "BehaviourCloningConfig", "RLConfig",
-           "SacConfig", "TrainingConfig", "load_rl_config", "load_sac_config", "migrate_record",
+__all__ = ["ACTION_BASES", "BC_LOSSES", "ENV_ID", "FORMULATIONS", "OBSERVATIONS", "BehaviourCloningConfig",
+           "RLConfig", "SacConfig", "TrainingConfig", "load_rl_config", "load_sac_config", "migrate_record",
            "rl_config_from_dict", "sac_config_from_dict"]
 
 FORMULATIONS = ("residual", "plain")
+ACTION_BASES = ("actuators", "field")
 OBSERVATIONS = ("paper", "compact")
 PROPOSALS = ("nominal", "adaptive")
 ENV_ID = "DarkHole-v0"
@@ -48,6 +49,8 @@ class RLConfig:
     observation: str = "compact"
     kappa: float = 2.0
     stroke: float = 3.0e-8
+    action_basis: str = "actuators"
+    field_regularisation: float = -4.0
     min_scale: float = 1.0e-13
     divergence_factor: float = 10.0
     observation_clip: float = 100.0
@@ -62,6 +65,11 @@ class RLConfig:
             ("observation", self.observation in OBSERVATIONS, f"must be one of {OBSERVATIONS}"),
             ("kappa", _positive(self.kappa), "must be positive and finite"),
             ("stroke", _positive(self.stroke), "must be a positive finite OPD in metres"),
+            ("action_basis", self.action_basis in ACTION_BASES, f"must be one of {ACTION_BASES}"),
+            ("action_basis", self.action_basis == "actuators" or self.formulation == "plain",
+             "field needs formulation plain (a residual action is already in units of its proposal)"),
+            ("field_regularisation", math.isfinite(self.field_regularisation)
+             and self.field_regularisation <= 0.0, "must be a finite log10(alpha^2 / s_max^2) <= 0"),
             ("min_scale", _positive(self.min_scale), "must be a positive finite OPD in metres"),
             ("divergence_factor", self.divergence_factor > 1.0, "must be > 1"),
             ("observation_clip", _positive(self.observation_clip), "must be positive and finite"),

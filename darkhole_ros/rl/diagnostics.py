@@ -17,6 +17,7 @@ range, the increment ``(1 + W) u_efc``: its map error relative to the correction
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 
 import numpy as np
 from stable_baselines3 import SAC
@@ -24,7 +25,10 @@ from stable_baselines3 import SAC
 from darkhole_ros.optics import Bench
 from darkhole_ros.wfsc import dark_hole_jacobian, synthetic_model
 
-__all__ = ["MapError", "actor_increment_weights", "map_error", "model_correcting_map", "real_jacobian"]
+from .env import DarkHoleEnv
+
+__all__ = ["MapError", "actor_increment_weights", "map_error", "map_error_cost", "model_correcting_map",
+           "real_jacobian"]
 
 
 def real_jacobian(jacobian: np.ndarray) -> np.ndarray:
@@ -85,3 +89,41 @@ def map_error(weights: np.ndarray, correcting_map: np.ndarray) -> MapError:
         diagonal_slope=float(learnt @ wanted / scale**2),
         diagonal_correlation=float(np.corrcoef(learnt, wanted)[0, 1]) if np.any(learnt) else 0.0,
         off_diagonal=float(np.linalg.norm(weights - np.diag(learnt)) / scale))
+
+
+def map_error_cost(env: DarkHoleEnv, error: np.ndarray, seeds: Sequence[int]) -> np.ndarray:
+    """What a map error in the env's action axes costs PWP+EFC, with no learning involved.
+
+    Each step makes the increment a linear actor would with the map ``1 + error`` on the
+    observed EFC increment ``p``: ``p + error p`` in the actuator basis, ``p + T error T^-1 p``
+    in the field basis (:mod:`darkhole_ros.rl.observation`); no squashing, no action box.
+
+    Parameters
+    ----------
+    env : DarkHoleEnv
+        Its bench, loop and action axes (``env.basis``).
+    error : ndarray
+        ``(n_act, n_act)`` relative map error.
+    seeds : sequence of int
+        Aberration seeds, one episode each.
+
+    Returns
+    -------
+    ndarray
+        ``(len(seeds), steps + 1)`` noiseless dark-hole contrast (an early end repeats its last value).
+    """
+    steps, rows = env.wfsc_config.steps, []
+    for seed in seeds:
+        _, info = env.reset(seed=seed)
+        row, done = [info["initial_contrast"]], False
+        while not done:
+            efc = env.efc_increment
+            if env.basis is None:
+                increment = efc + error @ efc
+            else:
+                increment = efc + env.basis.to_increment @ (error @ (env.basis.to_action @ efc))
+            _, _, terminated, truncated, info = env.apply_increment(increment)
+            row.append(info["contrast"])
+            done = terminated or truncated
+        rows.append(row + row[-1:] * (steps + 1 - len(row)))
+    return np.array(rows)

@@ -42,7 +42,7 @@ from darkhole_ros.wfsc.adaptive import AdaptiveModel
 from darkhole_ros.wfsc.loop import apply_increment, measure_step
 
 from .config import ENV_ID, RLConfig
-from .observation import increment_from_action, observation, observation_size
+from .observation import action_basis, increment_from_action, observation, observation_size
 
 __all__ = ["DarkHoleEnv", "ENV_ID", "make_vec_env", "reward"]
 
@@ -76,6 +76,8 @@ class DarkHoleEnv(gym.Env):
     ----------
     bench : Bench
         The aberrated bench being corrected.
+    basis : FieldBasis or None
+        The action axes of ``rl.action_basis: field`` (:mod:`darkhole_ros.rl.observation`).
     command : ndarray
         ``(n_act,)`` current DM state [m].
     efc_increment : ndarray
@@ -98,6 +100,7 @@ class DarkHoleEnv(gym.Env):
         # The synthetic model is noiseless and never reset, whatever the bench's noise.
         self.pwp, self.efc = estimator_and_efc(bench_config.replace(**{"noise.snr": math.inf}),
                                                self.wfsc_config)
+        self.basis = action_basis(self.rl_config, self.efc.model)
         self.adaptive = (AdaptiveModel(self.bench.config, self.wfsc_config)
                          if self.rl_config.proposal == "adaptive" else None)
         n_act, n_dh = self.bench.n_actuators, int(self.bench.dark_hole.sum())
@@ -136,7 +139,7 @@ class DarkHoleEnv(gym.Env):
         if action.shape != self.action_space.shape or not np.all(np.isfinite(action)):
             raise ValueError(f"action: expected a finite {self.action_space.shape} vector, "
                              f"got shape {action.shape}")
-        increment = increment_from_action(action, self.efc_increment, self.rl_config)
+        increment = increment_from_action(action, self.efc_increment, self.rl_config, self.basis)
         return self.apply_increment(increment)
 
     def apply_increment(self, increment: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -159,7 +162,7 @@ class DarkHoleEnv(gym.Env):
         self.efc_increment = measured.efc_increment
         self.science_contrast = self.bench.contrast(measured.science)
         return observation(measured.science, self._estimate, previous, self.efc_increment,
-                           self.bench.dark_hole, self.rl_config)
+                           self.bench.dark_hole, self.rl_config, self.basis)
 
     def _info(self) -> dict[str, Any]:
         return {"contrast": self.contrast, "initial_contrast": self.initial_contrast,

@@ -27,7 +27,10 @@ the actor's action): a critic whose best action is good but an actor that does n
 it, or the reverse, shows here.
 On rung ``a`` the ideal action is known: EFC on the true field (perfect estimation). The TD
 loss is SB3's ``train/critic_loss`` over the last tenth of the run; the exploration width is
-the actor's pre-tanh standard deviation at those states, in nm.
+the actor's pre-tanh standard deviation at those states, in nm (``stroke`` x action units:
+with ``rl.action_basis: field``, nm along the strongest field direction). Actions are
+compared as the increments they make (``T a`` in the field basis), so the map's figures mean
+the same in either basis.
 
 Whatever the critic, SAC squashes the actor's output with tanh, so a linear actor can only
 approach the identity: :func:`squashing_ceiling` measures that ceiling (the action
@@ -78,6 +81,7 @@ from .config import (
 )
 from .diagnostics import real_jacobian
 from .env import DarkHoleEnv
+from .observation import action_from_increment, increment_from_action
 from .policy import actor_action
 from .training import latest_checkpoint
 
@@ -221,18 +225,24 @@ def _one_step(env: DarkHoleEnv, increment: np.ndarray) -> float:
 
 def _state_row(model: SAC, env: DarkHoleEnv, obs: np.ndarray, step: int,
                fixed_aberration: bool) -> dict[str, Any]:
-    """What :func:`diagnose` records at one state (step index ``step``), before the policy acts."""
+    """What :func:`diagnose` records at one state (step index ``step``), before the policy acts;
+    actions as the increments they make, in ``rl.stroke`` units (the EFC increment's too)."""
     stroke = env.rl_config.stroke
-    increment = env.efc_increment / stroke
     action = actor_action(model, obs)
     best = critic_best_action(model, obs, action)
-    row = {"step": step, "efc_increment": increment, "action": action, "critic_action": best,
-           "efc": _one_step(env, env.efc_increment), "critic": _one_step(env, stroke * best),
+    row = {"step": step, "efc_increment": env.efc_increment / stroke,
+           "action": _increment(env, action) / stroke, "critic_action": _increment(env, best) / stroke,
+           "efc": _one_step(env, env.efc_increment), "critic": _one_step(env, _increment(env, best)),
            "std": _exploration_std(model, obs)}
     if fixed_aberration:  # the ideal action: EFC on the true field
         ideal = env.efc.increment(PerfectEstimator(env.bench).estimate(env.command), env.command, step)
         row.update(ideal_action=ideal / stroke, ideal=_one_step(env, ideal))
     return row
+
+
+def _increment(env: DarkHoleEnv, action: np.ndarray) -> np.ndarray:
+    """The DM increment [m] of an action at the env's current state."""
+    return increment_from_action(action, env.efc_increment, env.rl_config, env.basis)
 
 
 Increment = Callable[[DarkHoleEnv, np.ndarray, int], np.ndarray]  # (env, observation, step) -> [m]
@@ -243,8 +253,9 @@ def _efc(env: DarkHoleEnv, obs: np.ndarray, step: int) -> np.ndarray:
 
 
 def _squashed_identity(env: DarkHoleEnv, obs: np.ndarray, step: int) -> np.ndarray:
-    stroke = env.rl_config.stroke
-    return stroke * np.tanh(env.efc_increment / stroke)
+    efc, config = env.efc_increment, env.rl_config
+    identity = action_from_increment(efc, efc, config, env.basis, clip=False)
+    return _increment(env, np.tanh(identity))
 
 
 def _episode(env: DarkHoleEnv, seed: int, increment_at: Increment) -> list[float]:
@@ -269,7 +280,7 @@ def _states(model: SAC, env: DarkHoleEnv,
 
     def policy(env: DarkHoleEnv, obs: np.ndarray, step: int) -> np.ndarray:
         rows.append(_state_row(model, env, obs, step, fixed))
-        return stroke * rows[-1]["action"]  # tanh's output: inside [-1, 1], as env.step would clip it
+        return stroke * rows[-1]["action"]
 
     policy_episodes, efc_episodes = [], []
     for seed in seeds:

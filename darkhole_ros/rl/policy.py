@@ -21,10 +21,18 @@ from stable_baselines3 import SAC
 from darkhole_ros.config_schema import section_to_dict
 from darkhole_ros.optics import BenchConfig, config_from_dict
 from darkhole_ros.optics.geometry import dark_hole_mask
-from darkhole_ros.wfsc import FieldEstimate, WfscConfig, wfsc_config_from_dict
+from darkhole_ros.wfsc import FieldEstimate, WfscConfig, synthetic_model, wfsc_config_from_dict
 
 from .config import RLConfig, migrate_record, rl_config_from_dict
-from .observation import LOG_CONTRAST_CENTRE, LOG_SPAN, increment_from_action, observation
+from .observation import (
+    LOG_CONTRAST_CENTRE,
+    LOG_SPAN,
+    FieldBasis,
+    action_basis,
+    check_basis,
+    increment_from_action,
+    observation,
+)
 
 __all__ = ["DEFAULT_POLICY", "PolicyController", "actor_action", "attach_metadata", "initialise_actor"]
 
@@ -117,14 +125,20 @@ class PolicyController:
     rl_config : RLConfig
     dark_hole : ndarray
         ``(m, m)`` bool dark-hole map of the bench the model was trained on.
+    basis : FieldBasis, optional
+        The action axes of ``rl.action_basis: field``, on the model the policy was trained
+        with (:func:`~darkhole_ros.rl.observation.action_basis`); needed by that basis only.
     """
 
-    def __init__(self, model: SAC, rl_config: RLConfig, dark_hole: np.ndarray) -> None:
+    def __init__(self, model: SAC, rl_config: RLConfig, dark_hole: np.ndarray,
+                 basis: FieldBasis | None = None) -> None:
         if rl_config.proposal != "nominal":
             raise ValueError(f"policy: trained on rl.proposal {rl_config.proposal}, but PolicyController "
                              "(rl_policy, the in-process loop) gives it the nominal EFC increment; evaluate "
                              "it in DarkHoleEnv (darkhole-lab-finetune)")
         self.model, self.rl_config, self.dark_hole = model, rl_config, np.asarray(dark_hole, bool)
+        self.basis = basis
+        check_basis(rl_config, basis)
         self._previous: FieldEstimate | None = None
 
     @classmethod
@@ -162,9 +176,9 @@ class PolicyController:
                              "(save it with scripts/train.py)")
         metadata = migrate_record(metadata)
         setattr(model, _METADATA, metadata)
-        bench = config_from_dict(metadata["bench"])
-        return cls(model, rl_config_from_dict(metadata["rl"]),
-                   dark_hole_mask(bench.dark_hole, bench.detector.size_px, bench.detector.sampling))
+        bench, rl_config = config_from_dict(metadata["bench"]), rl_config_from_dict(metadata["rl"])
+        dark_hole = dark_hole_mask(bench.dark_hole, bench.detector.size_px, bench.detector.sampling)
+        return cls(model, rl_config, dark_hole, action_basis(rl_config, synthetic_model(bench)))
 
     @property
     def metadata(self) -> dict[str, Any]:
@@ -243,6 +257,6 @@ class PolicyController:
         if efc_increment.shape != (n_act,):
             raise ValueError(f"efc_increment: expected shape ({n_act},), got {efc_increment.shape}")
         obs = observation(science_image, estimate, self._previous, efc_increment, self.dark_hole,
-                          self.rl_config)
+                          self.rl_config, self.basis)
         self._previous = estimate
-        return increment_from_action(self.action(obs), efc_increment, self.rl_config)
+        return increment_from_action(self.action(obs), efc_increment, self.rl_config, self.basis)
