@@ -43,6 +43,7 @@ from darkhole_ros.wfsc import load_wfsc_config, wfsc_config_from_dict
 
 from .bc import behaviour_clone, collect_dataset, contrast_metric
 from .config import (
+    ACTION_BASES,
     FORMULATIONS,
     OBSERVATIONS,
     PROPOSALS,
@@ -81,6 +82,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--rl-config", type=Path, help="default: the shipped config/rl.yaml")
     parser.add_argument("--sac-config", type=Path, help="default: the shipped config/sac.yaml")
     parser.add_argument("--formulation", choices=FORMULATIONS, help="override rl.formulation")
+    parser.add_argument("--action-basis", choices=ACTION_BASES,
+                        help="override rl.action_basis (field: with --formulation plain)")
     parser.add_argument("--observation", choices=OBSERVATIONS, help="override rl.observation")
     parser.add_argument("--snr", type=float, help="override rl.snr (photon noise of the episodes)")
     parser.add_argument("--proposal", choices=PROPOSALS, help="override rl.proposal (whose EFC increment)")
@@ -138,7 +141,7 @@ def _overridden(sac: SacConfig, args: argparse.Namespace) -> SacConfig:
 
 # run.yaml section -> the arguments that state it
 _SETTINGS = {"bench": ("bench_config",), "wfsc": ("wfsc_config",),
-             "rl": ("rl_config", "formulation", "observation", "snr", "proposal"),
+             "rl": ("rl_config", "formulation", "action_basis", "observation", "snr", "proposal"),
              "sac": ("sac_config", "bc_episodes", "eval_seeds", "eval_freq"), "seed": ("seed",)}
 
 
@@ -158,8 +161,8 @@ def _settings(args: argparse.Namespace, run: dict[str, Any] | None) -> dict[str,
     if "rl" in wanted:
         rl = (load_rl_config(args.rl_config) if run is None or args.rl_config
               else rl_config_from_dict(run["rl"]))
-        overrides = {"formulation": args.formulation, "observation": args.observation, "snr": args.snr,
-                     "proposal": args.proposal}
+        overrides = {"formulation": args.formulation, "action_basis": args.action_basis,
+                     "observation": args.observation, "snr": args.snr, "proposal": args.proposal}
         settings["rl"] = section_to_dict(rl.replace(**{k: v for k, v in overrides.items() if v is not None}))
     if "sac" in wanted:
         sac = (load_sac_config(args.sac_config) if run is None or args.sac_config
