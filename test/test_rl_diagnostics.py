@@ -4,8 +4,8 @@ error of a learned map against it."""
 import numpy as np
 import pytest
 
-from darkhole_ros.optics import Bench, BenchConfig
 from darkhole_ros.experiments.map_error import map_error_main, map_error_study
+from darkhole_ros.optics import Bench, BenchConfig
 from darkhole_ros.rl import DarkHoleEnv, RLConfig
 from darkhole_ros.rl.diagnostics import map_error, map_error_cost, model_correcting_map
 from darkhole_ros.wfsc import dark_hole_jacobian, run_episode

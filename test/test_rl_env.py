@@ -150,7 +150,8 @@ def test_in_the_field_basis_the_observed_efc_increment_is_the_action_that_reprod
     identity = action_from_increment(efc, efc, FIELD, env.basis, clip=False)
     np.testing.assert_array_equal(obs[:62], identity.astype(np.float32))
     scale = np.max(np.abs(efc))  # rounding bound of the round trip: cond(T) 100 x 62 x 1e-16, relative
-    np.testing.assert_allclose(increment_from_action(identity, efc, FIELD, env.basis), efc, atol=1e-12 * scale)
+    round_trip = increment_from_action(identity, efc, FIELD, env.basis)
+    np.testing.assert_allclose(round_trip, efc, atol=1e-12 * scale)
     assert np.max(np.abs(identity)) < 1.0  # inside the action box: reproducible as an action
     env.step(identity)
     np.testing.assert_allclose(env.command, efc, atol=1e-12 * scale)

@@ -167,15 +167,18 @@ def test_predicted_contrast_is_a_floor_plus_a_quadratic_form_of_the_action():
     np.testing.assert_allclose(values, torch.log10(10 ** (measured - 1.5) + 10**-4.3 * n_act), rtol=1e-5)
 
 
-@pytest.mark.parametrize("formulation, config", [("residual", "sac.yaml"), ("plain", "sac_plain.yaml")])
-def test_short_run_of_each_formulation_trains_checkpoints_resumes_and_exports(tmp_path, formulation, config):
+@pytest.mark.parametrize("formulation, config, basis", [("residual", "sac.yaml", "actuators"),
+                                                        ("plain", "sac_plain.yaml", "actuators"),
+                                                        ("plain", "sac_plain.yaml", "field")])
+def test_short_run_of_each_formulation_trains_checkpoints_resumes_and_exports(tmp_path, formulation, config,
+                                                                             basis):
     data = small_config(ROOT / "config" / config, n_timesteps=150).to_dict()
     data["behaviour_cloning"].update(episodes=4 if formulation == "residual" else 0, epochs=2)
     data["training"].update(actor_warmup_steps=30, eval_freq=75, checkpoint_freq=75, eval_seeds=2)
     (tmp_path / "sac.yaml").write_text(yaml.safe_dump({"DarkHole-v0": data}))
     run = tmp_path / "run"
     common = ["--run-dir", str(run), "--sac-config", str(tmp_path / "sac.yaml"), "--formulation", formulation,
-              "--no-progress"]
+              "--action-basis", basis, "--no-progress"]
     assert train_main(common) == 0
     for name in ("best_model.zip", "evaluations.npz", "eval.csv", "curve.png",
                  "checkpoints/sac_150_steps.zip"):
@@ -193,7 +196,8 @@ def test_short_run_of_each_formulation_trains_checkpoints_resumes_and_exports(tm
     model = SAC.load(tmp_path / "policy.zip", device="cpu")
     assert isinstance(model.critic, ContrastCritic) and not model.critic.optimizer.state_dict()["state"]
     controller = PolicyController.load(tmp_path / "policy.zip")
-    assert controller.rl_config.formulation == formulation
+    assert controller.rl_config.formulation == formulation and controller.rl_config.action_basis == basis
+    assert (controller.basis is not None) == (basis == "field")
     assert controller.metadata["training"]["sac_interactions"] == 225
     with np.load(run / "evaluations.npz") as evaluations:  # the exported model's own evaluation
         means = np.mean(evaluations["results"], axis=1)
