@@ -23,9 +23,9 @@
       # action unit moves the dark-hole field by stroke * s_max along every direction stronger than
       # alpha; rl/observation.py)
       action_basis: actuators
-      # log10(alpha^2 / s_max^2) of the field basis: -4 amplifies an isotropic action 25x per actuator
-      # (-6: 100x, clamping step 1's exploration at the DM's stroke)
-      field_regularisation: -4.0
+      # log10(alpha^2 / s_max^2) of the field basis: -3 amplifies an isotropic action 11x per actuator
+      # (at most 32x; -4: 25x and 99x, whose exploration left the linear regime, docs/rl_map_error.md)
+      field_regularisation: -3.0
       min_scale: 1.0e-13          # [m] floor of the residual action scale (EFC increment ~ 0)
       divergence_factor: 10.0     # early termination: noiseless dark-hole contrast above this * its initial value
       observation_clip: 100.0     # normalised observation entries are clipped to +-this

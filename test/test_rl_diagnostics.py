@@ -41,7 +41,7 @@ def test_without_a_map_error_the_increments_are_pwp_efcs(basis):
     reference = run_episode(Bench(BenchConfig()), seed=4).contrast
     if basis == "actuators":  # p + 0 p is p
         np.testing.assert_array_equal(contrast, reference)
-    else:  # T T^-1 p: rounding 1e-12 relative (cond(T) 100); a step 3000x below the start in field
+    else:  # T T^-1 p: rounding 1e-12 relative (cond(T) 32); a step 3000x below the start in field
         np.testing.assert_allclose(contrast, reference, rtol=1e-8)  # amplitude moves it < 1e-8
 
 

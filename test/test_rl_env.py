@@ -134,11 +134,11 @@ def test_a_field_basis_action_unit_moves_the_dark_hole_field_alike_along_every_s
     # G T = U diag(s_max s / sqrt(s^2 + alpha^2)) V^T: the field moved per action unit, direction by direction
     moved = np.linalg.svd(jacobian @ env.basis.to_increment, compute_uv=False)
     np.testing.assert_allclose(moved, singular[0] * singular / np.sqrt(singular**2 + alpha2), rtol=1e-9)
-    strong = singular > 10 * np.sqrt(alpha2)  # 50 of 62 directions, each moved within 0.5 % of s_max
-    assert strong.sum() == 50 and np.all(moved[strong] > 0.995 * singular[0])
+    strong = singular > 10 * np.sqrt(alpha2)  # 33 of 62 directions, each moved within 0.5 % of s_max
+    assert strong.sum() == 33 and np.all(moved[strong] > 0.995 * singular[0])
     assert singular[0] / singular[-1] > 500  # against 1: what the actuator axes would give
     # T symmetric (G^T G's function, whatever the SVD's vectors), its inverse the observation's map;
-    # rounding: cond(T) <= 1 / sqrt(10^beta) = 100, times the 62-term sums' 1e-16
+    # rounding: cond(T) <= 1 / sqrt(10^beta) = 32, times the 62-term sums' 1e-16
     np.testing.assert_allclose(env.basis.to_increment, env.basis.to_increment.T, atol=1e-12)
     np.testing.assert_allclose(env.basis.to_increment @ env.basis.to_action, np.eye(62), atol=1e-12)
 
@@ -149,7 +149,7 @@ def test_in_the_field_basis_the_observed_efc_increment_is_the_action_that_reprod
     efc = env.efc_increment
     identity = action_from_increment(efc, efc, FIELD, env.basis, clip=False)
     np.testing.assert_array_equal(obs[:62], identity.astype(np.float32))
-    scale = np.max(np.abs(efc))  # rounding bound of the round trip: cond(T) 100 x 62 x 1e-16, relative
+    scale = np.max(np.abs(efc))  # rounding bound of the round trip: cond(T) 32 x 62 x 1e-16, relative
     round_trip = increment_from_action(identity, efc, FIELD, env.basis)
     np.testing.assert_allclose(round_trip, efc, atol=1e-12 * scale)
     assert np.max(np.abs(identity)) < 1.0  # inside the action box: reproducible as an action

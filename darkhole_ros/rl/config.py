@@ -50,7 +50,7 @@ class RLConfig:
     kappa: float = 2.0
     stroke: float = 3.0e-8
     action_basis: str = "actuators"
-    field_regularisation: float = -4.0
+    field_regularisation: float = -3.0
     min_scale: float = 1.0e-13
     divergence_factor: float = 10.0
     observation_clip: float = 100.0
