@@ -73,6 +73,9 @@ def test_rung_configurations_change_only_the_rung_and_the_critic():
     assert (rung_wfsc.steps, rung_rl.aberration_seed, rung_sac.sac["n_timesteps"]) == (5, -1, 123)
     assert rung_sac.sac["buffer_size"] == RUNGS["c"].timesteps  # a run extended keeps its buffer
     assert rung_sac.sac["policy"] == "ContrastPolicy"
+    assert rung_rl.action_basis == "actuators"  # the base file's, unless asked
+    _, field_rl, _ = rung_configs(RUNGS["c"], "contrast", wfsc, rl, sac, action_basis="field")
+    assert (field_rl.formulation, field_rl.action_basis) == ("plain", "field")
 
 
 def test_critic_best_action_climbs_to_the_critic_maximum_within_the_action_box():

@@ -71,6 +71,7 @@ from darkhole_ros.wfsc.loop import within_stroke
 
 from . import pipeline
 from .config import (
+    ACTION_BASES,
     ENV_ID,
     RLConfig,
     SacConfig,
@@ -132,7 +133,8 @@ _GRADIENT_ASCENT_RATE = 0.01  # action units per Adam step
 
 def rung_configs(rung: Rung, critic: str, wfsc: WfscConfig, rl: RLConfig, sac: SacConfig,
                  timesteps: int | None = None, stroke: float | None = None,
-                 hyperparams: dict[str, Any] | None = None) -> tuple[WfscConfig, RLConfig, SacConfig]:
+                 hyperparams: dict[str, Any] | None = None,
+                 action_basis: str | None = None) -> tuple[WfscConfig, RLConfig, SacConfig]:
     """The base configurations with the rung's and the critic's changes.
 
     The rung sets the episode length (``wfsc.steps``), the plain formulation with the compact
@@ -144,7 +146,7 @@ def rung_configs(rung: Rung, critic: str, wfsc: WfscConfig, rl: RLConfig, sac: S
     ``rl.stroke``, and the initial exploration width (``training.exploration_log_std``, in
     action units) follows it so that it stays the same in metres. ``hyperparams`` (dotted
     keys of the SAC file, ``gradient_steps`` or ``training.exploration_log_std``) are applied
-    last, as rl-baselines3-zoo's ``--hyperparams``.
+    last, as rl-baselines3-zoo's ``--hyperparams``. ``action_basis`` replaces ``rl.action_basis``.
     """
     policy, hidden = CRITICS[critic]
     timesteps = rung.timesteps if timesteps is None else timesteps
@@ -152,7 +154,8 @@ def rung_configs(rung: Rung, critic: str, wfsc: WfscConfig, rl: RLConfig, sac: S
     if stroke is not None:
         data["training"]["exploration_log_std"] -= math.log(stroke / rl.stroke)
         rl = rl.replace(stroke=stroke)
-    rl = rl.replace(formulation="plain", observation="compact", aberration_seed=rung.aberration_seed)
+    basis = {} if action_basis is None else {"action_basis": action_basis}
+    rl = rl.replace(formulation="plain", observation="compact", aberration_seed=rung.aberration_seed, **basis)
     data.update(n_timesteps=timesteps, policy=policy, buffer_size=rung.timesteps)
     data["policy_kwargs"] = {**data.get("policy_kwargs", {}),
                              "net_arch": {**data.get("policy_kwargs", {}).get("net_arch", {"pi": []}),
@@ -532,6 +535,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--plot", type=Path, help="write the curves here (after each run)")
     parser.add_argument("--stroke", type=float, help="rl.stroke [m per action unit] (default: the base "
                         "file's); the initial exploration keeps its width in metres")
+    parser.add_argument("--action-basis", choices=ACTION_BASES,
+                        help="rl.action_basis of every rung (default: the base file's)")
     parser.add_argument("--hyperparams", nargs="+", default=[], metavar="KEY=VALUE",
                         help="override SAC settings of every rung (YAML values; dotted keys reach "
                              "training.* and policy_kwargs.*), as rl-baselines3-zoo's --hyperparams")
@@ -565,7 +570,8 @@ def ladder(args: argparse.Namespace, argv: Sequence[str]) -> dict[tuple[str, str
         for critic in args.critics:
             run_dir = args.out / f"{rung}_{critic}"
             wfsc, rl, sac = rung_configs(RUNGS[rung], critic, base_wfsc, base_rl, base_sac,
-                                         args.timesteps.get(rung), args.stroke, args.hyperparams)
+                                         args.timesteps.get(rung), args.stroke, args.hyperparams,
+                                         args.action_basis)
             model = train_rung(run_dir, wfsc, rl, sac, args.seed, args.threads)
             run = pipeline.read_run(run_dir)
             results[(rung, critic)], run_dirs[(rung, critic)] = diagnose(model, run, run_dir), run_dir
