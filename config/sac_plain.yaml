@@ -1,10 +1,13 @@
 # The paper's formulation from scratch (rl.formulation: plain; increment = rl.stroke x action),
 # learnt from the reward alone, with the fixes measured on the learning ladder (issue 19): a
 # greedy critic (gamma 0: the paper's reward already credits each step's own improvement), a
-# learning rate falling only to 10 % (to 1 % starved the critic; constant, Adam's noise stayed)
-# and an exploration width that is not learnt (learnt, it collapsed 30x below what the critic
-# needs to locate the best action). Same layout as sac.yaml.
-#   scripts/train.py --formulation plain --sac-config config/sac_plain.yaml --run-dir runs/plain
+# learning rate falling only to 10 % (to 1 % starved the critic; constant, Adam's noise stayed),
+# an exploration width that is not learnt (learnt, it collapsed 30x below what the critic
+# needs to locate the best action), an actor that reads only the EFC increment, with no offset
+# (an offset's error does not shrink with the field), and actions along the dark-hole field's
+# directions (rl.action_basis: field, --action-basis field: in the actuator basis a map error
+# leaks the later steps' weak-direction increments into the strong directions). Same layout as sac.yaml.
+#   scripts/train.py --formulation plain --action-basis field --sac-config config/sac_plain.yaml --run-dir runs/plain
 DarkHole-v0:
   n_timesteps: 300000
   policy: ContrastPolicy          # SB3 SAC with the physics-shaped critic (rl/critic.py)
@@ -21,6 +24,7 @@ DarkHole-v0:
     handle_timeout_termination: false  # 6e4 interactions were made before, bootstrapping past it)
   policy_kwargs:
     net_arch: {pi: [], qf: [64, 64]}  # a linear actor: its error stays relative at every depth
+    actuator_neighbourhood: .inf  # its mean (and the critic's best action) read the EFC increment alone
   behaviour_cloning:              # no warm start: the reward alone
     episodes: 0
     epochs: 150
@@ -30,7 +34,7 @@ DarkHole-v0:
     excess_floor: 1.0
   training:
     n_envs: 1
-    exploration_log_std: -3.1     # 0.045 x 30 nm = 1.4 nm rms at 1e-4 contrast ...
+    exploration_log_std: -3.84    # 0.65 nm per field direction at 1e-4 (actuator basis: -3.1, the same field power) ...
     exploration_contrast_power: 0.5   # ... falling with the field amplitude
     learn_exploration: false      # held there (learnt, 0.04 nm at 200 nm per unit: rung (b) 1.6x worse)
     actor_warmup_steps: 2000
