@@ -4,7 +4,12 @@ error of a learned map against it."""
 import numpy as np
 import pytest
 
-from darkhole_ros.experiments.map_error import map_error_main, map_error_study
+from darkhole_ros.experiments.map_error import (
+    exploration_study,
+    map_error_main,
+    map_error_study,
+    weak_direction_study,
+)
 from darkhole_ros.optics import Bench, BenchConfig
 from darkhole_ros.rl import DarkHoleEnv, RLConfig
 from darkhole_ros.rl.diagnostics import map_error, map_error_cost, model_correcting_map
@@ -61,3 +66,24 @@ def test_map_error_cli_refuses_a_bad_error_in_one_line(capsys):
     assert stop.value.code == 2
     line = capsys.readouterr().err.strip().splitlines()[-1]
     assert "--errors: each must be in [0, 1), got [1.5]" in line
+
+
+def test_after_the_first_step_the_efc_increment_lies_in_the_weak_directions_and_needs_them():
+    weak = weak_direction_study(RLConfig(), range(4))
+    assert len(weak["singular"]) == 4 and np.all(weak["singular"] < 0.01)
+    assert weak["fraction"][0] < 0.9 and np.all(weak["fraction"][1:] > 0.9)  # measured: 0.6, then 0.99-1
+    # measured on seeds 0-3: 2.3e-9 without the 4 weakest, 5.6e-11 without 2 (20 seeds: 1.0e-9, 7.2e-11)
+    assert weak["without 4"][-1] > 5 * weak["without 2"][-1] > 5 * 1e-11
+
+
+def test_the_field_basis_moves_the_dm_more_but_never_beyond_its_amplification():
+    widths = [("actuators", -3.0, -4.0), ("field", -3.0, -4.0)]
+    # at 200 nm per unit the identity stays far inside the action box (0.15 at most): no clipping, and
+    # both rows draw the same noise, so each field sample is |T n| for its actuator sample's |n|
+    actuators, field = exploration_study(RLConfig(stroke=2e-7), widths, draws=5, seeds=range(3))
+    env = DarkHoleEnv(rl_config=RLConfig(formulation="plain", action_basis="field"))
+    eigenvalues = np.linalg.eigvalsh(env.basis.to_increment)  # 1 / sqrt(s^2 / s_max^2 + 1e-3)
+    ratio = field["dm_motion"] / actuators["dm_motion"]  # measured 8.9
+    assert eigenvalues.min() <= ratio <= eigenvalues.max() and eigenvalues.max() > 30
+    assert ratio > 2 * eigenvalues.min()  # the weak directions' amplification shows
+    assert field["contrast_over_efc"] > actuators["contrast_over_efc"]  # more field per action unit
