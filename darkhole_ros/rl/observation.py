@@ -28,7 +28,7 @@ Along any direction stronger than ``alpha`` one action unit moves the field by `
 s_max``, so isotropic exploration probes every such direction alike, and a relative error of a
 learnt map costs contrast in proportion to it. In the actuator basis it does not: from the
 second step on, the EFC increment lies almost wholly in the four weakest directions (singular
-values below 1 % of the largest; they carry 63 % of its norm at step 1, 99-100 % after), and
+values below 1 % of the largest; they carry 60 % of its norm at step 1, 99-100 % after), and
 a small error of the map that leaks it into the strong directions costs far more than EFC's
 step (:func:`darkhole_ros.rl.diagnostics.map_error_cost`). ``T`` depends on ``G^T G`` alone,
 not on how the SVD picks its vectors. Block 4 is then ``T^-1 efc / stroke``, still the action
