@@ -172,6 +172,15 @@ def test_the_ladder_command_trains_measures_and_resumes(tmp_path, capsys):
     assert table.read_text().split("| a | contrast |")[1:] == first_table.split("| a | contrast |")[1:]
     record = yaml.safe_load(record_path.read_text())  # rewritten in the current schema, still one step
     assert record["wfsc"]["steps"] == 1 and "episode_steps" not in record["rl"]
+    # --diagnose measures a checkpoint alone: the one the ladder measured, the same figures
+    diagnosed = tmp_path / "checkpoints.md"
+    assert ladder_main(["--diagnose", str(out / "a_contrast"), "--at", "60", "--table", str(diagnosed)]) == 0
+    step_row = [line for line in first_table.splitlines() if line.startswith("| a | contrast | 1 |")][0]
+    checkpoint_row = [line for line in diagnosed.read_text().splitlines() if line.startswith("| 60 | 1 |")][0]
+    assert checkpoint_row.split(" | ")[2:-1] == step_row.rstrip(" |").split(" | ")[3:]
+    capsys.readouterr()
+    assert ladder_main(["--diagnose", str(out / "a_contrast"), "--at", "61"]) == 2
+    assert "has no checkpoint after 61 interactions" in capsys.readouterr().err.strip().splitlines()[-1]
 
 
 @pytest.mark.parametrize("argv, message", [
@@ -179,6 +188,7 @@ def test_the_ladder_command_trains_measures_and_resumes(tmp_path, capsys):
     (["--timesteps", "a=0"], "--timesteps: expected RUNG=N"),
     (["--table", "out.txt"], "--table: out.txt must end with one of .md"),
     (["--hyperparams", "gamma"], "--hyperparams: expected KEY=VALUE"),
+    (["--diagnose", "runs"], "--diagnose RUN_DIR and --at N ... go together"),
 ])
 def test_bad_ladder_arguments_are_one_line(argv, message, capsys):
     with pytest.raises(SystemExit) as raised:

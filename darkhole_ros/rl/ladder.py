@@ -84,7 +84,7 @@ from .diagnostics import real_jacobian
 from .env import DarkHoleEnv
 from .observation import action_from_increment, increment_from_action
 from .policy import actor_action
-from .training import latest_checkpoint
+from .training import checkpoint_path, latest_checkpoint
 
 __all__ = ["CEILING_STROKES", "CRITICS", "RUNGS", "Rung", "diagnose", "ladder", "ladder_main", "ladder_table",
            "rung_configs", "squashing_ceiling"]
@@ -430,6 +430,41 @@ _STEP_HEADER = ("rung", "critic", "step", "policy / PWP+EFC (same states)", "gai
                 "critic's best action: error in the dark hole, contrast / PWP+EFC", "exploration [nm]")
 
 
+def _step_cells(summary: dict[str, float]) -> list[str]:
+    """The per-step table's cells after its labels (:data:`_STEP_HEADER` from its fourth column)."""
+    return [f"{summary['policy_over_efc']:.3g}", f"{summary['gain']:.3f}",
+            f"{summary['actor_field_error']:.2g}", f"{summary['efc_increment_nm']:.2g}",
+            f"{summary['critic_field_error']:.2g}, {summary['critic_over_efc']:.3g}",
+            f"{summary['exploration_nm']:.2g}"]
+
+
+def checkpoint_table(run_dir: Path, interactions: Sequence[int], command: str) -> str:
+    """The ladder's per-step measurements (:func:`diagnose`) of a run's checkpoints, any run
+    made by ``darkhole-train`` or the ladder with the compact plain formulation: where its map
+    and its critic stood at each of ``interactions``.
+
+    Raises
+    ------
+    ValueError
+        When the run has no checkpoint at one of ``interactions``.
+    """
+    run = pipeline.read_run(run_dir)
+    rows = []
+    for count in interactions:
+        path = checkpoint_path(run_dir, count)
+        if not path.is_file():
+            raise ValueError(f"--at: {run_dir} has no checkpoint after {count} interactions ({path.name})")
+        result = diagnose(SAC.load(path, device="cpu"), run, run_dir)
+        medians = " / ".join(f"{value:.2g}" for value in result["policy"][1:])
+        rows += [[str(count), str(step + 1), *_step_cells(summary), medians if step == 0 else ""]
+                 for step, summary in result["steps"].items()]
+    header = ("interactions", *_STEP_HEADER[2:], "median per step")
+    return "\n".join([f"# Checkpoints of `{run_dir}`", "",
+                      f"Made by `{command}` (`darkhole_ros/rl/ladder.py`, `checkpoint_table`): the "
+                      "ladder's per-step measurements on the run's held-out seeds.", "",
+                      *_markdown(header, rows), ""])
+
+
 def _markdown(header: Sequence[str], rows: list[list[str]]) -> list[str]:
     return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header),
             *("| " + " | ".join(row) + " |" for row in rows)]
@@ -449,12 +484,8 @@ def ladder_table(results: dict[tuple[str, str], dict[str, Any]], command: str,
     rows, step_rows = [], []
     for (rung, critic), result in results.items():
         rows.append(_cells(result, RUNGS[rung], critic))
-        for step, summary in result["steps"].items():
-            step_rows.append([rung, critic, str(step + 1), f"{summary['policy_over_efc']:.3g}",
-                              f"{summary['gain']:.3f}", f"{summary['actor_field_error']:.2g}",
-                              f"{summary['efc_increment_nm']:.2g}",
-                              f"{summary['critic_field_error']:.2g}, {summary['critic_over_efc']:.3g}",
-                              f"{summary['exploration_nm']:.2g}"])
+        step_rows += [[rung, critic, str(step + 1), *_step_cells(summary)]
+                      for step, summary in result["steps"].items()]
     rungs = "; ".join(f"({r.name}) {r.description}" for r in RUNGS.values())
     lines = ["# The learning ladder (issue 19, target 1)", "",
              f"Made by `{command}` (`darkhole_ros/rl/ladder.py`). Rungs: {rungs}. The paper's plain "
@@ -541,6 +572,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         help="override SAC settings of every rung (YAML values; dotted keys reach "
                              "training.* and policy_kwargs.*), as rl-baselines3-zoo's --hyperparams")
     parser.add_argument("--seed", type=int, default=0, help="seed of the training episodes")
+    parser.add_argument("--diagnose", type=Path, metavar="RUN_DIR",
+                        help="train nothing: measure this run's checkpoints (--at) into --table")
+    parser.add_argument("--at", type=int, nargs="+", default=[], metavar="N",
+                        help="with --diagnose: the checkpoints' interactions")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     args = parser.parse_args(argv)
     try:
@@ -553,6 +588,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
             raise ValueError(f"--stroke: must be a positive OPD in metres, got {args.stroke}")
         if args.threads < 1:
             raise ValueError(f"--threads: must be >= 1, got {args.threads}")
+        if (args.diagnose is None) != (not args.at):
+            raise ValueError("--diagnose RUN_DIR and --at N ... go together")
+        if args.diagnose is not None and not (args.diagnose / "run.yaml").is_file():
+            raise ValueError(f"--diagnose: {args.diagnose} is not a training run (no run.yaml)")
     except ValueError as error:
         parser.error(str(error))
     return args
@@ -594,7 +633,14 @@ def ladder_main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = parse_args(argv)
     try:
-        ladder(args, argv)
+        if args.diagnose is not None:
+            torch.set_num_threads(args.threads)
+            table = checkpoint_table(args.diagnose, args.at, " ".join(["darkhole-ladder", *argv]))
+            print(table, end="")
+            if args.table is not None:
+                write_text(args.table, table)
+        else:
+            ladder(args, argv)
     except ValueError as error:
         print(f"ladder: error: {error}", file=sys.stderr)
         return 2

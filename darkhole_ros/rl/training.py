@@ -37,8 +37,8 @@ from .env import DarkHoleEnv
 from .policy import initialise_actor
 
 __all__ = ["ActorWarmup", "ContrastEvalCallback", "FineTuneSAC", "HeldOutSeeds", "RunCheckpoints",
-           "exponential_schedule", "export_policy", "latest_checkpoint", "make_sac", "plot_curve",
-           "plot_paper_comparison", "policy_contrasts", "save_checkpoint"]
+           "checkpoint_path", "exponential_schedule", "export_policy", "latest_checkpoint", "make_sac",
+           "plot_curve", "plot_paper_comparison", "policy_contrasts", "save_checkpoint"]
 
 _CHECKPOINT_PREFIX = "sac"
 
@@ -428,6 +428,11 @@ class ContrastEvalCallback(EvalCallback):
             self.on_row(int(self.num_timesteps), round(self.wall_s(), 1))
 
 
+def checkpoint_path(run_dir: Path, interactions: int) -> Path:
+    """The checkpoint a run writes after ``interactions`` SAC interactions."""
+    return Path(run_dir) / "checkpoints" / f"{_CHECKPOINT_PREFIX}_{interactions}_steps.zip"
+
+
 def save_checkpoint(model: SAC, run_dir: Path, save_replay_buffer: bool) -> Path:
     """Write ``run_dir/checkpoints/sac_<N>_steps.zip`` (and its replay buffer first), each
     through a temporary file, so an interrupt never leaves a checkpoint that cannot be resumed.
@@ -437,10 +442,10 @@ def save_checkpoint(model: SAC, run_dir: Path, save_replay_buffer: bool) -> Path
     Path
         The checkpoint written.
     """
-    folder = run_dir / "checkpoints"
-    folder.mkdir(parents=True, exist_ok=True)
     steps = int(model.num_timesteps)
-    path = folder / f"{_CHECKPOINT_PREFIX}_{steps}_steps.zip"
+    path = checkpoint_path(run_dir, steps)
+    folder = path.parent
+    folder.mkdir(parents=True, exist_ok=True)
     if save_replay_buffer:  # before the model: a complete zip implies its complete buffer
         buffer = folder / f"{_CHECKPOINT_PREFIX}_replay_buffer_{steps}_steps.pkl"
         model.save_replay_buffer(buffer.with_suffix(".partial"))
