@@ -446,9 +446,13 @@ def checkpoint_table(run_dir: Path, interactions: Sequence[int], command: str) -
     Raises
     ------
     ValueError
-        When the run has no checkpoint at one of ``interactions``.
+        When the run is not plain and compact, or has no checkpoint at one of ``interactions``.
     """
     run = pipeline.read_run(run_dir)
+    rl = rl_config_from_dict(run["rl"])
+    if (rl.formulation, rl.observation) != ("plain", "compact"):
+        raise ValueError(f"--diagnose: {run_dir} is a {rl.formulation} run with the {rl.observation} observation; "
+                         "the ladder's measurements need plain and compact")
     rows = []
     for count in interactions:
         path = checkpoint_path(run_dir, count)
