@@ -451,8 +451,8 @@ def checkpoint_table(run_dir: Path, interactions: Sequence[int], command: str) -
     run = pipeline.read_run(run_dir)
     rl = rl_config_from_dict(run["rl"])
     if (rl.formulation, rl.observation) != ("plain", "compact"):
-        raise ValueError(f"--diagnose: {run_dir} is a {rl.formulation} run with the {rl.observation} observation; "
-                         "the ladder's measurements need plain and compact")
+        raise ValueError(f"--diagnose: {run_dir} is a {rl.formulation} run with the {rl.observation} "
+                         "observation; the ladder's measurements need plain and compact")
     rows = []
     for count in interactions:
         path = checkpoint_path(run_dir, count)
