@@ -181,6 +181,11 @@ def test_the_ladder_command_trains_measures_and_resumes(tmp_path, capsys):
     capsys.readouterr()
     assert ladder_main(["--diagnose", str(out / "a_contrast"), "--at", "61"]) == 2
     assert "has no checkpoint after 61 interactions" in capsys.readouterr().err.strip().splitlines()[-1]
+    record = yaml.safe_load(record_path.read_text())
+    record["rl"]["formulation"] = "residual"  # a run the ladder's measurements do not apply to
+    record_path.write_text(yaml.safe_dump(record))
+    assert ladder_main(["--diagnose", str(out / "a_contrast"), "--at", "60"]) == 2
+    assert "need plain and compact" in capsys.readouterr().err.strip().splitlines()[-1]
 
 
 @pytest.mark.parametrize("argv, message", [
