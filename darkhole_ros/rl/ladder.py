@@ -35,7 +35,9 @@ the same in either basis.
 Whatever the critic, SAC squashes the actor's output with tanh, so a linear actor can only
 approach the identity: :func:`squashing_ceiling` measures that ceiling (the action
 ``tanh(p)``) for several strokes per action unit, without training. ``--stroke`` trains the
-ladder at another stroke (the exploration keeps its width in metres).
+ladder at another stroke (the exploration keeps its width in metres), ``--action-basis`` in
+another action basis; ``--diagnose RUN_DIR --at N ...`` trains nothing and measures the
+given checkpoints of any plain, compact run (:func:`checkpoint_table`).
 """
 
 from __future__ import annotations
