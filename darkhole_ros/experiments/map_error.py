@@ -25,7 +25,7 @@ from darkhole_ros.commandline import OneLineParser
 from darkhole_ros.outputs import check_output_file, write_text
 from darkhole_ros.rl import DarkHoleEnv
 from darkhole_ros.rl.config import ACTION_BASES, RLConfig, load_rl_config
-from darkhole_ros.rl.diagnostics import map_error_cost, real_jacobian
+from darkhole_ros.rl.diagnostics import increment_episode, map_error_cost, real_jacobian
 from darkhole_ros.rl.observation import action_from_increment, increment_from_action
 from darkhole_ros.wfsc import dark_hole_jacobian
 
@@ -71,14 +71,14 @@ def weak_direction_study(rl_config: RLConfig, seeds: Sequence[int]) -> dict[str,
     _, singular, vt = np.linalg.svd(real_jacobian(dark_hole_jacobian(env.efc.model)), full_matrices=False)
     weak = vt[singular < WEAK * singular[0]]
     fractions = []
+
+    def efc_recording_its_share(env: DarkHoleEnv, obs: np.ndarray, step: int) -> np.ndarray:
+        fractions[-1].append(np.linalg.norm(weak @ env.efc_increment) / np.linalg.norm(env.efc_increment))
+        return env.efc_increment
+
     for seed in seeds:
-        env.reset(seed=seed)
-        row, done = [], False
-        while not done:
-            row.append(np.linalg.norm(weak @ env.efc_increment) / np.linalg.norm(env.efc_increment))
-            *_, terminated, truncated, _ = env.apply_increment(env.efc_increment)
-            done = terminated or truncated
-        fractions.append(row)
+        fractions.append([])
+        increment_episode(env, seed, efc_recording_its_share)
     result = {"fraction": np.median(fractions, axis=0), "singular": singular[singular < WEAK * singular[0]]
               / singular[0]}
     for k in range(2, len(weak) + 1, 2):

@@ -17,7 +17,7 @@ range, the increment ``(1 + W) u_efc``: its map error relative to the correction
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from stable_baselines3 import SAC
@@ -27,8 +27,23 @@ from darkhole_ros.wfsc import dark_hole_jacobian, synthetic_model
 
 from .env import DarkHoleEnv
 
-__all__ = ["MapError", "actor_increment_weights", "map_error", "map_error_cost", "model_correcting_map",
-           "real_jacobian"]
+__all__ = ["Increment", "MapError", "actor_increment_weights", "increment_episode", "map_error",
+           "map_error_cost", "model_correcting_map", "real_jacobian"]
+
+Increment = Callable[[DarkHoleEnv, np.ndarray, int], np.ndarray]
+"""``(env, observation, step index) -> DM increment [m]``: a rule for :func:`increment_episode`."""
+
+
+def increment_episode(env: DarkHoleEnv, seed: int, increment_at: Increment) -> list[float]:
+    """Noiseless contrast per step of one episode whose increment at each state is
+    ``increment_at(env, observation, step)`` (an early end repeats its last value)."""
+    obs, info = env.reset(seed=seed)
+    contrast, done = [info["initial_contrast"]], False
+    while not done:
+        obs, _, terminated, truncated, info = env.apply_increment(increment_at(env, obs, len(contrast) - 1))
+        contrast.append(info["contrast"])
+        done = terminated or truncated
+    return contrast + contrast[-1:] * (env.wfsc_config.steps + 1 - len(contrast))
 
 
 def real_jacobian(jacobian: np.ndarray) -> np.ndarray:
@@ -112,18 +127,10 @@ def map_error_cost(env: DarkHoleEnv, error: np.ndarray, seeds: Sequence[int]) ->
     ndarray
         ``(len(seeds), steps + 1)`` noiseless dark-hole contrast (an early end repeats its last value).
     """
-    steps, rows = env.wfsc_config.steps, []
-    for seed in seeds:
-        _, info = env.reset(seed=seed)
-        row, done = [info["initial_contrast"]], False
-        while not done:
-            efc = env.efc_increment
-            if env.basis is None:
-                increment = efc + error @ efc
-            else:
-                increment = efc + env.basis.to_increment @ (error @ (env.basis.to_action @ efc))
-            _, _, terminated, truncated, info = env.apply_increment(increment)
-            row.append(info["contrast"])
-            done = terminated or truncated
-        rows.append(row + row[-1:] * (steps + 1 - len(row)))
-    return np.array(rows)
+    def leaky(env: DarkHoleEnv, obs: np.ndarray, step: int) -> np.ndarray:
+        efc = env.efc_increment
+        if env.basis is None:
+            return efc + error @ efc
+        return efc + env.basis.to_increment @ (error @ (env.basis.to_action @ efc))
+
+    return np.array([increment_episode(env, seed, leaky) for seed in seeds])

@@ -47,7 +47,7 @@ import csv
 import dataclasses
 import math
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -82,7 +82,7 @@ from .config import (
     rl_config_from_dict,
     sac_config_from_dict,
 )
-from .diagnostics import real_jacobian
+from .diagnostics import increment_episode, real_jacobian
 from .env import DarkHoleEnv
 from .observation import action_from_increment, increment_from_action
 from .policy import actor_action
@@ -250,9 +250,6 @@ def _increment(env: DarkHoleEnv, action: np.ndarray) -> np.ndarray:
     return increment_from_action(action, env.efc_increment, env.rl_config, env.basis)
 
 
-Increment = Callable[[DarkHoleEnv, np.ndarray, int], np.ndarray]  # (env, observation, step) -> [m]
-
-
 def _efc(env: DarkHoleEnv, obs: np.ndarray, step: int) -> np.ndarray:
     return env.efc_increment
 
@@ -261,18 +258,6 @@ def _squashed_identity(env: DarkHoleEnv, obs: np.ndarray, step: int) -> np.ndarr
     efc, config = env.efc_increment, env.rl_config
     identity = action_from_increment(efc, efc, config, env.basis, clip=False)
     return _increment(env, np.tanh(identity))
-
-
-def _episode(env: DarkHoleEnv, seed: int, increment_at: Increment) -> list[float]:
-    """Noiseless contrast per step of one episode whose increment at each state is
-    ``increment_at(env, observation, step)`` (an early end repeats its last value)."""
-    obs, info = env.reset(seed=seed)
-    contrast, done = [info["initial_contrast"]], False
-    while not done:
-        obs, _, terminated, truncated, info = env.apply_increment(increment_at(env, obs, len(contrast) - 1))
-        contrast.append(info["contrast"])
-        done = terminated or truncated
-    return contrast + contrast[-1:] * (env.wfsc_config.steps + 1 - len(contrast))
 
 
 def _states(model: SAC, env: DarkHoleEnv,
@@ -290,10 +275,10 @@ def _states(model: SAC, env: DarkHoleEnv,
     policy_episodes, efc_episodes = [], []
     for seed in seeds:
         first = len(rows)
-        policy_episodes.append(_episode(env, seed, policy))
+        policy_episodes.append(increment_episode(env, seed, policy))
         for row, contrast in zip(rows[first:], policy_episodes[-1][1:], strict=False):
             row["policy"] = contrast
-        efc_episodes.append(_episode(env, seed, _efc))
+        efc_episodes.append(increment_episode(env, seed, _efc))
     return rows, np.array(policy_episodes), np.array(efc_episodes)
 
 
@@ -400,8 +385,8 @@ def squashing_ceiling(run: dict[str, Any],
     rows = []
     for stroke in strokes:
         env = DarkHoleEnv(bench, wfsc, rl_config_from_dict(run["rl"]).replace(stroke=stroke))
-        identity = np.array([_episode(env, seed, _squashed_identity) for seed in seeds])
-        efc = np.array([_episode(env, seed, _efc) for seed in seeds])
+        identity = np.array([increment_episode(env, seed, _squashed_identity) for seed in seeds])
+        efc = np.array([increment_episode(env, seed, _efc) for seed in seeds])
         rows.append({"stroke": stroke, "first_step_over_efc": float(np.median(identity[:, 1] / efc[:, 1])),
                      "final": float(np.median(identity[:, -1])), "efc_final": float(np.median(efc[:, -1]))})
     return rows
