@@ -150,29 +150,47 @@ def test_recorder_records_malformed_markers_and_refuses_an_existing_bag(ros, tmp
 @pytest.mark.parametrize("ros", [61], indirect=True)
 def test_the_reset_state_taken_before_its_marker_goes_into_the_new_episode(ros, tmp_path):
     """The recorder takes each writer's samples as they come: the reset state's surface and
-    image (the marker's stamp) may be taken before the marker itself (here 0.5 s before)."""
+    image (the marker's stamp) may be taken before the marker itself (here 0.5 s before), and
+    even before the recorder takes the reset (its callbacks lag); a late image of the episode
+    before, taken meanwhile, still goes into that episode's bag."""
     _, client = ros
     recorder = client.start("episode_recorder", ["-p", f"output:={tmp_path}", "-p", "marker_wait:=2.0",
                                                  "-p", "idle_close:=30.0"])
     publishers = {topic: client.create_publisher(TOPICS[topic][0], topic, TOPICS[topic][1])
                   for topic in ("bench/reset", "bench/episode", "dm/surface", "camera/image")}
     client.wait_matched()
-    publishers["bench/reset"].publish(UInt32(data=9))
-    time.sleep(0.2)  # the bench receives the reset before it makes the state
-    state = client.get_clock().now().to_msg()
-    publishers["dm/surface"].publish(joint_state(state, [], np.zeros(62), "reset"))
-    publishers["camera/image"].publish(array_to_image(np.zeros((48, 48)), state, "32FC1"))
-    time.sleep(0.5)  # the marker well after its state
-    publishers["bench/episode"].publish(joint_state(state, ["seed"], [9.0]))
-    client.wait_for(lambda: (tmp_path / "episodes.yaml").exists(), 30, "the episode listed")
+    now = client.get_clock().now
+
+    def episode(seed, state_before_reset):
+        """A reset, the reset state, its marker 0.5 s later. With ``state_before_reset`` the
+        state is stamped before the reset is sent (so before the recorder takes it), and an
+        image of the episode before is stamped just before it and sent after the reset."""
+        late, state = now().to_msg(), (now() + Duration(nanoseconds=1000)).to_msg()
+        publishers["bench/reset"].publish(UInt32(data=seed))
+        time.sleep(0.2)  # the bench receives the reset before it makes the state
+        if state_before_reset:
+            publishers["camera/image"].publish(array_to_image(np.zeros((48, 48)), late, "32FC1"))
+        else:
+            state = now().to_msg()
+        publishers["dm/surface"].publish(joint_state(state, [], np.zeros(62), "reset"))
+        publishers["camera/image"].publish(array_to_image(np.zeros((48, 48)), state, "32FC1"))
+        time.sleep(0.5)  # the marker well after its state
+        publishers["bench/episode"].publish(joint_state(state, ["seed"], [float(seed)]))
+        listed = tmp_path / "episodes.yaml"
+        client.wait_for(lambda: listed.exists() and f"seed: {seed}" in listed.read_text(), 30,
+                        f"episode {seed} listed")
+
+    episode(9, state_before_reset=False)
+    episode(11, state_before_reset=True)
     # a reset the bench ignores (no marker): what follows it is filed after marker_wait
     publishers["bench/reset"].publish(UInt32(data=10))
-    publishers["dm/surface"].publish(joint_state(client.get_clock().now().to_msg(), [], np.zeros(62)))
+    publishers["dm/surface"].publish(joint_state(now().to_msg(), [], np.zeros(62)))
     time.sleep(3.0)  # past marker_wait
     assert recorder.stop() == 0
-    assert [path.name for path in bags(tmp_path)] == ["episode_000_seed_9"]
-    counts = topic_counts(bags(tmp_path)[0])
-    assert counts == {"/bench/reset": 2, "/bench/episode": 1, "/dm/surface": 2, "/camera/image": 1}, counts
+    assert [path.name for path in bags(tmp_path)] == ["episode_000_seed_9", "episode_001_seed_11"]
+    counts = [topic_counts(path) for path in bags(tmp_path)]
+    assert counts[0] == {"/bench/reset": 1, "/bench/episode": 1, "/dm/surface": 1, "/camera/image": 2}, counts
+    assert counts[1] == {"/bench/reset": 2, "/bench/episode": 1, "/dm/surface": 2, "/camera/image": 1}, counts
 
 
 LATCHED_BURST = 500

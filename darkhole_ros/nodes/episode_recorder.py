@@ -9,13 +9,14 @@ the episode as finished only on the reply), once the next episode is under way, 
 ``idle_close`` s (2) after its last message. The MCAP chunk in progress is written and
 flushed at every ``wfsc/step`` record, so the bag of the episode in progress, when a crash
 (SIGKILL) leaves it without its summary, holds every step up to the last record:
-``darkhole-recover`` rebuilds it. Messages go to the bag of their stamp's episode;
-received before the first marker, to ``before_first_episode/``; ``bench/reset`` (no stamp) is
-held until the next marker and goes into the bag of the episode it starts. Between a reset
-and its marker (at most ``marker_wait`` s, 10) every message stamped after the reset was
-received is held, then filed by its stamp: the reset state's surface and image, which carry
-the marker's stamp, may be taken before the marker (another writer) and still go into the
-new episode's bag. Each
+``darkhole-recover`` rebuilds it. Messages go to the bag of their stamp's episode (stamped
+before the first marker, to ``before_first_episode/``); a message of an episode whose bag is
+closed opens a continuation of it. ``bench/reset`` (no stamp) is held until the next marker
+and goes into the bag of the episode it starts. Between a reset and its marker (at most
+``marker_wait`` s, 10) every stamped message is held, then filed by its stamp: the reset
+state's surface and image, and the first probes, which carry the marker's stamp or a later
+one, may be taken before the marker (other writers) and still go into the new episode's bag,
+however late this node took the reset itself. Each
 connection carries its publisher's QoS (``offered_qos_profiles``), so a replay keeps
 latching. Beside ``bag/`` go copies of the parameter files and ``episodes.yaml`` (seed,
 start stamp, bags and ``partial`` of every episode: true until its bag was closed on
@@ -26,6 +27,7 @@ then close the bags.
 
 from __future__ import annotations
 
+import bisect
 import json
 import os
 import shutil
@@ -181,12 +183,13 @@ class EpisodeRecorder(Node):
         self._started = self.get_clock().now().nanoseconds
         self._open: list[_EpisodeBag] = []  # by start stamp
         self._episodes: list[dict] = []
-        self._latest: tuple[str, int, dict | None] = (BEFORE_FIRST_EPISODE, 0, None)  # name, start, entry
+        # every episode so far as (start [ns], bag name, episodes.yaml entry), by start
+        self._starts: list[tuple[int, str, dict | None]] = [(0, BEFORE_FIRST_EPISODE, None)]
         self._parts: Counter[str] = Counter()
         self._resets: list[tuple[int, bytes]] = []  # (received [ns], data) until the next marker
         # stamped messages received while a reset waits for its marker: (topic, stamp, received, data)
         self._held: list[tuple[str, int, int, bytes]] = []
-        self._reset_since, self._reset_received = 0.0, 0
+        self._reset_since = 0.0
         self._marker_wait = declare_value(self, "marker_wait", 10.0, "seconds the states stamped after a "
                                           "bench/reset wait for its bench/episode marker", read_only=True)
         if not 0.01 <= self._marker_wait <= 60.0:
@@ -222,7 +225,7 @@ class EpisodeRecorder(Node):
             self.last_message = time.monotonic()
             if topic == "bench/reset":  # no stamp: it goes with the episode it starts
                 if not self._resets:
-                    self._reset_since, self._reset_received = time.monotonic(), received
+                    self._reset_since = time.monotonic()
                 self._resets.append((received, data))
                 return
             stamp = header_stamp(data)
@@ -231,19 +234,18 @@ class EpisodeRecorder(Node):
                     self._write_resets()
                 self._record(topic, stamp, received, data)
                 self._release_held()
-            elif self._resets and stamp >= self._reset_received:
-                # a state made after the reset was asked for, its marker not in yet: it may be
-                # of the episode the reset starts (an older one never is)
+            elif self._resets:
+                # its marker not in yet, the episode the reset starts is not known: this node's
+                # own time of the reset bounds nothing (it may take the reset after states of
+                # the new episode were made, when its callbacks lag)
                 self._held.append((topic, stamp, received, data))
             else:
                 self._record(topic, stamp, received, data)
         return callback
 
     def _record(self, topic: str, stamp: int, received: int, data: bytes) -> None:
-        """Write a stamped message into the open bag of its stamp's episode."""
-        if not self._open:
-            self._open_bag(*self._latest)
-        bag = self._bag_for(topic, stamp)
+        """Write a stamped message into the bag of its stamp's episode."""
+        bag = self._bag_for(stamp)
         bag.write(topic, received, data)
         if topic == "wfsc/step":  # a step's messages on disk: they survive a crash
             bag.flush()
@@ -260,10 +262,11 @@ class EpisodeRecorder(Node):
 
     def _write_resets(self) -> None:
         """The ``bench/reset`` requests held so far, into the newest bag."""
-        if self._resets and not self._open:
-            self._open_bag(*self._latest)
+        if not self._resets:
+            return
+        bag = self._bag_for(self._starts[-1][0])
         for received, data in self._resets:
-            self._open[-1].write("bench/reset", received, data)
+            bag.write("bench/reset", received, data)
         self._resets = []
 
     def _close_finished(self) -> None:
@@ -275,16 +278,13 @@ class EpisodeRecorder(Node):
         while len(self._open) > 1 and (self._open[0].stamped | live) - UNORDERED <= current.reached:
             self._close(self._open.pop(0), complete=True)
 
-    def _bag_for(self, topic: str, stamp: int) -> _EpisodeBag:
-        """The open bag whose episode ``stamp`` belongs to."""
-        if stamp >= self._open[-1].start:
-            return self._open[-1]
+    def _bag_for(self, stamp: int) -> _EpisodeBag:
+        """The bag of the episode ``stamp`` belongs to: its open one, or a new continuation."""
+        start, name, entry = self._starts[bisect.bisect_right(self._starts, stamp, key=lambda e: e[0]) - 1]
         for bag in reversed(self._open):
-            if stamp >= bag.start:
+            if bag.start == start:
                 return bag
-        self.get_logger().warning(f"{topic}: a message stamped before the episodes still open: recorded in "
-                                  f"{self._open[-1].path.name}")
-        return self._open[-1]
+        return self._open_bag(start, name, entry)
 
     def _on_episode(self, message: JointState) -> bool:
         """Open the new episode's bag (the marker goes into it) and list the episode; return
@@ -296,26 +296,29 @@ class EpisodeRecorder(Node):
             return False
         stamp = message.header.stamp
         start = stamp_nanoseconds(stamp)
-        if start < self._started or start <= self._latest[1]:
+        if start < self._started or start <= self._starts[-1][0]:
             self.get_logger().warning(f"bench/episode: seed {seed} stamped before the recording or the "
                                       "current episode (a latched or stale marker): recorded, no new episode")
             return False
         entry = {"seed": seed, "stamp": {"sec": stamp.sec, "nanosec": stamp.nanosec}, "bags": [],
                  "partial": True}
         self._episodes.append(entry)
-        self._latest = (f"episode_{len(self._episodes) - 1:03d}_seed_{seed}", start, entry)
-        self._open_bag(*self._latest)
+        self._starts.append((start, f"episode_{len(self._episodes) - 1:03d}_seed_{seed}", entry))
+        self._open_bag(*self._starts[-1])
         return True
 
-    def _open_bag(self, name: str, start: int, entry: dict | None) -> None:
-        """Open ``name`` (or its next continuation) as the newest bag; list it in ``entry``."""
+    def _open_bag(self, start: int, name: str, entry: dict | None) -> _EpisodeBag:
+        """Open ``name`` (or its next continuation) among the open bags, in start order; list
+        it in ``entry``."""
         folder = f"{name}_part{self._parts[name]}" if self._parts[name] else name
         self._parts[name] += 1
-        self._open.append(_EpisodeBag(self._root / folder, start, self._connections,
-                                      entry if self._parts[name] == 1 else None))
+        bag = _EpisodeBag(self._root / folder, start, self._connections,
+                          entry if self._parts[name] == 1 else None)
+        self._open.insert(bisect.bisect_right([b.start for b in self._open], start), bag)
         if entry is not None:
             entry["bags"].append(f"bag/{folder}")
             self._write_episodes()
+        return bag
 
     def _write_episodes(self) -> None:
         _write_atomically(self._output / "episodes.yaml", yaml.safe_dump({"episodes": self._episodes}))
