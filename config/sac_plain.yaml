@@ -18,7 +18,7 @@ DarkHole-v0:
   gamma: 0.0                      # 0.95 (the last run): 2.5e-5 at 6e4; 0.5: 8.8e-7; 0: 6.4e-8
   tau: 0.005
   train_freq: 1
-  gradient_steps: 1
+  gradient_steps: -1              # SB3: one update per interaction collected (n_envs per env step)
   ent_coef: 0.001
   replay_buffer_kwargs:           # the episode's end is terminal, as in sac.yaml (runs/plain's
     handle_timeout_termination: false  # 6e4 interactions were made before, bootstrapping past it)
@@ -33,7 +33,7 @@ DarkHole-v0:
     loss: contrast
     excess_floor: 1.0
   training:
-    n_envs: 1
+    n_envs: 4                     # copies stepped together: SB3's loop runs once per 4 interactions
     exploration_log_std: -3.84    # 0.65 nm per field direction at 1e-4 (actuator basis: -3.1, the same field power) ...
     exploration_contrast_power: 0.5   # ... falling with the field amplitude
     learn_exploration: false      # held there (learnt, 0.04 nm at 200 nm per unit: rung (b) 1.6x worse)

@@ -57,6 +57,7 @@ def test_rung_configurations_change_only_the_rung_and_the_critic():
     assert rung_sac.sac["policy_kwargs"]["net_arch"] == {"pi": [], "qf": [256, 256]}  # the actor stays linear
     assert rung_sac.sac["buffer_size"] == rung_sac.sac["n_timesteps"] == RUNGS["a"].timesteps
     assert rung_sac.training.eval_seeds == 1 and rung_sac.training.save_replay_buffer
+    assert sac.training.n_envs > 1 and rung_sac.training.n_envs == 1  # gradient_steps: per interaction
     for key in ("learning_rate", "gamma", "batch_size", "ent_coef"):
         assert rung_sac.sac[key] == sac.sac[key], key
     _, _, varied = rung_configs(RUNGS["b"], "contrast", wfsc, rl, sac, hyperparams={

@@ -172,33 +172,34 @@ def test_predicted_contrast_is_a_floor_plus_a_quadratic_form_of_the_action():
                                                         ("plain", "sac_plain.yaml", "field")])
 def test_short_run_of_each_formulation_trains_checkpoints_resumes_and_exports(tmp_path, formulation, config,
                                                                              basis):
-    data = small_config(ROOT / "config" / config, n_timesteps=150).to_dict()
+    data = small_config(ROOT / "config" / config, n_timesteps=160).to_dict()
     data["behaviour_cloning"].update(episodes=4 if formulation == "residual" else 0, epochs=2)
-    data["training"].update(actor_warmup_steps=30, eval_freq=75, checkpoint_freq=75, eval_seeds=2)
+    # multiples of 4: sac_plain.yaml steps 4 envs together
+    data["training"].update(actor_warmup_steps=30, eval_freq=80, checkpoint_freq=80, eval_seeds=2)
     (tmp_path / "sac.yaml").write_text(yaml.safe_dump({"DarkHole-v0": data}))
     run = tmp_path / "run"
     common = ["--run-dir", str(run), "--sac-config", str(tmp_path / "sac.yaml"), "--formulation", formulation,
               "--action-basis", basis, "--no-progress"]
     assert train_main(common) == 0
     for name in ("best_model.zip", "evaluations.npz", "eval.csv", "curve.png",
-                 "checkpoints/sac_150_steps.zip"):
+                 "checkpoints/sac_160_steps.zip"):
         assert (run / name).is_file(), name
     buffers = list((run / "checkpoints").glob("*replay_buffer*"))  # only when asked (sac_plain.yaml does)
     assert bool(buffers) == data["training"].get("save_replay_buffer", False)
-    assert train_main(common + ["--timesteps", "225", "--export", str(tmp_path / "policy.zip")]) == 0
+    assert train_main(common + ["--timesteps", "240", "--export", str(tmp_path / "policy.zip")]) == 0
     record = yaml.safe_load((run / "run.yaml").read_text())["record"]
     labels = 20 if formulation == "residual" else 0  # 4 labelled episodes of 5 steps
-    assert record["sac_interactions"] == 225 and record["bc_interactions"] == labels
+    assert record["sac_interactions"] == 240 and record["bc_interactions"] == labels
     rows = (run / "eval.csv").read_text().splitlines()
-    assert [int(r.split(",")[1]) for r in rows[1:]] == [labels, 75 + labels, 150 + labels, 225 + labels]
+    assert [int(r.split(",")[1]) for r in rows[1:]] == [labels, 80 + labels, 160 + labels, 240 + labels]
     with np.load(run / "evaluations.npz") as evaluations:  # SB3's record spans both sessions
-        assert list(evaluations["timesteps"]) == [0, 75, 150, 225]
+        assert list(evaluations["timesteps"]) == [0, 80, 160, 240]
     model = SAC.load(tmp_path / "policy.zip", device="cpu")
     assert isinstance(model.critic, ContrastCritic) and not model.critic.optimizer.state_dict()["state"]
     controller = PolicyController.load(tmp_path / "policy.zip")
     assert controller.rl_config.formulation == formulation and controller.rl_config.action_basis == basis
     assert (controller.basis is not None) == (basis == "field")
-    assert controller.metadata["training"]["sac_interactions"] == 225
+    assert controller.metadata["training"]["sac_interactions"] == 240
     with np.load(run / "evaluations.npz") as evaluations:  # the exported model's own evaluation
         means = np.mean(evaluations["results"], axis=1)
         best = controller.metadata["training"]["best_model_sac_interactions"]
@@ -211,7 +212,8 @@ def test_short_run_of_each_formulation_trains_checkpoints_resumes_and_exports(tm
 
 
 def parameters_after(model_class, config: str, formulation: str, interactions: int, frozen_actor: bool):
-    """The policy's parameters after ``interactions`` of a small run (60 random ones first)."""
+    """The actor's and the critics' parameters, and the target critics', after
+    ``interactions`` of a small run (60 random ones first)."""
     env = DarkHoleEnv(rl_config=dataclasses.replace(RLConfig(), formulation=formulation))
     model = make_sac(env, small_config(ROOT / "config" / config), env.rl_config, seed=0)
     model.__class__ = model_class
@@ -219,7 +221,9 @@ def parameters_after(model_class, config: str, formulation: str, interactions: i
     for parameter in model.actor.parameters() if frozen_actor else ():  # as ActorWarmup does
         parameter.requires_grad_(False)
     model.learn(interactions)
-    return model._n_updates, [parameter.detach().clone() for parameter in model.policy.parameters()]
+    trained = [*model.actor.parameters(), *model.critic.parameters()]
+    return model._n_updates, *([parameter.detach().clone() for parameter in parameters]
+                               for parameters in (trained, model.critic_target.parameters()))
 
 
 @pytest.mark.parametrize("config, formulation, interactions, frozen_actor", [
@@ -229,11 +233,16 @@ def test_the_lean_update_and_sampling_learn_exactly_what_sb3s_own_do(config, for
                                                                      frozen_actor):
     # The same floating-point operations in the same order on the same draws, so bit for bit
     # (measured: 0 difference). With gamma 0 only the first update is (the skipped next-state
-    # actions move torch's generator), hence 61 interactions: one update.
-    updates, lean = parameters_after(FineTuneSAC, config, formulation, interactions, frozen_actor)
-    sb3_updates, sb3 = parameters_after(Sb3OwnSAC, config, formulation, interactions, frozen_actor)
+    # actions move torch's generator), hence 61 interactions: one update; and there the target
+    # critics, which nothing reads, are not averaged.
+    updates, lean, lean_targets = parameters_after(FineTuneSAC, config, formulation, interactions,
+                                                   frozen_actor)
+    sb3_updates, sb3, sb3_targets = parameters_after(Sb3OwnSAC, config, formulation, interactions,
+                                                     frozen_actor)
     assert updates == sb3_updates == interactions - SMALL["learning_starts"]
     assert all(torch.equal(mine, theirs) for mine, theirs in zip(lean, sb3, strict=True))
+    same_targets = [torch.equal(mine, theirs) for mine, theirs in zip(lean_targets, sb3_targets, strict=True)]
+    assert all(same_targets) is (config != "sac_plain.yaml")
 
 
 @pytest.mark.parametrize("learn_exploration", [True, False])
@@ -338,6 +347,10 @@ def test_a_bad_actuator_neighbourhood_is_one_error(changes, message):
     ({"learning_rat": 1e-3}, "sac config:"),
     ({"training": {"learn_exploration": "no"}},
      "DarkHole-v0.training.learn_exploration: must be true or false"),
+    ({"training": {"n_envs": 4, "eval_freq": 10002}},
+     "DarkHole-v0.training.eval_freq: must be a multiple of n_envs (4), got 10002"),
+    ({"n_timesteps": 1002, "training": {"n_envs": 4}},
+     "DarkHole-v0.n_timesteps: must be a multiple of training.n_envs (4), got 1002"),
 ])
 def test_a_bad_sac_configuration_is_one_line_before_any_training(tmp_path, capsys, extra, message):
     data = load_sac_config().to_dict()

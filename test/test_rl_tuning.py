@@ -15,7 +15,15 @@ import yaml
 from darkhole_ros.rl import training
 from darkhole_ros.rl.config import load_sac_config
 from darkhole_ros.rl.pipeline import train_main
-from darkhole_ros.rl.tuning import BEST_CONFIG, make_study, objective_value, parse_args, tune, tune_main
+from darkhole_ros.rl.tuning import (
+    BEST_CONFIG,
+    make_study,
+    objective_value,
+    parse_args,
+    trial_config,
+    tune,
+    tune_main,
+)
 
 STUDY = "darkhole-sac"  # the default --study-name
 SAMPLED_TOP = ("learning_rate", "batch_size", "gamma", "tau", "ent_coef", "train_freq")
@@ -69,7 +77,8 @@ def test_a_tiny_study_reports_each_evaluation_and_writes_a_best_config_train_rep
         assert config.sac[key] == best.params[key], key
     for key in SAMPLED_TRAINING:
         assert getattr(config.training, key) == best.params[key], key
-    assert config.sac["gradient_steps"] == best.params["train_freq"] * best.params["updates_per_interaction"]
+    assert config.sac["gradient_steps"] == (best.params["train_freq"] * best.params["updates_per_interaction"]
+                                            * config.training.n_envs)
     reference = load_sac_config(base)
     assert config.sac["policy_kwargs"] == reference.sac["policy_kwargs"]
     assert config.sac["n_timesteps"] == 20 and config.training.eval_seeds == 2
@@ -171,3 +180,12 @@ def test_a_bad_configuration_or_storage_is_one_line(tmp_path, base, capsys, argu
     assert tune_main(tiny(base, tmp_path / "tune", *arguments)) == 2
     error = capsys.readouterr().err
     assert error.count("\n") == 1 and message in error and "secret" not in error
+
+
+def test_a_trial_on_several_envs_keeps_its_updates_per_interaction():
+    base = load_sac_config(Path(__file__).parents[1] / "config" / "sac_plain.yaml")
+    params = {"learning_rate": 1e-3, "batch_size": 128, "gamma": 0.0, "tau": 0.005, "ent_coef": 1e-3,
+              "train_freq": 5, "updates_per_interaction": 2, "exploration_log_std": -3.0,
+              "actor_learning_rate_factor": 1.0}
+    # SB3 makes gradient_steps updates per train_freq steps of all the envs: 5 x 4 interactions
+    assert base.training.n_envs == 4 and trial_config(base, params).sac["gradient_steps"] == 5 * 2 * 4

@@ -2,7 +2,8 @@
 first-step and a later-step observation, the
 whole ``PolicyController.increment`` (observation + forward pass + action map), with 1 and 2
 torch/BLAS threads; then a training interaction split into env step, SAC update and SB3's
-loop, per SAC configuration, on 1 thread, beside SB3's own update and sampling. Prints,
+loop, per SAC configuration (its `training.n_envs` copies), on 1 thread, beside SB3's own update and
+sampling and, for several copies, beside one. Prints,
 asserts nothing.
 
     .venv/bin/python scripts/benchmark_rl.py [--policy ZIP] [--table FILE]
@@ -12,6 +13,7 @@ asserts nothing.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import platform
 import time
@@ -23,6 +25,9 @@ from threadpoolctl import threadpool_limits
 
 from darkhole_ros.commandline import OneLineParser
 from darkhole_ros.rl import DarkHoleEnv, PolicyController
+from darkhole_ros.rl.config import SacConfig, load_rl_config, load_sac_config
+from darkhole_ros.rl.env import make_vec_env
+from darkhole_ros.rl.training import FineTuneSAC, Sb3OwnSAC, make_sac
 from darkhole_ros.wfsc import run_episode
 
 from .table import TABLE_HELP, Row, fragment
@@ -80,48 +85,72 @@ def measure(controller: PolicyController, repeats: int, threads: int) -> tuple[s
 def training_split(sac_config: Path, interactions: int) -> tuple[str, list[Row]]:
     """One line: a SAC interaction's wall time split into the env step (PWP+EFC measurement,
     reward), one gradient update, and the rest of SB3's collection loop, from
-    ``interactions`` interactions of ``sac_config`` after its ``learning_starts``, beside the
-    same interactions with SB3's own update and sampling (:class:`Sb3OwnSAC`: the same model,
-    alternating blocks); and the table's rows (1 thread): the interaction over issue 19's
-    budget (:data:`INTERACTION_BUDGET_MS`), over SB3's own, and the update over the env step."""
-    from stable_baselines3.common.logger import Logger
-
-    from darkhole_ros.rl.config import load_rl_config, load_sac_config
-    from darkhole_ros.rl.training import FineTuneSAC, Sb3OwnSAC, make_sac
-
-    rl_config, sac = load_rl_config(), load_sac_config(sac_config)
-    env = DarkHoleEnv(rl_config=rl_config)
-    model = make_sac(env, sac, rl_config, seed=0)
-    model.set_logger(Logger(None, []))  # no output and no folder (configure(None) makes one in /tmp)
-    model.learn(int(sac.sac.get("learning_starts", 100)) + 200)
-    env_step = median_ms(lambda: _step_or_reset(env), interactions)
-    update = median_ms(lambda: model.train(gradient_steps=1, batch_size=model.batch_size), interactions)
-    spent = {FineTuneSAC: 0.0, Sb3OwnSAC: 0.0}
-    block = max(interactions // 8, 1)
+    ``interactions`` interactions of ``sac_config`` (its ``training.n_envs`` copies) after its
+    ``learning_starts``, beside, in alternating blocks, the same model with SB3's own update
+    and sampling (:class:`Sb3OwnSAC`) and, when the file steps several copies, the same file
+    with one (:func:`_one_env`); and the table's rows (1 thread): the interaction over issue
+    19's budget (:data:`INTERACTION_BUDGET_MS`), over SB3's own, over one copy's, and the
+    update over the env step."""
+    sac = load_sac_config(sac_config)
+    n_envs = sac.training.n_envs
+    models = {"this": _trained_model(sac)}
+    models["sb3"] = models["this"]
+    if n_envs > 1:
+        models["one env"] = _trained_model(_one_env(sac))
+    env = models["this"].get_env()
+    env_step = median_ms(lambda: env.step(np.zeros((n_envs,) + env.action_space.shape, np.float32)),
+                         interactions // n_envs) / n_envs
+    update = median_ms(lambda: models["this"].train(gradient_steps=1, batch_size=models["this"].batch_size),
+                       interactions)
+    spent = dict.fromkeys(models, 0.0)
+    block = max(interactions // 8 // n_envs, 1) * n_envs  # whole steps of the envs
     for _ in range(4):
-        for kind in spent:
-            model.__class__ = kind
+        for kind, model in models.items():
+            model.__class__ = Sb3OwnSAC if kind == "sb3" else FineTuneSAC
             start = time.perf_counter()
             model.learn(block, reset_num_timesteps=False)
             spent[kind] += time.perf_counter() - start
-    model.__class__ = FineTuneSAC
-    whole, sb3 = (1e3 * spent[kind] / (4 * block) for kind in (FineTuneSAC, Sb3OwnSAC))
-    line = (f"{sac_config.name}: interaction {whole:.2f} ms ({1e3 / whole:.0f} /s) = env step {env_step:.2f} "
-            f"+ SAC update {update:.2f} + SB3 loop {whole - env_step - update:.2f} ms; with SB3's own "
-            f"update and sampling {sb3:.2f} ms ({1e3 / sb3:.0f} /s)")
-    name = f"`{sac_config.name}`"
-    return line, [
-        Row(f"SAC training interaction ({name})", whole, "ms", "issue 19's budget (150 /s)",
-            INTERACTION_BUDGET_MS, "1", 1.0, 19),
-        Row(f"SAC training interaction ({name})", whole, "ms",
-            "the same with SB3's own update and sampling (alternating blocks)", sb3, "1"),
-        Row(f"SAC gradient update ({name})", update, "ms", "its env step", env_step, "1")]
+    models["this"].__class__ = FineTuneSAC
+    per_interaction = {kind: 1e3 * value / (4 * block) for kind, value in spent.items()}
+    whole, sb3 = per_interaction["this"], per_interaction["sb3"]
+    line = (f"{sac_config.name} ({n_envs} env{'s' * (n_envs > 1)}): interaction {whole:.2f} ms "
+            f"({1e3 / whole:.0f} /s) = env step {env_step:.2f} + SAC update {update:.2f} + SB3 loop "
+            f"{whole - env_step - update:.2f} ms; with SB3's own update and sampling {sb3:.2f} ms "
+            f"({1e3 / sb3:.0f} /s)")
+    name = f"`{sac_config.name}`" + (f", {n_envs} envs" if n_envs > 1 else "")
+    rows = [Row(f"SAC training interaction ({name})", whole, "ms", "issue 19's budget (150 /s)",
+                INTERACTION_BUDGET_MS, "1", 1.0, 19),
+            Row(f"SAC training interaction ({name})", whole, "ms",
+                "the same with SB3's own update and sampling (alternating blocks)", sb3, "1")]
+    if n_envs > 1:
+        one = per_interaction["one env"]
+        line += f"; with one env {one:.2f} ms ({1e3 / one:.0f} /s)"
+        rows.append(Row(f"SAC training interaction ({name})", whole, "ms",
+                        "the same file with 1 env (alternating blocks)", one, "1"))
+    rows.append(Row(f"SAC gradient update (`{sac_config.name}`)", update, "ms", "its env step", env_step,
+                    "1"))
+    return line, rows
 
 
-def _step_or_reset(env: DarkHoleEnv) -> None:
-    _, _, terminated, truncated, _ = env.step(np.zeros(env.action_space.shape, np.float32))
-    if terminated or truncated:
-        env.reset()
+def _trained_model(sac: SacConfig) -> FineTuneSAC:
+    """SAC of ``sac`` on its ``training.n_envs`` default envs, past its ``learning_starts``
+    and a few hundred interactions, writing no logs."""
+    from stable_baselines3.common.logger import Logger
+
+    rl_config = load_rl_config()
+    model = make_sac(make_vec_env(sac.training.n_envs, rl_config=rl_config, seed=0), sac, rl_config, seed=0)
+    model.set_logger(Logger(None, []))  # no output and no folder (configure(None) makes one in /tmp)
+    model.learn(int(sac.sac.get("learning_starts", 100)) + 200)
+    return model
+
+
+def _one_env(sac: SacConfig) -> SacConfig:
+    """``sac`` stepping one env, with the same updates per interaction."""
+    gradient_steps = int(sac.sac.get("gradient_steps", 1))
+    if gradient_steps > 0:  # SB3 counts them per step of all the envs
+        gradient_steps = max(gradient_steps // sac.training.n_envs, 1)
+    return dataclasses.replace(sac, sac={**sac.sac, "gradient_steps": gradient_steps},
+                               training=dataclasses.replace(sac.training, n_envs=1))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -214,6 +214,7 @@ class TrainingConfig:
 
     def validate(self, prefix: str = "training") -> None:
         """Raise ``ValueError`` naming the first out-of-range field."""
+        multiple = f"must be a multiple of n_envs ({self.n_envs})"
         checks = [("n_envs", self.n_envs >= 1, "must be >= 1"),
                   ("exploration_log_std", -20.0 <= self.exploration_log_std <= 2.0,
                    "must be in [-20, 2] (SB3's clamp)"),
@@ -226,8 +227,15 @@ class TrainingConfig:
                    "must be in (0, 1]"),
                   ("eval_freq", self.eval_freq >= 1, "must be >= 1"),
                   ("eval_seeds", self.eval_seeds >= 1, "must be >= 1"),
-                  ("checkpoint_freq", self.checkpoint_freq >= 1, "must be >= 1")]
+                  ("checkpoint_freq", self.checkpoint_freq >= 1, "must be >= 1"),
+                  # SB3 steps the copies together: it counts interactions n_envs at a time
+                  ("eval_freq", self._whole_steps(self.eval_freq), multiple),
+                  ("checkpoint_freq", self._whole_steps(self.checkpoint_freq), multiple)]
         _check(self, checks, prefix)
+
+    def _whole_steps(self, interactions: int) -> bool:
+        """Whether ``interactions`` is a whole number of steps of the ``n_envs`` copies."""
+        return self.n_envs < 1 or interactions % self.n_envs == 0
 
 
 def _check(config: Any, checks: list[tuple[str, bool, str]], prefix: str) -> None:
@@ -281,6 +289,10 @@ def sac_config_from_dict(data: Mapping[str, Any], prefix: str = ENV_ID) -> SacCo
     for name, cls in _EXTRAS.items():
         extras[name] = build_section(cls, data.get(name, {}), f"{prefix}.{name}")
         extras[name].validate(f"{prefix}.{name}")
+    n_envs = extras["training"].n_envs
+    if n_timesteps % n_envs:
+        raise ValueError(f"{prefix}.n_timesteps: must be a multiple of training.n_envs ({n_envs}), "
+                         f"got {n_timesteps}")
     return SacConfig(sac=sac, **extras)
 
 

@@ -148,7 +148,9 @@ def rung_configs(rung: Rung, critic: str, wfsc: WfscConfig, rl: RLConfig, sac: S
     ``rl.stroke``, and the initial exploration width (``training.exploration_log_std``, in
     action units) follows it so that it stays the same in metres. ``hyperparams`` (dotted
     keys of the SAC file, ``gradient_steps`` or ``training.exploration_log_std``) are applied
-    last, as rl-baselines3-zoo's ``--hyperparams``. ``action_basis`` replaces ``rl.action_basis``.
+    last, as rl-baselines3-zoo's ``--hyperparams``. A rung steps one env (``training.n_envs``
+    1, as its tables were measured), so ``gradient_steps`` is its updates per interaction.
+    ``action_basis`` replaces ``rl.action_basis``.
     """
     policy, hidden = CRITICS[critic]
     timesteps = rung.timesteps if timesteps is None else timesteps
@@ -163,7 +165,7 @@ def rung_configs(rung: Rung, critic: str, wfsc: WfscConfig, rl: RLConfig, sac: S
                              "net_arch": {**data.get("policy_kwargs", {}).get("net_arch", {"pi": []}),
                                           "qf": list(hidden)}}
     data["training"].update(eval_freq=rung.eval_freq, checkpoint_freq=rung.eval_freq,
-                            eval_seeds=rung.eval_seeds, save_replay_buffer=True)
+                            eval_seeds=rung.eval_seeds, save_replay_buffer=True, n_envs=1)
     for key, value in (hyperparams or {}).items():
         *sections, name = key.split(".")
         target = data

@@ -99,12 +99,13 @@ class FineTuneSAC(SAC):
           while :class:`ActorWarmup` freezes the actor (nor logged then);
         - the target critics' Polyak average in one multi-tensor operation, the same
           ``target (1 - tau) + tau param`` as SB3's ``polyak_update``, over parameter lists
-          made once (:meth:`_setup_model`);
+          made once (:meth:`_setup_model`), and none when the discount is 0: only the
+          next-state pass reads the target critics (they stay as initialised);
         - the losses are read back once per call instead of once per gradient step.
 
-        One gradient step is SB3's, draw for draw (``test_rl_policy``); with ``gamma: 0`` the
-        skipped next-state actions leave torch's generator elsewhere, so the later steps
-        sample other, equally distributed, actions.
+        One gradient step is SB3's, draw for draw (``test_rl_policy``), but for the unread
+        target critics at ``gamma: 0``; there the skipped next-state actions leave torch's
+        generator elsewhere, so the later steps sample other, equally distributed, actions.
         """
         self.policy.set_training_mode(True)
         optimizers = [self.actor.optimizer, self.critic.optimizer]
@@ -139,7 +140,7 @@ class FineTuneSAC(SAC):
             if actor_parameters:
                 self._actor_step(replay.observations, actions_pi, log_prob, ent_coef, actor_parameters,
                                  losses)
-            if gradient_step % self.target_update_interval == 0:
+            if gradient_step % self.target_update_interval == 0 and self.gamma != 0:
                 with torch.no_grad():
                     torch._foreach_mul_(self._target_parameters, 1.0 - self.tau)
                     torch._foreach_add_(self._target_parameters, self._critic_parameters, alpha=self.tau)

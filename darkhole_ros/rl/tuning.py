@@ -41,8 +41,9 @@ key                                       values                     why
 ``training.actor_learning_rate_factor``   log-uniform [0.03, 1]      actor rate / critic rate
 ``train_freq``                            1, 5 (one episode)         updates each step or in bursts
 ``updates_per_interaction``               1, 2, 4                    ``gradient_steps`` = this x
-                                                                     ``train_freq``: the ladder's
-                                                                     "updates per interaction"
+                                                                     ``train_freq`` x ``n_envs``:
+                                                                     the ladder's "updates per
+                                                                     interaction"
 ========================================  =========================  ================================
 
 Not sampled: the critic form and size (``policy``, ``net_arch``: structural choices the
@@ -132,7 +133,7 @@ def trial_config(base: SacConfig, params: Mapping[str, Any]) -> SacConfig:
         Every key that is not sampled.
     params : mapping
         :func:`sample_params`'s values; ``gradient_steps`` becomes
-        ``train_freq * updates_per_interaction``.
+        ``train_freq * updates_per_interaction * training.n_envs``.
 
     Returns
     -------
@@ -141,7 +142,8 @@ def trial_config(base: SacConfig, params: Mapping[str, Any]) -> SacConfig:
     data = base.to_dict()
     for key in ("learning_rate", "batch_size", "gamma", "tau", "ent_coef", "train_freq"):
         data[key] = params[key]
-    data["gradient_steps"] = params["train_freq"] * params["updates_per_interaction"]
+    # SB3 counts updates per collection: train_freq steps of all the envs
+    data["gradient_steps"] = params["train_freq"] * params["updates_per_interaction"] * base.training.n_envs
     for key in ("exploration_log_std", "actor_learning_rate_factor"):
         data["training"][key] = params[key]
     return sac_config_from_dict(data)
