@@ -6,7 +6,9 @@
 # needs to locate the best action), an actor that reads only the EFC increment, with no offset
 # (an offset's error does not shrink with the field), and actions along the dark-hole field's
 # directions (rl.action_basis: field, --action-basis field: in the actuator basis a map error
-# leaks the later steps' weak-direction increments into the strong directions). Same layout as sac.yaml.
+# leaks the later steps' weak-direction increments into the strong directions); four envs
+# stepped together, still one update per interaction (SB3's loop then runs once per four
+# interactions: the throughput of issue 19's target 3). Same layout as sac.yaml.
 #   scripts/train.py --formulation plain --action-basis field --sac-config config/sac_plain.yaml --run-dir runs/plain
 DarkHole-v0:
   n_timesteps: 300000
