@@ -170,13 +170,19 @@ def test_ros_loop_with_the_shipped_policy_matches_the_in_process_policy(rl_run):
     assert contrast[1] < 1e-3 * contrast[0]
 
 
-def test_ros_loop_with_a_local_policy_on_a_lab_bench_matches_the_in_process_policy(tmp_path):
+@pytest.mark.parametrize("sac_file, rl_changes, offset", [
+    ("sac_lab.yaml", {}, 50),
+    ("sac_plain.yaml", {"formulation": "plain", "action_basis": "field"}, 54)])
+def test_ros_loop_with_a_local_policy_on_a_lab_bench_matches_the_in_process_policy(tmp_path, sac_file,
+                                                                                   rl_changes, offset):
     # issue 21: a fine-tuned policy (here a local actor with random weights, so that every
-    # actuator's action depends on its neighbours' EFC increment) on one fixed mismatched bench
+    # actuator's action depends on its neighbours' EFC increment) on one fixed mismatched bench;
+    # and a plain policy acting along the field basis, which the node rebuilds from the
+    # policy's stored bench configuration (issue 19)
     params = [ROOT / "config" / name for name in ("bench.yaml", "wfsc.yaml", "lab_gain10.yaml")]
     bench_config, wfsc_config = load_config([params[0], params[2]]), load_wfsc_config(params[1])
-    rl_config = load_rl_config()
-    sac = load_sac_config(ROOT / "config" / "sac_lab.yaml").to_dict()
+    rl_config = load_rl_config().replace(**rl_changes)
+    sac = load_sac_config(ROOT / "config" / sac_file).to_dict()
     sac.update(buffer_size=100, learning_starts=10)
     model = make_sac(DarkHoleEnv(bench_config, wfsc_config, rl_config), sac_config_from_dict(sac), rl_config,
                      seed=0)
@@ -184,13 +190,14 @@ def test_ros_loop_with_a_local_policy_on_a_lab_bench_matches_the_in_process_poli
         model.actor.mu.weight.normal_(0.0, 0.05)
     attach_metadata(model, bench_config, wfsc_config, rl_config)
     model.save(tmp_path / "local.zip")
-    process = run_loop(tmp_path / "out", domain(50), "--controller", "rl", "--policy",
+    process = run_loop(tmp_path / "out", domain(offset), "--controller", "rl", "--policy",
                        str(tmp_path / "local.zip"), "--episodes", "1", "--seed-start", "2", "--steps", "3",
                        "--timeout", "60", "--params", *map(str, params))
     output, _ = process.communicate(timeout=120)
     assert process.returncode == 0, output
     contrast = json.loads((tmp_path / "out" / "results.json").read_text())["contrast"][0]
     controller = PolicyController.load(tmp_path / "local.zip")
+    assert (controller.basis is not None) == (rl_changes.get("action_basis") == "field")
 
     def policy_episode(bench, seed, steps, config):
         return run_policy_episode(bench, controller, seed, steps, config).contrast
