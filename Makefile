@@ -86,7 +86,8 @@ rl-results: $(STAMP)
 		"gamma 0=docs/rl_plain_gamma0_step5.csv" "gamma 0, 4 updates per interaction=docs/rl_plain_utd4.csv" \
 		"gamma 0, rate to 10 %=docs/rl_plain_decay.csv" \
 		"gamma 0, rate to 10 %, width held=docs/rl_plain_fixed.csv" \
-		"the same, field basis, no offset (sac_plain.yaml)=docs/rl_plain_field.csv"
+		"the same, field basis, no offset, one env=docs/rl_plain_field.csv" \
+		"the same, four envs (sac_plain.yaml)=docs/rl_plain_field_n4.csv"
 
 # Why the residual critics diverged: offline policy evaluation of PWP+EFC's transitions,
 # bootstrapped past the fifth step or not (docs/rl_critic.md; 21 min on one core, 35 min with the other busy).

@@ -37,6 +37,8 @@ TARGET = 1.2
 """Issue 24's bound on the env step over the in-process step (PWP+EFC's increments)."""
 INTERACTION_BUDGET_MS = 1e3 / 150
 """Issue 19's target for a training interaction of the compact formulation on one core."""
+ALTERNATIONS = 10
+"""Rounds of the training comparison (each kind learns one block per round)."""
 
 
 def measure(controller: PolicyController, repeats: int, threads: int) -> tuple[str, list[Row]]:
@@ -86,7 +88,8 @@ def training_split(sac_config: Path, interactions: int) -> tuple[str, list[Row]]
     """One line: a SAC interaction's wall time split into the env step (PWP+EFC measurement,
     reward), one gradient update, and the rest of SB3's collection loop, from
     ``interactions`` interactions of ``sac_config`` (its ``training.n_envs`` copies) after its
-    ``learning_starts``, beside, in alternating blocks, the same model with SB3's own update
+    ``learning_starts``, beside, in alternating blocks (:data:`ALTERNATIONS` rounds, the median
+    of each), the same model with SB3's own update
     and sampling (:class:`Sb3OwnSAC`) and, when the file steps several copies, the same file
     with one (:func:`_one_env`); and the table's rows (1 thread): the interaction over issue
     19's budget (:data:`INTERACTION_BUDGET_MS`), over SB3's own, over one copy's, and the
@@ -102,16 +105,18 @@ def training_split(sac_config: Path, interactions: int) -> tuple[str, list[Row]]
                          interactions // n_envs) / n_envs
     update = median_ms(lambda: models["this"].train(gradient_steps=1, batch_size=models["this"].batch_size),
                        interactions)
-    spent = dict.fromkeys(models, 0.0)
-    block = max(interactions // 8 // n_envs, 1) * n_envs  # whole steps of the envs
-    for _ in range(4):
+    # This VM's speed drifts by tens of percent within a minute: many short rounds, each kind
+    # once per round, and the median over rounds of each kind's time per interaction
+    rounds: dict[str, list[float]] = {kind: [] for kind in models}
+    block = max(interactions // 4 // n_envs, 1) * n_envs  # whole steps of the envs
+    for _ in range(ALTERNATIONS):
         for kind, model in models.items():
             model.__class__ = Sb3OwnSAC if kind == "sb3" else FineTuneSAC
             start = time.perf_counter()
             model.learn(block, reset_num_timesteps=False)
-            spent[kind] += time.perf_counter() - start
+            rounds[kind].append(1e3 * (time.perf_counter() - start) / block)
     models["this"].__class__ = FineTuneSAC
-    per_interaction = {kind: 1e3 * value / (4 * block) for kind, value in spent.items()}
+    per_interaction = {kind: float(np.median(times)) for kind, times in rounds.items()}
     whole, sb3 = per_interaction["this"], per_interaction["sb3"]
     line = (f"{sac_config.name} ({n_envs} env{'s' * (n_envs > 1)}): interaction {whole:.2f} ms "
             f"({1e3 / whole:.0f} /s) = env step {env_step:.2f} + SAC update {update:.2f} + SB3 loop "
