@@ -111,6 +111,19 @@ def test_a_pruned_trial_stops_training_at_its_report(tmp_path, base):
     assert not (out / BEST_CONFIG).exists()
 
 
+def test_a_study_in_the_field_basis_trains_its_trials_there_and_refuses_it_for_residual(tmp_path, base,
+                                                                                      capsys):
+    out = tmp_path / "tune"
+    args = parse_args(tiny(base, out, "--trials", "1", "--timesteps", "20", "--eval-freq", "10",
+                           "--formulation", "plain", "--action-basis", "field"))
+    tune(args, pruner=optuna.pruners.ThresholdPruner(upper=-1000.0))  # pruned at its first report
+    record = yaml.safe_load((out / "trials" / "trial_0000" / "run.yaml").read_text())
+    assert (record["rl"]["formulation"], record["rl"]["action_basis"]) == ("plain", "field")
+    assert tune_main(tiny(base, tmp_path / "other", "--action-basis", "field")) == 2  # rl.yaml: residual
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and "rl.action_basis: field needs formulation plain" in error
+
+
 def test_the_median_pruner_waits_for_a_third_of_the_trial_then_prunes_below_the_median():
     study = make_study(optuna.storages.InMemoryStorage(), "median", {}, startup_trials=1, timesteps=90)
     first = study.ask()

@@ -190,8 +190,8 @@ class EpisodeRecorder(Node):
         # stamped messages received while a reset waits for its marker: (topic, stamp, received, data)
         self._held: list[tuple[str, int, int, bytes]] = []
         self._reset_since = 0.0
-        self._marker_wait = declare_value(self, "marker_wait", 10.0, "seconds the states stamped after a "
-                                          "bench/reset wait for its bench/episode marker", read_only=True)
+        self._marker_wait = declare_value(self, "marker_wait", 10.0, "seconds the messages received after "
+                                          "a bench/reset wait for its bench/episode marker", read_only=True)
         if not 0.01 <= self._marker_wait <= 60.0:
             raise ValueError(f"marker_wait: must be in [0.01, 60] s, got {self._marker_wait}")
         self.recorded = 0

@@ -83,6 +83,7 @@ from darkhole_ros.wfsc import load_wfsc_config
 
 from . import pipeline
 from .config import (
+    ACTION_BASES,
     ENV_ID,
     FORMULATIONS,
     SacConfig,
@@ -167,6 +168,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--wfsc-config", type=Path, nargs="+", help=CONFIG_FILES_HELP.format("wfsc"))
     parser.add_argument("--rl-config", type=Path, help="default: the shipped config/rl.yaml")
     parser.add_argument("--formulation", choices=FORMULATIONS, help="override rl.formulation")
+    parser.add_argument("--action-basis", choices=ACTION_BASES,
+                        help="override rl.action_basis (field: with --formulation plain)")
     parser.add_argument("--trials", type=int, default=20, help="trials this worker runs (default 20)")
     parser.add_argument("--timesteps", type=int, default=20000, help="SAC interactions per trial (default "
                         "20000; a multiple of --eval-freq)")
@@ -232,8 +235,8 @@ def _base_config(args: argparse.Namespace) -> SacConfig:
 def _settings(args: argparse.Namespace, base: SacConfig) -> dict[str, Any]:
     """What every trial of the study shares, as JSON (the study records it)."""
     rl = load_rl_config(args.rl_config)
-    if args.formulation is not None:
-        rl = rl.replace(formulation=args.formulation)
+    overrides = {"formulation": args.formulation, "action_basis": args.action_basis}
+    rl = rl.replace(**{key: value for key, value in overrides.items() if value is not None})  # validated
     settings = {"sac": base.to_dict(), "bench": section_to_dict(load_config(args.bench_config)),
                 "wfsc": section_to_dict(load_wfsc_config(args.wfsc_config)), "rl": section_to_dict(rl),
                 "seed": args.seed}
@@ -334,7 +337,8 @@ class _Objective:
         for option, value in (("--bench-config", args.bench_config), ("--wfsc-config", args.wfsc_config)):
             if value is not None:
                 argv += [option, *map(str, value)]
-        for option, value in (("--rl-config", args.rl_config), ("--formulation", args.formulation)):
+        for option, value in (("--rl-config", args.rl_config), ("--formulation", args.formulation),
+                              ("--action-basis", args.action_basis)):
             if value is not None:
                 argv += [option, str(value)]
         return argv
