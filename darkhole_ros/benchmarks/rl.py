@@ -2,9 +2,8 @@
 first-step and a later-step observation, the
 whole ``PolicyController.increment`` (observation + forward pass + action map), with 1 and 2
 torch/BLAS threads; then a training interaction split into env step, SAC update and SB3's
-loop, per SAC configuration (its `training.n_envs` copies), on 1 thread, beside SB3's own update and
-sampling and, for several copies, beside one. Prints,
-asserts nothing.
+loop, per SAC configuration (its ``training.n_envs`` copies), on 1 thread, beside SB3's own
+update and sampling and, for several copies, beside one. Prints, asserts nothing.
 
     .venv/bin/python scripts/benchmark_rl.py [--policy ZIP] [--table FILE]
 
@@ -89,11 +88,11 @@ def training_split(sac_config: Path, interactions: int) -> tuple[str, list[Row]]
     reward), one gradient update, and the rest of SB3's collection loop, from
     ``interactions`` interactions of ``sac_config`` (its ``training.n_envs`` copies) after its
     ``learning_starts``, beside, in alternating blocks (:data:`ALTERNATIONS` rounds, the median
-    of each), the same model with SB3's own update
-    and sampling (:class:`Sb3OwnSAC`) and, when the file steps several copies, the same file
-    with one (:func:`_one_env`); and the table's rows (1 thread): the interaction over issue
-    19's budget (:data:`INTERACTION_BUDGET_MS`), over SB3's own, over one copy's, and the
-    update over the env step."""
+    of each), the same model with SB3's own update and sampling (:class:`Sb3OwnSAC`) and,
+    when the file steps several copies, the same file with one (:func:`_one_env`); and the
+    table's rows (1 thread): the interaction over issue 19's budget
+    (:data:`INTERACTION_BUDGET_MS`), over SB3's own, over one copy's, and the update over the
+    env step."""
     sac = load_sac_config(sac_config)
     n_envs = sac.training.n_envs
     models = {"this": _trained_model(sac)}
