@@ -69,7 +69,8 @@ def weak_direction_study(rl_config: RLConfig, seeds: Sequence[int]) -> dict[str,
     """
     env = DarkHoleEnv(rl_config=rl_config.replace(formulation="plain", action_basis="actuators"))
     _, singular, vt = np.linalg.svd(real_jacobian(dark_hole_jacobian(env.efc.model)), full_matrices=False)
-    weak = vt[singular < WEAK * singular[0]]
+    is_weak = singular < WEAK * singular[0]
+    weak = vt[is_weak]
     fractions = []
 
     def efc_recording_its_share(env: DarkHoleEnv, obs: np.ndarray, step: int) -> np.ndarray:
@@ -79,8 +80,7 @@ def weak_direction_study(rl_config: RLConfig, seeds: Sequence[int]) -> dict[str,
     for seed in seeds:
         fractions.append([])
         increment_episode(env, seed, efc_recording_its_share)
-    result = {"fraction": np.median(fractions, axis=0), "singular": singular[singular < WEAK * singular[0]]
-              / singular[0]}
+    result = {"fraction": np.median(fractions, axis=0), "singular": singular[is_weak] / singular[0]}
     for k in range(2, len(weak) + 1, 2):
         dropped = weak[-k:]
         result[f"without {k}"] = np.median(map_error_cost(env, -dropped.T @ dropped, seeds), axis=0)
