@@ -14,11 +14,14 @@ from darkhole_ros.config_schema import section_to_dict
 from darkhole_ros.optics import load_config
 from darkhole_ros.rl import training
 from darkhole_ros.rl.config import load_rl_config, load_sac_config, sac_config_from_dict
-from darkhole_ros.rl.env import DarkHoleEnv
+from darkhole_ros.rl.env import DarkHoleEnv, reward
 from darkhole_ros.rl.ladder import (
     RUNGS,
+    _increment,
+    _one_step,
     _td_loss,
     critic_best_action,
+    critic_rank_correlation,
     diagnose,
     ladder_main,
     rung_configs,
@@ -89,6 +92,28 @@ def test_critic_best_action_climbs_to_the_critic_maximum_within_the_action_box()
     model = types.SimpleNamespace(critic=critic)
     best = critic_best_action(model, np.zeros(4), np.zeros(3))
     np.testing.assert_allclose(best, [0.3, -0.5, 1.0], atol=1e-3)
+
+
+def test_critic_rank_correlation_is_one_for_a_critic_that_knows_the_bench():
+    env = DarkHoleEnv(rl_config=load_rl_config().replace(formulation="plain"))
+    obs, _ = env.reset(seed=3)
+    identity = np.clip(env.efc_increment / env.rl_config.stroke, -1, 1)
+
+    def true_value(obs_t, actions):  # the one-step reward itself, min(Q1, Q2) of both copies
+        value = torch.tensor([[reward(env.contrast, _one_step(env, _increment(env, a)))]
+                              for a in actions.numpy().astype(np.float64)])
+        return value, value + 1.0
+
+    def ranked(critic):
+        return critic_rank_correlation(types.SimpleNamespace(critic=critic), env, obs, identity,
+                                       np.random.default_rng(1))
+
+    exact = ranked(true_value)
+    wrong = ranked(lambda o, a: tuple(-v for v in true_value(o, a)))
+    flat = ranked(lambda o, a: (torch.zeros(len(a), 1),) * 2)
+    # the critic sees float32 actions: measured here, they move a reward by at most 5e-7, while
+    # the closest two of the 32 rewards are 2.6e-3 apart, so the ranks are the bench's
+    assert (exact, wrong, flat) == (pytest.approx(1.0), pytest.approx(-1.0), 0.0)
 
 
 def test_td_loss_is_the_median_of_the_last_tenth_of_the_run(tmp_path):

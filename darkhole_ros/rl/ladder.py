@@ -24,7 +24,8 @@ which weight each direction by what the camera sees of it), with its error
 reaches, its one-step contrast is compared with PWP+EFC's from the same state, and so is that
 of the critic's own best action (``argmax_a min(Q1, Q2)`` by projected gradient ascent from
 the actor's action): a critic whose best action is good but an actor that does not follow
-it, or the reverse, shows here.
+it, or the reverse, shows here. Whether the critic is trained at all is its rank correlation
+with the true one-step reward over actions near the actor's (:func:`critic_rank_correlation`).
 On rung ``a`` the ideal action is known: EFC on the true field (perfect estimation). The TD
 loss is SB3's ``train/critic_loss`` over the last tenth of the run; the exploration width is
 the actor's pre-tanh standard deviation at those states, in nm (``stroke`` x action units:
@@ -83,13 +84,13 @@ from .config import (
     sac_config_from_dict,
 )
 from .diagnostics import increment_episode, real_jacobian
-from .env import DarkHoleEnv
+from .env import DarkHoleEnv, reward
 from .observation import action_from_increment, increment_from_action
 from .policy import actor_action
 from .training import checkpoint_path, latest_checkpoint
 
-__all__ = ["CEILING_STROKES", "CRITICS", "RUNGS", "Rung", "diagnose", "ladder", "ladder_main", "ladder_table",
-           "rung_configs", "squashing_ceiling"]
+__all__ = ["CEILING_STROKES", "CRITICS", "RUNGS", "Rung", "critic_rank_correlation", "diagnose", "ladder",
+           "ladder_main", "ladder_table", "rung_configs", "squashing_ceiling"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -131,6 +132,8 @@ CRITICS: dict[str, tuple[str, list[int]]] = {"contrast": ("ContrastPolicy", [64,
                                              "mlp": ("MlpPolicy", [256, 256])}
 _GRADIENT_ASCENT_STEPS = 300
 _GRADIENT_ASCENT_RATE = 0.01  # action units per Adam step
+RANK_FRACTION = 0.3  # nearby actions: this fraction of the EFC increment's size away from the actor's
+RANK_ACTIONS = 32
 
 
 def rung_configs(rung: Rung, critic: str, wfsc: WfscConfig, rl: RLConfig, sac: SacConfig,
@@ -218,6 +221,40 @@ def critic_best_action(model: SAC, obs: np.ndarray, start: np.ndarray) -> np.nda
     return action.detach()[0].numpy().astype(np.float64)
 
 
+def critic_rank_correlation(model: SAC, env: DarkHoleEnv, obs: np.ndarray, action: np.ndarray,
+                            rng: np.random.Generator, fraction: float = RANK_FRACTION,
+                            count: int = RANK_ACTIONS) -> float:
+    """Spearman rank correlation of the critic's ``min(Q1, Q2)`` with the true one-step reward
+    over ``count`` actions near ``action`` at the env's current state (issue 19's "trained
+    critic": does it order the actions around its actor as the bench does?).
+
+    The nearby actions are ``action + fraction s z``, ``z ~ N(0, 1)`` per action entry and
+    ``s`` the rms of the EFC increment in the env's action axes (the action that makes it
+    minus the action that makes no increment), clipped to the action box: the same spread
+    relative to the correction in every formulation and basis. The reward is the paper's, of
+    the noiseless contrast one increment away (the env's state is unchanged).
+    """
+    efc, config = env.efc_increment, env.rl_config
+    span = (action_from_increment(efc, efc, config, env.basis, clip=False)
+            - action_from_increment(np.zeros_like(efc), efc, config, env.basis, clip=False))
+    scale = fraction * float(np.sqrt(np.mean(np.square(span))))
+    actions = np.clip(action + scale * rng.standard_normal((count, action.size)), -1.0, 1.0)
+    obs_t = torch.as_tensor(np.repeat(np.asarray(obs, np.float32)[None], count, axis=0))
+    with torch.no_grad():
+        values = torch.min(torch.cat(model.critic(obs_t, torch.as_tensor(actions, dtype=torch.float32)),
+                                     dim=1), dim=1).values.numpy()
+    rewards = np.array([reward(env.contrast, _one_step(env, _increment(env, a))) for a in actions])
+    return _spearman(values, rewards)
+
+
+def _spearman(first: np.ndarray, second: np.ndarray) -> float:
+    """Spearman's rank correlation (no ties: continuous values); 0 when either is constant."""
+    ranks = [np.argsort(np.argsort(values)).astype(np.float64) for values in (first, second)]
+    if np.ptp(first) == 0 or np.ptp(second) == 0:
+        return 0.0
+    return float(np.corrcoef(*ranks)[0, 1])
+
+
 def _exploration_std(model: SAC, obs: np.ndarray) -> float:
     """Median over actuators of the actor's pre-tanh standard deviation [action units]."""
     with torch.no_grad():
@@ -231,7 +268,7 @@ def _one_step(env: DarkHoleEnv, increment: np.ndarray) -> float:
 
 
 def _state_row(model: SAC, env: DarkHoleEnv, obs: np.ndarray, step: int,
-               fixed_aberration: bool) -> dict[str, Any]:
+               fixed_aberration: bool, rng: np.random.Generator) -> dict[str, Any]:
     """What :func:`diagnose` records at one state (step index ``step``), before the policy acts;
     actions as the increments they make, in ``rl.stroke`` units (the EFC increment's too)."""
     stroke = env.rl_config.stroke
@@ -240,7 +277,8 @@ def _state_row(model: SAC, env: DarkHoleEnv, obs: np.ndarray, step: int,
     row = {"step": step, "efc_increment": env.efc_increment / stroke,
            "action": _increment(env, action) / stroke, "critic_action": _increment(env, best) / stroke,
            "efc": _one_step(env, env.efc_increment), "critic": _one_step(env, _increment(env, best)),
-           "std": _exploration_std(model, obs)}
+           "std": _exploration_std(model, obs),
+           "critic_rank": critic_rank_correlation(model, env, obs, action, rng)}
     if fixed_aberration:  # the ideal action: EFC on the true field
         ideal = env.efc.increment(PerfectEstimator(env.bench).estimate(env.command), env.command, step)
         row.update(ideal_action=ideal / stroke, ideal=_one_step(env, ideal))
@@ -269,9 +307,10 @@ def _states(model: SAC, env: DarkHoleEnv,
     of PWP+EFC's episodes, ``(len(seeds), steps + 1)`` each."""
     fixed, stroke = env.rl_config.aberration_seed >= 0, env.rl_config.stroke
     rows: list[dict[str, Any]] = []
+    rng = np.random.default_rng(0)
 
     def policy(env: DarkHoleEnv, obs: np.ndarray, step: int) -> np.ndarray:
-        rows.append(_state_row(model, env, obs, step, fixed))
+        rows.append(_state_row(model, env, obs, step, fixed, rng))
         return stroke * rows[-1]["action"]
 
     policy_episodes, efc_episodes = [], []
@@ -317,6 +356,7 @@ def _step_summary(rows: list[dict[str, Any]], stroke: float, jacobian: np.ndarra
         "critic_error_nm": nm * float(np.median(_row_rms(critic - increments))),
         "exploration_nm": nm * float(np.median([r["std"] for r in rows])),
         "efc_increment_nm": nm * float(np.median(_row_rms(increments))),
+        "critic_rank": float(np.median([r["critic_rank"] for r in rows])),
     }
     if "ideal" in rows[0]:
         ideal = np.array([r["ideal_action"] for r in rows])
@@ -416,7 +456,8 @@ _HEADER = ("rung", "critic", "interactions", "wall [s]", "interactions/s",
            "critic's best action: contrast / PWP+EFC", "TD loss (last tenth)", "exploration [nm]")
 _STEP_HEADER = ("rung", "critic", "step", "policy / PWP+EFC (same states)", "gain g",
                 "actor error in the dark hole", "EFC increment [nm rms]",
-                "critic's best action: error in the dark hole, contrast / PWP+EFC", "exploration [nm]")
+                "critic's best action: error in the dark hole, contrast / PWP+EFC", "exploration [nm]",
+                "critic's rank correlation with the one-step reward (nearby actions)")
 
 
 def _step_cells(summary: dict[str, float]) -> list[str]:
@@ -424,7 +465,7 @@ def _step_cells(summary: dict[str, float]) -> list[str]:
     return [f"{summary['policy_over_efc']:.3g}", f"{summary['gain']:.3f}",
             f"{summary['actor_field_error']:.2g}", f"{summary['efc_increment_nm']:.2g}",
             f"{summary['critic_field_error']:.2g}, {summary['critic_over_efc']:.3g}",
-            f"{summary['exploration_nm']:.2g}"]
+            f"{summary['exploration_nm']:.2g}", f"{summary['critic_rank']:.2f}"]
 
 
 def checkpoint_table(run_dir: Path, interactions: Sequence[int], command: str) -> str:
