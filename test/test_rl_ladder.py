@@ -207,6 +207,20 @@ def test_the_ladder_command_trains_measures_and_resumes(tmp_path, capsys):
     capsys.readouterr()
     assert ladder_main(["--diagnose", str(out / "a_contrast"), "--at", "61"]) == 2
     assert "has no checkpoint after 61 interactions" in capsys.readouterr().err.strip().splitlines()[-1]
+    # --polish: more updates on the checkpoint's buffer, measured, the run left as it was
+    before = {path: path.read_bytes() for path in checkpoints}
+    polished = tmp_path / "polish.md"
+    assert ladder_main(["--diagnose", str(out / "a_contrast"), "--at", "60", "--polish", "1e-3",
+                        "--polish-updates", "10", "--table", str(polished)]) == 0
+    rows = [line.strip("| ").split(" | ") for line in polished.read_text().splitlines()[4:]]
+    assert [row[0] for row in rows] == ["0", "2", "4", "6", "10"]  # 10 updates in 4 reports
+    assert rows[0][1] == checkpoint_row.strip("| ").split(" | ")[-1]  # the checkpoint's own median
+    assert rows[-1][1] != rows[0][1]  # the updates moved the policy
+    assert {path: path.read_bytes() for path in checkpoints} == before
+    next(out.glob("a_contrast/checkpoints/*.pkl")).unlink()
+    capsys.readouterr()
+    assert ladder_main(["--diagnose", str(out / "a_contrast"), "--at", "60", "--polish", "1e-3"]) == 2
+    assert "saved without its replay buffer" in capsys.readouterr().err.strip().splitlines()[-1]
     record = yaml.safe_load(record_path.read_text())
     record["rl"]["formulation"] = "residual"  # a run the ladder's measurements do not apply to
     record_path.write_text(yaml.safe_dump(record))
@@ -220,6 +234,7 @@ def test_the_ladder_command_trains_measures_and_resumes(tmp_path, capsys):
     (["--table", "out.txt"], "--table: out.txt must end with one of .md"),
     (["--hyperparams", "gamma"], "--hyperparams: expected KEY=VALUE"),
     (["--diagnose", "runs"], "--diagnose RUN_DIR and --at N ... go together"),
+    (["--polish", "0", "--diagnose", "test", "--at", "1"], "--polish: the learning rate must be positive"),
 ])
 def test_bad_ladder_arguments_are_one_line(argv, message, capsys):
     with pytest.raises(SystemExit) as raised:

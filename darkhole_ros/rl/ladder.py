@@ -56,6 +56,7 @@ import numpy as np
 import torch
 import yaml
 from stable_baselines3 import SAC
+from stable_baselines3.common.logger import configure
 
 from darkhole_ros.commandline import OneLineParser
 from darkhole_ros.config_schema import section_to_dict
@@ -87,10 +88,10 @@ from .diagnostics import increment_episode, real_jacobian
 from .env import DarkHoleEnv, reward
 from .observation import action_from_increment, increment_from_action
 from .policy import actor_action
-from .training import checkpoint_path, latest_checkpoint
+from .training import FineTuneSAC, checkpoint_path, latest_checkpoint, policy_contrasts, replay_buffer_path
 
 __all__ = ["CEILING_STROKES", "CRITICS", "RUNGS", "Rung", "critic_rank_correlation", "diagnose", "ladder",
-           "ladder_main", "ladder_table", "rung_configs", "squashing_ceiling"]
+           "ladder_main", "ladder_table", "polish", "polish_table", "rung_configs", "squashing_ceiling"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -499,6 +500,78 @@ def checkpoint_table(run_dir: Path, interactions: Sequence[int], command: str) -
                       *_markdown(header, rows), ""])
 
 
+def polish(run_dir: Path, interactions: int, learning_rate: float, updates: int,
+           batch_size: int | None = None, reports: int = 4) -> list[dict[str, Any]]:
+    """More gradient updates on a checkpoint's own replay buffer at a constant learning rate,
+    with no new interaction: how much of the policy's error is the optimiser's noise at the
+    run's rate, and how much stays with the data it has (nothing is written to the run).
+
+    Parameters
+    ----------
+    run_dir : Path
+        A ``darkhole-train`` run whose checkpoint after ``interactions`` was saved with its
+        replay buffer (``training.save_replay_buffer``).
+    learning_rate : float
+        Of the actor and the critics, held constant.
+    updates : int
+        SAC gradient updates in all, in ``reports`` equal parts (the last takes the remainder).
+    batch_size : int, optional
+        Default: the run's.
+
+    Returns
+    -------
+    list of dict
+        ``updates`` (0 first: the checkpoint itself), ``policy`` and ``efc``: median
+        noiseless contrast per step over the run's held-out seeds, of the deterministic
+        policy and of PWP+EFC.
+
+    Raises
+    ------
+    ValueError
+        When the checkpoint or its replay buffer is missing.
+    """
+    path, buffer = checkpoint_path(run_dir, interactions), replay_buffer_path(run_dir, interactions)
+    if not path.is_file():
+        raise ValueError(f"--at: {run_dir} has no checkpoint after {interactions} interactions ({path.name})")
+    if not buffer.is_file():
+        raise ValueError(f"--polish: {path.name} was saved without its replay buffer "
+                         "(training.save_replay_buffer: false)")
+    run = pipeline.read_run(run_dir)
+    sac = sac_config_from_dict(run["sac"])
+    env = DarkHoleEnv(config_from_dict(run["bench"]), wfsc_config_from_dict(run["wfsc"]),
+                      rl_config_from_dict(run["rl"]))
+    seeds = list(range(sac.training.eval_seeds))
+    model = FineTuneSAC.load(path, device="cpu")
+    model.apply_training(sac.training)
+    model.load_replay_buffer(buffer)
+    model.set_logger(configure(None, []))
+    model.lr_schedule = lambda _: learning_rate
+    efc = np.median([increment_episode(env, seed, _efc) for seed in seeds], axis=0).tolist()
+    rows, done = [], 0
+    for part in range(reports + 1):
+        if part:
+            count = updates // reports if part < reports else updates - done
+            model.train(gradient_steps=count, batch_size=batch_size or sac.sac["batch_size"])
+            done += count
+        rows.append({"updates": done, "efc": efc,
+                     "policy": np.median(policy_contrasts(model, env, seeds), axis=0).tolist()})
+    return rows
+
+
+def polish_table(rows: list[dict[str, Any]], command: str) -> str:
+    """:func:`polish`'s rows as Markdown: the median per step and its ratio to PWP+EFC's."""
+    steps = len(rows[0]["policy"]) - 1
+    header = ("updates", *(f"step {k}" for k in range(1, steps + 1)),
+              *(f"step {k} / PWP+EFC" for k in range(1, steps + 1)))
+    cells = [[str(row["updates"]), *(f"{c:.2g}" for c in row["policy"][1:]),
+              *(f"{c / e:.3g}" for c, e in zip(row["policy"][1:], row["efc"][1:], strict=True))]
+             for row in rows]
+    efc = " / ".join(f"{e:.2g}" for e in rows[0]["efc"][1:])
+    return "\n".join([f"Made by `{command}` (`darkhole_ros/rl/ladder.py`, `polish`): held-out median "
+                      f"contrast per step after more updates on the checkpoint's replay buffer (PWP+EFC: "
+                      f"{efc}).", "", *_markdown(header, cells), ""])
+
+
 def _markdown(header: Sequence[str], rows: list[list[str]]) -> list[str]:
     return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header),
             *("| " + " | ".join(row) + " |" for row in rows)]
@@ -610,6 +683,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         help="train nothing: measure this run's checkpoints (--at) into --table")
     parser.add_argument("--at", type=int, nargs="+", default=[], metavar="N",
                         help="with --diagnose: the checkpoints' interactions")
+    parser.add_argument("--polish", type=float, metavar="RATE",
+                        help="with --diagnose and one --at: more updates on that checkpoint's replay "
+                             "buffer at this constant learning rate, no new interaction (polish)")
+    parser.add_argument("--polish-updates", type=int, default=20_000, metavar="N",
+                        help="with --polish: gradient updates in all")
+    parser.add_argument("--polish-batch", type=int, metavar="N", help="with --polish: batch size "
+                        "(default: the run's)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     args = parser.parse_args(argv)
     try:
@@ -624,6 +704,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
             raise ValueError(f"--threads: must be >= 1, got {args.threads}")
         if (args.diagnose is None) != (not args.at):
             raise ValueError("--diagnose RUN_DIR and --at N ... go together")
+        if args.polish is not None:
+            if not (args.polish > 0 and math.isfinite(args.polish)):
+                raise ValueError(f"--polish: the learning rate must be positive, got {args.polish}")
+            if len(args.at) != 1:
+                raise ValueError("--polish: needs --diagnose RUN_DIR and one --at N")
+            if args.polish_updates < 1 or (args.polish_batch is not None and args.polish_batch < 1):
+                raise ValueError("--polish-updates and --polish-batch: must be >= 1")
         if args.diagnose is not None and not (args.diagnose / "run.yaml").is_file():
             raise ValueError(f"--diagnose: {args.diagnose} is not a training run (no run.yaml)")
     except ValueError as error:
@@ -667,14 +754,19 @@ def ladder_main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = parse_args(argv)
     try:
-        if args.diagnose is not None:
-            torch.set_num_threads(args.threads)
-            table = checkpoint_table(args.diagnose, args.at, " ".join(["darkhole-ladder", *argv]))
-            print(table, end="")
-            if args.table is not None:
-                write_text(args.table, table)
-        else:
+        if args.diagnose is None:
             ladder(args, argv)
+            return 0
+        torch.set_num_threads(args.threads)
+        command = " ".join(["darkhole-ladder", *argv])
+        if args.polish is not None:
+            table = polish_table(polish(args.diagnose, args.at[0], args.polish, args.polish_updates,
+                                        args.polish_batch), command)
+        else:
+            table = checkpoint_table(args.diagnose, args.at, command)
+        print(table, end="")
+        if args.table is not None:
+            write_text(args.table, table)
     except ValueError as error:
         print(f"ladder: error: {error}", file=sys.stderr)
         return 2

@@ -38,7 +38,7 @@ from .policy import initialise_actor
 
 __all__ = ["ActorWarmup", "ContrastEvalCallback", "FineTuneSAC", "HeldOutSeeds", "RunCheckpoints",
            "checkpoint_path", "exponential_schedule", "export_policy", "latest_checkpoint", "make_sac",
-           "plot_curve", "plot_paper_comparison", "policy_contrasts", "save_checkpoint"]
+           "plot_curve", "plot_paper_comparison", "policy_contrasts", "replay_buffer_path", "save_checkpoint"]
 
 _CHECKPOINT_PREFIX = "sac"
 
@@ -434,6 +434,11 @@ def checkpoint_path(run_dir: Path, interactions: int) -> Path:
     return Path(run_dir) / "checkpoints" / f"{_CHECKPOINT_PREFIX}_{interactions}_steps.zip"
 
 
+def replay_buffer_path(run_dir: Path, interactions: int) -> Path:
+    """The replay buffer saved with :func:`checkpoint_path`'s checkpoint (``save_replay_buffer``)."""
+    return Path(run_dir) / "checkpoints" / f"{_CHECKPOINT_PREFIX}_replay_buffer_{interactions}_steps.pkl"
+
+
 def save_checkpoint(model: SAC, run_dir: Path, save_replay_buffer: bool) -> Path:
     """Write ``run_dir/checkpoints/sac_<N>_steps.zip`` (and its replay buffer first), each
     through a temporary file, so an interrupt never leaves a checkpoint that cannot be resumed.
@@ -445,10 +450,9 @@ def save_checkpoint(model: SAC, run_dir: Path, save_replay_buffer: bool) -> Path
     """
     steps = int(model.num_timesteps)
     path = checkpoint_path(run_dir, steps)
-    folder = path.parent
-    folder.mkdir(parents=True, exist_ok=True)
+    path.parent.mkdir(parents=True, exist_ok=True)
     if save_replay_buffer:  # before the model: a complete zip implies its complete buffer
-        buffer = folder / f"{_CHECKPOINT_PREFIX}_replay_buffer_{steps}_steps.pkl"
+        buffer = replay_buffer_path(run_dir, steps)
         model.save_replay_buffer(buffer.with_suffix(".partial"))
         os.replace(buffer.with_suffix(".partial"), buffer)
     model.save(path.with_suffix(".partial"))
@@ -483,7 +487,7 @@ def latest_checkpoint(run_dir: Path) -> tuple[Path, Path | None] | None:
     if not found:
         return None
     steps, path = max(found)
-    buffer = path.with_name(f"{_CHECKPOINT_PREFIX}_replay_buffer_{steps}_steps.pkl")
+    buffer = replay_buffer_path(run_dir, steps)
     return path, buffer if buffer.is_file() else None
 
 
