@@ -90,8 +90,13 @@ def test_critic_best_action_climbs_to_the_critic_maximum_within_the_action_box()
         return value, value + 1.0
 
     model = types.SimpleNamespace(critic=critic)
-    best = critic_best_action(model, np.zeros(4), np.zeros(3))
+    best = critic_best_action(model, np.zeros(4), np.zeros(3), scale=0.5)
     np.testing.assert_allclose(best, [0.3, -0.5, 1.0], atol=1e-3)
+    # an optimum 1000x nearer is resolved as well, at its own scale: Adam's last step is
+    # 1e-3 scale = 1e-6 per entry, and the iterate ends within a few of them
+    fine = critic_best_action(types.SimpleNamespace(critic=lambda obs, action: critic(obs, 1e3 * action)),
+                              np.zeros(4), np.zeros(3), scale=1e-3)
+    np.testing.assert_allclose(fine, [3e-4, -5e-4, 2e-3], atol=3e-6)
 
 
 def test_critic_rank_correlation_is_one_for_a_critic_that_knows_the_bench():

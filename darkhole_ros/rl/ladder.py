@@ -132,7 +132,8 @@ RUNGS: dict[str, Rung] = {
 CRITICS: dict[str, tuple[str, list[int]]] = {"contrast": ("ContrastPolicy", [64, 64]),
                                              "mlp": ("MlpPolicy", [256, 256])}
 _GRADIENT_ASCENT_STEPS = 300
-_GRADIENT_ASCENT_RATE = 0.01  # action units per Adam step
+# the ascent's first and last Adam step, in units of the EFC increment's size in action units
+_GRADIENT_ASCENT_RATES = (0.1, 1e-3)
 RANK_FRACTION = 0.3  # nearby actions: this fraction of the EFC increment's size away from the actor's
 RANK_ACTIONS = 32
 
@@ -206,17 +207,26 @@ def train_rung(run_dir: Path, wfsc: WfscConfig, rl: RLConfig, sac: SacConfig, se
     return SAC.load(checkpoint, device="cpu")
 
 
-def critic_best_action(model: SAC, obs: np.ndarray, start: np.ndarray) -> np.ndarray:
-    """``argmax_a min(Q1, Q2)(obs, a)`` over ``[-1, 1]^n``: projected Adam ascent from ``start``."""
+def critic_best_action(model: SAC, obs: np.ndarray, start: np.ndarray, scale: float) -> np.ndarray:
+    """``argmax_a min(Q1, Q2)(obs, a)`` over ``[-1, 1]^n``: projected Adam ascent from ``start``.
+
+    Adam moves each entry by about its rate per step whatever the gradient, so a fixed rate
+    resolves nothing finer than itself, while the correction spans 1e-4 to 0.3 action units
+    over an episode: the rate falls geometrically from 0.1 to 0.001 times ``scale`` (the EFC
+    increment's rms in action units, :func:`_efc_action_size`).
+    """
     critic = model.critic
     obs_t = torch.as_tensor(np.asarray(obs, np.float32)[None])
     action = torch.tensor(np.asarray(start, np.float32)[None], requires_grad=True)
-    optimizer = torch.optim.Adam([action], lr=_GRADIENT_ASCENT_RATE)
+    first, last = _GRADIENT_ASCENT_RATES
+    optimizer = torch.optim.Adam([action], lr=first * scale)
+    decay = torch.optim.lr_scheduler.ExponentialLR(optimizer, (last / first) ** (1 / _GRADIENT_ASCENT_STEPS))
     for _ in range(_GRADIENT_ASCENT_STEPS):
         value = torch.min(torch.cat(critic(obs_t, action), dim=1))
         optimizer.zero_grad()
         (-value).backward()
         optimizer.step()
+        decay.step()
         with torch.no_grad():
             action.clamp_(-1.0, 1.0)
     return action.detach()[0].numpy().astype(np.float64)
@@ -230,15 +240,12 @@ def critic_rank_correlation(model: SAC, env: DarkHoleEnv, obs: np.ndarray, actio
     critic": does it order the actions around its actor as the bench does?).
 
     The nearby actions are ``action + fraction s z``, ``z ~ N(0, 1)`` per action entry and
-    ``s`` the rms of the EFC increment in the env's action axes (the action that makes it
-    minus the action that makes no increment), clipped to the action box: the same spread
+    ``s`` the rms of the EFC increment in the env's action axes (:func:`_efc_action_size`),
+    clipped to the action box: the same spread
     relative to the correction in every formulation and basis. The reward is the paper's, of
     the noiseless contrast one increment away (the env's state is unchanged).
     """
-    efc, config = env.efc_increment, env.rl_config
-    span = (action_from_increment(efc, efc, config, env.basis, clip=False)
-            - action_from_increment(np.zeros_like(efc), efc, config, env.basis, clip=False))
-    scale = fraction * float(np.sqrt(np.mean(np.square(span))))
+    scale = fraction * _efc_action_size(env)
     actions = np.clip(action + scale * rng.standard_normal((count, action.size)), -1.0, 1.0)
     obs_t = torch.as_tensor(np.repeat(np.asarray(obs, np.float32)[None], count, axis=0))
     with torch.no_grad():
@@ -246,6 +253,15 @@ def critic_rank_correlation(model: SAC, env: DarkHoleEnv, obs: np.ndarray, actio
                                      dim=1), dim=1).values.numpy()
     rewards = np.array([reward(env.contrast, _one_step(env, _increment(env, a))) for a in actions])
     return _spearman(values, rewards)
+
+
+def _efc_action_size(env: DarkHoleEnv) -> float:
+    """The rms of the EFC increment in the env's action axes: the action that makes it minus
+    the action that makes no increment (in every formulation and basis)."""
+    efc, config = env.efc_increment, env.rl_config
+    span = (action_from_increment(efc, efc, config, env.basis, clip=False)
+            - action_from_increment(np.zeros_like(efc), efc, config, env.basis, clip=False))
+    return float(np.sqrt(np.mean(np.square(span))))
 
 
 def _spearman(first: np.ndarray, second: np.ndarray) -> float:
@@ -274,7 +290,7 @@ def _state_row(model: SAC, env: DarkHoleEnv, obs: np.ndarray, step: int,
     actions as the increments they make, in ``rl.stroke`` units (the EFC increment's too)."""
     stroke = env.rl_config.stroke
     action = actor_action(model, obs)
-    best = critic_best_action(model, obs, action)
+    best = critic_best_action(model, obs, action, _efc_action_size(env))
     row = {"step": step, "efc_increment": env.efc_increment / stroke,
            "action": _increment(env, action) / stroke, "critic_action": _increment(env, best) / stroke,
            "efc": _one_step(env, env.efc_increment), "critic": _one_step(env, _increment(env, best)),
