@@ -38,7 +38,9 @@ approach the identity: :func:`squashing_ceiling` measures that ceiling (the acti
 ``tanh(p)``) for several strokes per action unit, without training. ``--stroke`` trains the
 ladder at another stroke (the exploration keeps its width in metres), ``--action-basis`` in
 another action basis; ``--diagnose RUN_DIR --at N ...`` trains nothing and measures the
-given checkpoints of any plain, compact run (:func:`checkpoint_table`).
+given checkpoints of any plain, compact run (:func:`checkpoint_table`); with ``--polish RATE``
+it trains one checkpoint further on its own replay buffer at that constant rate, with no new
+interaction, and reports the held-out medians as it goes (:func:`polish`).
 """
 
 from __future__ import annotations
@@ -241,9 +243,9 @@ def critic_rank_correlation(model: SAC, env: DarkHoleEnv, obs: np.ndarray, actio
 
     The nearby actions are ``action + fraction s z``, ``z ~ N(0, 1)`` per action entry and
     ``s`` the rms of the EFC increment in the env's action axes (:func:`_efc_action_size`),
-    clipped to the action box: the same spread
-    relative to the correction in every formulation and basis. The reward is the paper's, of
-    the noiseless contrast one increment away (the env's state is unchanged).
+    clipped to the action box: the same spread relative to the correction in every
+    formulation and basis. The reward is the paper's, of the noiseless contrast one increment
+    away (the env's state is unchanged).
     """
     scale = fraction * _efc_action_size(env)
     actions = np.clip(action + scale * rng.standard_normal((count, action.size)), -1.0, 1.0)
@@ -528,9 +530,11 @@ def polish(run_dir: Path, interactions: int, learning_rate: float, updates: int,
         A ``darkhole-train`` run whose checkpoint after ``interactions`` was saved with its
         replay buffer (``training.save_replay_buffer``).
     learning_rate : float
-        Of the actor and the critics, held constant.
+        Of the critics, held constant (the actor's: times the run's
+        ``training.actor_learning_rate_factor``).
     updates : int
-        SAC gradient updates in all, in ``reports`` equal parts (the last takes the remainder).
+        SAC gradient updates in all, in ``reports`` equal parts (at most ``updates``; the last
+        takes the remainder).
     batch_size : int, optional
         Default: the run's.
 
@@ -563,7 +567,7 @@ def polish(run_dir: Path, interactions: int, learning_rate: float, updates: int,
     model.set_logger(configure(None, []))
     model.lr_schedule = lambda _: learning_rate
     efc = np.median([increment_episode(env, seed, _efc) for seed in seeds], axis=0).tolist()
-    rows, done = [], 0
+    rows, done, reports = [], 0, max(1, min(reports, updates))
     for part in range(reports + 1):
         if part:
             count = updates // reports if part < reports else updates - done
