@@ -24,6 +24,7 @@ from darkhole_ros.rl.ladder import (
     critic_rank_correlation,
     diagnose,
     ladder_main,
+    polish,
     rung_configs,
     squashing_ceiling,
 )
@@ -220,7 +221,8 @@ def test_the_ladder_command_trains_measures_and_resumes(tmp_path, capsys):
     rows = [line.strip("| ").split(" | ") for line in polished.read_text().splitlines()[4:]]
     assert [row[0] for row in rows] == ["0", "2", "4", "6", "10"]  # 10 updates in 4 reports
     assert rows[0][1] == checkpoint_row.strip("| ").split(" | ")[-1]  # the checkpoint's own median
-    assert rows[-1][1] != rows[0][1]  # the updates moved the policy
+    medians = [row["policy"][1] for row in polish(out / "a_contrast", 60, 1e-3, 10)]
+    assert f"{medians[0]:.2g}" == rows[0][1] and medians[-1] != medians[0]  # the updates moved the policy
     assert {path: path.read_bytes() for path in checkpoints} == before
     next(out.glob("a_contrast/checkpoints/*.pkl")).unlink()
     capsys.readouterr()
