@@ -399,6 +399,13 @@ def _td_loss(run_dir: Path) -> float:
     return float(np.median([loss for t, loss in points if t >= 0.9 * end]))
 
 
+def _held_out(run: dict[str, Any]) -> tuple[DarkHoleEnv, list[int]]:
+    """A run record's environment and its held-out evaluation seeds."""
+    env = DarkHoleEnv(config_from_dict(run["bench"]), wfsc_config_from_dict(run["wfsc"]),
+                      rl_config_from_dict(run["rl"]))
+    return env, list(range(sac_config_from_dict(run["sac"]).training.eval_seeds))
+
+
 def diagnose(model: SAC, run: dict[str, Any], run_dir: Path) -> dict[str, Any]:
     """The ladder's measurements of one trained rung (module docstring), on its held-out seeds.
 
@@ -409,9 +416,7 @@ def diagnose(model: SAC, run: dict[str, Any], run_dir: Path) -> dict[str, Any]:
         (median noiseless contrast per step of the policy's and PWP+EFC's held-out episodes),
         ``td_loss`` and ``steps``: per step index, :func:`_step_summary`.
     """
-    rl = rl_config_from_dict(run["rl"])
-    env = DarkHoleEnv(config_from_dict(run["bench"]), wfsc_config_from_dict(run["wfsc"]), rl)
-    seeds = list(range(sac_config_from_dict(run["sac"]).training.eval_seeds))
+    env, seeds = _held_out(run)
     rows, policy, efc = _states(model, env, seeds)
     jacobian = real_jacobian(dark_hole_jacobian(env.efc.model))
     record = run["record"]
@@ -419,7 +424,8 @@ def diagnose(model: SAC, run: dict[str, Any], run_dir: Path) -> dict[str, Any]:
             "rate": record["sac_interactions"] / max(record["sac_wall_s"], 1e-9),
             "policy": np.median(policy, axis=0).tolist(), "efc": np.median(efc, axis=0).tolist(),
             "td_loss": _td_loss(run_dir),
-            "steps": {step: _step_summary([r for r in rows if r["step"] == step], rl.stroke, jacobian)
+            "steps": {step: _step_summary([r for r in rows if r["step"] == step], env.rl_config.stroke,
+                                          jacobian)
                       for step in sorted({r["step"] for r in rows})}}
 
 
@@ -558,9 +564,7 @@ def polish(run_dir: Path, interactions: int, learning_rate: float, updates: int,
                          "(training.save_replay_buffer: false)")
     run = pipeline.read_run(run_dir)
     sac = sac_config_from_dict(run["sac"])
-    env = DarkHoleEnv(config_from_dict(run["bench"]), wfsc_config_from_dict(run["wfsc"]),
-                      rl_config_from_dict(run["rl"]))
-    seeds = list(range(sac.training.eval_seeds))
+    env, seeds = _held_out(run)
     model = FineTuneSAC.load(path, device="cpu")
     model.apply_training(sac.training)
     model.load_replay_buffer(buffer)
